@@ -1,0 +1,178 @@
+"""Tabular Q-learning, the paper's first approach (Table II).
+
+States: the 9 proximities binarised at 0.5 (>= 0.5 is 1, as in the DD controller), encoded as
+an integer in [0, 512) with bit k = sensor ds_k (the paper's "9^2 states" is a slip for 2^9).
+Actions: the 25 pairs (left level, right level) of the speed levels {-1, -0.5, 0, 0.5, 1};
+action ``a`` is ``levels[a // 5]`` on the left wheel and ``levels[a % 5]`` on the right.
+Reward: the per-step fitness. Policy: softmax with temperature T (Eq. 10). Learning: Eq. 9,
+
+    Q(s, a) <- (1 - alpha) Q(s, a) + alpha (r + gamma max_a' Q(s', a')),
+
+then, every step, alpha <- max(alpha / 1.0001, 0.3) and T <- max(T / 1.0008, 0.05).
+
+Every array of `QTableState` has arbitrary leading ("run") dimensions; `act` and `update` take
+states/actions/rewards of that leading shape and work in place, without per-step allocation
+beyond a few run-sized index arrays, for one agent or thousands of runs at once.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_agent.core.controller import PROXIMITY_SENSORS, SENSOR_THRESHOLD
+from robot_agent.core.softmax import sample_softmax
+from swarm_common.config import ConfigError, check_range
+
+__all__ = [
+    "STATES",
+    "QTableParams",
+    "QTableState",
+    "act",
+    "action_wheels",
+    "encode_state",
+    "init",
+    "update",
+]
+
+STATES = 2**PROXIMITY_SENSORS
+_BITS = 1 << np.arange(PROXIMITY_SENSORS, dtype=np.int64)
+
+
+def check_levels(owner: str, levels: tuple[float, ...]) -> None:
+    """Speed levels must be at least 2 distinct, increasing values in [-1, 1]."""
+    if len(levels) < 2 or any(b <= a for a, b in zip(levels, levels[1:])):
+        raise ConfigError(f"{owner}.levels = {levels!r}: expected >= 2 increasing values")
+    for v in levels:
+        check_range(owner, "levels", v, -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class QTableParams:
+    """Tabular Q-learning settings; defaults are the paper's Table II."""
+
+    gamma: float = 0.5  # discount factor
+    alpha0: float = 1.0  # initial learning rate
+    alpha_decay: float = 1.0001  # alpha <- alpha / alpha_decay per step
+    alpha_min: float = 0.3
+    temperature0: float = 20.0  # initial softmax temperature
+    temperature_decay: float = 1.0008  # T <- T / temperature_decay per step
+    temperature_min: float = 0.05
+    threshold: float = SENSOR_THRESHOLD  # proximity >= threshold is an obstacle bit
+    levels: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)  # speed levels per wheel
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        check_range(name, "gamma", self.gamma, 0.0, 1.0, high_open=True)
+        check_range(name, "alpha0", self.alpha0, 0.0, 1.0, low_open=True)
+        check_range(name, "alpha_decay", self.alpha_decay, 1.0)
+        check_range(name, "alpha_min", self.alpha_min, 0.0, self.alpha0)
+        check_range(name, "temperature0", self.temperature0, 0.0, low_open=True)
+        check_range(name, "temperature_decay", self.temperature_decay, 1.0)
+        check_range(name, "temperature_min", self.temperature_min, 0.0, self.temperature0)
+        check_range(name, "threshold", self.threshold, 0.0, 1.0, low_open=True)
+        check_levels(name, self.levels)
+
+    @property
+    def actions(self) -> int:
+        return len(self.levels) ** 2
+
+
+@dataclass
+class QTableState:
+    """A learner's table and schedules; leading dimensions are runs.
+
+    q (..., 512, A) action values, 0 at the start; alpha (...) learning rate; temperature (...)
+    softmax temperature; steps (...) updates so far.
+    """
+
+    q: np.ndarray
+    alpha: np.ndarray
+    temperature: np.ndarray
+    steps: np.ndarray
+
+
+def init(params: QTableParams, batch_shape: tuple[int, ...] = ()) -> QTableState:
+    """A fresh learner per run of ``batch_shape``: Q = 0, alpha = alpha0, T = temperature0."""
+    shape = tuple(batch_shape)
+    return QTableState(
+        q=np.zeros((*shape, STATES, params.actions)),
+        alpha=np.full(shape, params.alpha0),
+        temperature=np.full(shape, params.temperature0),
+        steps=np.zeros(shape, dtype=np.int64),
+    )
+
+
+def encode_state(proximity: np.ndarray, threshold: float = SENSOR_THRESHOLD) -> np.ndarray:
+    """The table state (...) in [0, 512) of proximity (..., 9): bit k set iff ds_k >= threshold."""
+    p = np.asarray(proximity)
+    if p.shape[-1:] != (PROXIMITY_SENSORS,):
+        raise ValueError(f"proximity has shape {p.shape}: expected (..., {PROXIMITY_SENSORS})")
+    return (p >= threshold) @ _BITS
+
+
+def action_wheels(
+    action: np.ndarray | int, levels: tuple[float, ...] = QTableParams.levels
+) -> np.ndarray:
+    """Wheel speeds (..., 2) = (levels[a // n], levels[a % n]) of action(s) a, n = len(levels)."""
+    a = np.asarray(action)
+    n = len(levels)
+    if a.size and (a.min() < 0 or a.max() >= n * n):
+        raise ValueError(f"action out of range [0, {n * n}): {a.min()}..{a.max()}")
+    lv = np.asarray(levels, dtype=np.float64)
+    return np.stack([lv[a // n], lv[a % n]], axis=-1)
+
+
+@functools.lru_cache(maxsize=64)
+def _row_offsets(batch_shape: tuple[int, ...], row_size: int) -> np.ndarray:
+    """Flat offset of each run's table in a C-contiguous (..., S, A) array (cached, read-only)."""
+    offsets = (np.arange(math.prod(batch_shape), dtype=np.int64) * row_size).reshape(batch_shape)
+    offsets.flags.writeable = False
+    return offsets
+
+
+def _rows(q: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The action values (..., A) of state(s) s (...) in table q (..., S, A)."""
+    return np.take_along_axis(q, np.asarray(s)[..., None, None], axis=-2)[..., 0, :]
+
+
+def act(rng: np.random.Generator, state: QTableState, s: np.ndarray | int) -> np.ndarray:
+    """Softmax action(s) (...) in state(s) ``s`` (...), at each run's current temperature.
+
+    Draws exactly one uniform per run from ``rng``. Does not change ``state``.
+    """
+    return sample_softmax(rng, _rows(state.q, s), state.temperature)
+
+
+def update(
+    state: QTableState,
+    params: QTableParams,
+    s: np.ndarray | int,
+    a: np.ndarray | int,
+    r: np.ndarray | float,
+    s_next: np.ndarray | int,
+) -> None:
+    """One Q-learning step (Eq. 9) per run, then the per-step alpha and T decays, in place.
+
+    ``s``, ``a``, ``s_next`` are int arrays (or scalars) of the batch shape, ``r`` the rewards.
+    The bootstrap ``max Q(s', .)`` is read before Q(s, a) is written, so s' = s uses the old
+    value, as in the textbook update.
+    """
+    q = state.q
+    if not q.flags.c_contiguous:
+        raise ValueError("QTableState.q must be C-contiguous (in-place flat update)")
+    batch_shape = q.shape[:-2]
+    n_states, n_actions = q.shape[-2:]
+    flat = q.reshape(-1)  # a view, so the update below lands in state.q
+    index = _row_offsets(batch_shape, n_states * n_actions) + np.asarray(s) * n_actions + a
+    bootstrap = _rows(q, s_next).max(axis=-1)
+    alpha = state.alpha
+    flat[index] = (1.0 - alpha) * flat[index] + alpha * (r + params.gamma * bootstrap)
+    np.divide(alpha, params.alpha_decay, out=alpha)
+    np.maximum(alpha, params.alpha_min, out=alpha)
+    np.divide(state.temperature, params.temperature_decay, out=state.temperature)
+    np.maximum(state.temperature, params.temperature_min, out=state.temperature)
+    state.steps += 1

@@ -1,0 +1,42 @@
+"""Configuration of the world model, shared by the PyBullet and the batch backends."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from swarm_common.config import ConfigError, check_range
+
+__all__ = ["WorldConfig"]
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The arena and its sources of uncertainty. Defaults are the paper's set-up."""
+
+    robots: int = 4
+    arena_size: float = 1.0  # m, square side; the arena is centred on the origin
+    control_period: float = 0.032  # s (a 20 s evaluation = 625 steps)
+    physics_substeps: int = 4  # physics steps per control period
+    sensor_noise: bool = True  # the IR lookup table's noise
+    wheel_slip: float = 0.1  # relative slip: realised speed = command * U(1 - s, 1 + s)
+    randomise_poses: bool = True  # a new evaluation / episode id randomises the pose
+    pose_clearance: float = 0.01  # m kept free around a random pose (walls and robots)
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        check_range(name, "robots", self.robots, 1, 20)
+        check_range(name, "arena_size", self.arena_size, 0.3, 10.0)
+        check_range(name, "control_period", self.control_period, 0.0, 1.0, low_open=True)
+        check_range(name, "physics_substeps", self.physics_substeps, 1, 100)
+        check_range(name, "wheel_slip", self.wheel_slip, 0.0, 1.0, high_open=True)
+        check_range(name, "pose_clearance", self.pose_clearance, 0.0, 0.1)
+        free = (self.arena_size - 2 * (0.064 + self.pose_clearance)) ** 2
+        if self.robots * (2 * 0.064 + self.pose_clearance) ** 2 > 0.5 * free:
+            raise ConfigError(
+                f"{name}.robots = {self.robots}: too many robots for a "
+                f"{self.arena_size} m arena; use fewer robots or a larger arena_size"
+            )
+
+    @property
+    def half_size(self) -> float:
+        return 0.5 * self.arena_size

@@ -1,0 +1,241 @@
+"""Set-up of the toolchain: the venv with ROS 2 Jazzy from PyPI, and the colcon build of msgs/.
+
+Standard library only: `./swarm` runs this with the machine's Python before any venv exists.
+Every step is fingerprinted, so a second `./swarm setup` with nothing changed does nothing.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+__all__ = [
+    "ROOT",
+    "SetupError",
+    "check_python",
+    "environment",
+    "setup",
+    "venv_dir",
+]
+
+ROOT = Path(__file__).resolve().parent.parent
+SUPPORTED = ((3, 10), (3, 13))
+_REGISTRY_FAILURES = (
+    "NewConnectionError", "Max retries exceeded", "Network is unreachable",
+    "Temporary failure in name resolution", "Connection refused", "ConnectTimeoutError",
+    "ReadTimeoutError", "No matching distribution found", "Could not find a version",
+)
+
+
+class SetupError(RuntimeError):
+    """Set-up cannot go on; the message says what failed and what to do."""
+
+
+def venv_dir() -> Path:
+    """The project's venv: `.venv` at the root, or `$SWARM_VENV` if set."""
+    return Path(os.environ.get("SWARM_VENV", ROOT / ".venv")).resolve()
+
+
+def workspace_dir() -> Path:
+    return ROOT / "ros2_ws"
+
+
+def check_python(version: tuple[int, int] | None = None) -> None:
+    """Refuse interpreters outside 3.10-3.13, for which no ROS 2 Jazzy wheels exist."""
+    major, minor = version or sys.version_info[:2]
+    if not SUPPORTED[0] <= (major, minor) <= SUPPORTED[1]:
+        raise SetupError(
+            f"Python {major}.{minor} is not supported: the ROS 2 Jazzy wheels exist for "
+            f"CPython 3.10 to 3.13. Run ./swarm with one of those, e.g. "
+            f"`SWARM_PYTHON=python3.11 ./swarm setup` or `python3.11 ./swarm setup`."
+        )
+
+
+def _venv_python(venv: Path) -> Path:
+    return venv / "bin" / "python"
+
+
+def _site_packages(venv: Path) -> Path:
+    found = sorted(venv.glob("lib/python3.*/site-packages"))
+    if not found:
+        raise SetupError(f"{venv} has no lib/python3.*/site-packages; remove it and set up again")
+    return found[0]
+
+
+def _digest(paths: list[Path], extra: str = "") -> str:
+    h = hashlib.sha256(extra.encode())
+    for p in sorted(paths):
+        h.update(str(p.relative_to(ROOT)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def _lock_file() -> Path:
+    lock = ROOT / "requirements" / f"py{sys.version_info[0]}.{sys.version_info[1]}.lock"
+    return lock if lock.exists() else ROOT / "requirements" / "direct.txt"
+
+
+def _log(msg: str) -> None:
+    print(f"[setup] {msg}", flush=True)
+
+
+def _run(cmd: list[str], what: str, env: dict[str, str] | None = None,
+         log: Path | None = None) -> None:
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if log is not None:
+        log.write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        out = proc.stdout + proc.stderr
+        tail = "\n".join(out.strip().splitlines()[-15:])
+        if any(s in out for s in _REGISTRY_FAILURES):
+            raise SetupError(
+                f"{what} failed: the package registry could not be reached or does not have "
+                f"a pinned package.\n{tail}\nCheck the network, proxy and pip index settings "
+                f"(PIP_INDEX_URL, /etc/pip.conf), then run ./swarm setup again."
+            )
+        raise SetupError(f"{what} failed (exit {proc.returncode}):\n{tail}")
+
+
+def _fix_cmake_paths(venv: Path) -> int:
+    """Point the wheels' CMake exports at this interpreter's and numpy's include dirs.
+
+    The wheels were built in a manylinux image whose paths (/opt/python/cp3X-cp3X/...)
+    are baked into their `share/*/cmake/*.cmake` files; CMake refuses missing paths.
+    """
+    py = _venv_python(venv)
+    out = subprocess.run(
+        [str(py), "-c", "import sysconfig, numpy; "
+         "print(sysconfig.get_paths()['include']); print(numpy.get_include())"],
+        capture_output=True, text=True, check=True,
+        env={**os.environ, "_ROS_WHEELS_BOOTSTRAP_COMPLETE": "1"},
+    ).stdout.split()
+    py_include, np_include = out[0], out[1]
+    numpy_re = re.compile(r"/opt/python/cp3\d+-cp3\d+/lib/python3\.\d+/site-packages/numpy/_core/include")
+    include_re = re.compile(r"/opt/python/cp3\d+-cp3\d+/include/python3\.\d+")
+    fixed = 0
+    for name in glob.glob(str(venv / "share" / "*" / "cmake" / "*.cmake")):
+        path = Path(name)
+        text = path.read_text()
+        new = include_re.sub(py_include, numpy_re.sub(np_include, text))
+        if new != text:
+            path.write_text(new)
+            fixed += 1
+    return fixed
+
+
+def _venv_fingerprint() -> str:
+    return _digest([_lock_file(), Path(__file__).resolve()], extra=sys.version)
+
+
+def _msgs_fingerprint() -> str:
+    sources = [p for p in (ROOT / "msgs").rglob("*") if p.is_file()]
+    return _digest(sources, extra=_venv_fingerprint())
+
+
+def _current(stamp: Path, want: str) -> bool:
+    return stamp.exists() and stamp.read_text() == want
+
+
+def _setup_venv(force: bool) -> bool:
+    venv = venv_dir()
+    lock = _lock_file()
+    stamp = venv / ".swarm-stamp"
+    want = _venv_fingerprint()
+    if not force and _current(stamp, want):
+        return False
+    t0 = time.monotonic()
+    if not _venv_python(venv).exists():
+        _log(f"creating {venv} with Python {sys.version.split()[0]}")
+        _run([sys.executable, "-m", "venv", str(venv)], "creating the venv")
+    _log(f"installing pinned packages from {lock.relative_to(ROOT)} (first time: about a minute)")
+    venv.mkdir(parents=True, exist_ok=True)
+    _run([str(_venv_python(venv)), "-m", "pip", "install", "--disable-pip-version-check",
+          "-q", "-r", str(lock)], "pip install", env=os.environ.copy(),
+         log=venv / "pip-install.log")
+    fixed = _fix_cmake_paths(venv)
+    _log(f"pointed {fixed} CMake export files at this interpreter")
+    pth = _site_packages(venv) / "swarm_lab.pth"
+    pth.write_text(f"{ROOT}\n")
+    stamp.write_text(want)
+    _log(f"venv ready in {time.monotonic() - t0:.0f} s")
+    return True
+
+
+def _setup_msgs(force: bool) -> bool:
+    venv = venv_dir()
+    ws = workspace_dir()
+    install = ws / "install"
+    stamp = install / ".swarm-stamp"
+    want = _msgs_fingerprint()
+    if not force and _current(stamp, want):
+        return False
+    t0 = time.monotonic()
+    _log("building msgs/ (swarm_msgs) with colcon")
+    env = environment()
+    env["CMAKE_PREFIX_PATH"] = str(venv)
+    env["AMENT_PREFIX_PATH"] = str(venv)
+    # A stale build dir from another venv would keep its cached interpreter paths.
+    shutil.rmtree(ws / "build", ignore_errors=True)
+    shutil.rmtree(install, ignore_errors=True)
+    ws.mkdir(exist_ok=True)
+    _run([str(venv / "bin" / "colcon"), "--log-base", str(ws / "log"), "build",
+          "--base-paths", str(ROOT / "msgs"), "--build-base", str(ws / "build"),
+          "--install-base", str(install), "--merge-install",
+          "--event-handlers", "console_direct-",
+          "--cmake-args", "-DBUILD_TESTING=OFF", f"-DPython3_EXECUTABLE={_venv_python(venv)}",
+          "-Wno-dev", "-Wno-deprecated"],
+         "colcon build of msgs/", env=env, log=ws / "build.log")
+    stamp.write_text(want)
+    _log(f"swarm_msgs built in {time.monotonic() - t0:.0f} s")
+    return True
+
+
+def setup(force: bool = False) -> bool:
+    """Make the venv and the message build current; return whether anything was done."""
+    check_python()
+    did_venv = _setup_venv(force)
+    did_msgs = _setup_msgs(force or did_venv)
+    return did_venv or did_msgs
+
+
+def is_current() -> bool:
+    """Whether `setup()` would do nothing (cheap: hashes a few small files)."""
+    return _current(venv_dir() / ".swarm-stamp", _venv_fingerprint()) and _current(
+        workspace_dir() / "install" / ".swarm-stamp", _msgs_fingerprint()
+    )
+
+
+def environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment a process needs to run our nodes: venv, ROS libraries, swarm_msgs.
+
+    It also sets what the wheels' bootstrapper would set by re-executing the interpreter,
+    so processes start once instead of twice.
+    """
+    env = dict(os.environ if base is None else base)
+    venv = venv_dir()
+    install = workspace_dir() / "install"
+    site = _site_packages(venv)
+    pyver = site.parent.name
+    libs = [str(install / "lib"), str(venv / "lib")]
+    libs += sorted(str(p.resolve()) for p in site.glob("ros_*.libs") if p.is_dir())
+
+    def prepend(name: str, parts: list[str]) -> None:
+        old = [p for p in env.get(name, "").split(os.pathsep) if p and p not in parts]
+        env[name] = os.pathsep.join(parts + old)
+
+    prepend("PATH", [str(venv / "bin")])
+    prepend("LD_LIBRARY_PATH", libs)
+    prepend("PYTHONPATH", [str(ROOT), str(install / "lib" / pyver / "site-packages")])
+    prepend("AMENT_PREFIX_PATH", [str(install), str(venv)])
+    env["VIRTUAL_ENV"] = str(venv)
+    env["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
