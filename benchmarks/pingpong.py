@@ -1,0 +1,69 @@
+"""The transport limit: a bare rclpy ping-pong shaped exactly like the lockstep world.
+
+    python -m benchmarks.pingpong --robots 4 --steps 3000
+
+Publishes a ProximityScan on every /robot_<i>/proximity, waits for every robot's
+WheelSpeeds answer, repeats; no world, no model. Prints its steps/s as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.pingpong")
+    p.add_argument("--robots", type=int, default=4)
+    p.add_argument("--steps", type=int, default=3000)
+    args = p.parse_args(argv)
+
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from swarm_msgs.msg import ProximityScan, WheelSpeeds
+    from swarm_ros.topics import QOS, proximity_topic, wheels_topic
+
+    rclpy.init()
+    node = rclpy.create_node("pingpong")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    n = args.robots
+    pubs = [node.create_publisher(ProximityScan, proximity_topic(i), QOS) for i in range(n)]
+    scans = [ProximityScan(robot=i) for i in range(n)]
+    got = np.zeros(n, dtype=bool)
+    for i in range(n):
+        node.create_subscription(WheelSpeeds, wheels_topic(i),
+                                 lambda m, i=i: got.__setitem__(i, True), QOS)
+    while not all(pb.get_subscription_count() > 0 for pb in pubs) or not all(
+            node.count_publishers(wheels_topic(i)) > 0 for i in range(n)):
+        executor.spin_once(timeout_sec=0.05)
+    start = 0.0
+    proximity = np.zeros(9, dtype=np.float32)
+    for step in range(args.steps + 1):
+        if step == 10:
+            start = time.perf_counter()
+        got[:] = False
+        for pub, scan in zip(pubs, scans, strict=True):
+            scan.step = step
+            scan.proximity = proximity
+            pub.publish(scan)
+        resend = time.monotonic() + 0.5
+        while not got.all():
+            executor.spin_once(timeout_sec=0.1)
+            if step == 0 and time.monotonic() > resend:  # discovery is not delivery
+                for pub, scan in zip(pubs, scans, strict=True):
+                    pub.publish(scan)
+                resend = time.monotonic() + 0.5
+    rate = (args.steps - 10) / (time.perf_counter() - start)
+    print(json.dumps({"steps_per_s": rate}), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

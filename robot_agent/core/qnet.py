@@ -1,0 +1,274 @@
+"""Neural-network Q-learning, the paper's second approach (Table III).
+
+A 9-18-A network of sigmoid units (with biases) maps the continuous proximities to the values
+of the A = 3 x 3 actions (levels {-1, 0, 1} per wheel; action ``a`` is ``levels[a // 3]``
+left, ``levels[a % 3]`` right). Softmax action choice as in the table (Eq. 10).
+
+Output scaling. A sigmoid output y lies in (0, 1), but Q = r + gamma max Q' with rewards in
+[0, 1] lies in [0, 1 / (1 - gamma)] = [0, 2]. The network therefore represents the scaled
+value y = (1 - gamma) Q: every reachable Q maps into (0, 1), the map is linear so Eq. 9 keeps
+its form, and in the scaled units the Q-learning target reads
+
+    y_target = (1 - alpha) y(s, a) + alpha ((1 - gamma) r + gamma max_a' y(s', a'))
+
+which is again in [0, 1] when r and the outputs are. The policy uses the unscaled
+Q = y / (1 - gamma), so the paper's temperatures keep their meaning.
+
+Each step (`update`): the target above for the chosen action only (the other outputs keep
+their current value: zero error), then ``backprop_repeats`` (k = 4) gradient steps on
+0.5 (y_a - y_target)^2 with the same input and target; then alpha <- alpha / 1.000001 and
+T <- max(T / 1.000007, temperature_min). After ``learning_episodes`` episodes (counted by
+`end_episode`) alpha is 0: the target equals the output and nothing more is learnt.
+
+Arrays have arbitrary leading ("run") dimensions: weights (..., 18, 9) etc.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from robot_agent.core.controller import PROXIMITY_SENSORS
+from robot_agent.core.qtable import action_wheels as _table_action_wheels
+from robot_agent.core.qtable import check_levels
+from robot_agent.core.softmax import sample_softmax
+from swarm_common.config import check_range
+
+__all__ = [
+    "Gradients",
+    "QNetParams",
+    "QNetState",
+    "act",
+    "action_wheels",
+    "end_episode",
+    "forward",
+    "gradients",
+    "init",
+    "loss",
+    "q_target",
+    "q_values",
+    "update",
+]
+
+
+@dataclass(frozen=True)
+class QNetParams:
+    """Neural-network Q-learning settings; defaults are the paper's Table III where it has one."""
+
+    hidden: int = 18
+    gamma: float = 0.5
+    alpha0: float = 1.0
+    alpha_decay: float = 1.000001  # alpha <- alpha / alpha_decay per step
+    learning_episodes: int = 1000  # alpha = 0 (no learning) from then on
+    temperature0: float = 20.0
+    temperature_decay: float = 1.000007  # T <- T / temperature_decay per step
+    temperature_min: float = 0.0  # the paper gives no floor; 0 keeps its schedule
+    backprop_repeats: int = 4  # gradient steps per control step, same input and target
+    # Backprop step size (not in the paper). 0.1: near the initial operating point one step
+    # moves the chosen (scaled) output about 3 % of the way to its target (sigmoid slope^2
+    # 1/16 times |hidden|^2 + 1 ~ 5.5, plus the hidden layer's share), so the 4 repeats close
+    # ~13 % per 32 ms step and a state region the robot stays in for ~1 s (30 steps) is
+    # learnt to > 95 %. Larger steps let the many consecutive free-space samples overwrite
+    # the rare near-wall ones (catastrophic interference); much smaller ones would not learn
+    # within the 1000 learning episodes.
+    learning_rate: float = 0.1
+    init_scale: float = 0.5  # initial weights and biases uniform in [-init_scale, init_scale]
+    levels: tuple[float, ...] = (-1.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        check_range(name, "hidden", self.hidden, 1, 10_000)
+        check_range(name, "gamma", self.gamma, 0.0, 1.0, high_open=True)
+        check_range(name, "alpha0", self.alpha0, 0.0, 1.0)
+        check_range(name, "alpha_decay", self.alpha_decay, 1.0)
+        check_range(name, "learning_episodes", self.learning_episodes, 0)
+        check_range(name, "temperature0", self.temperature0, 0.0, low_open=True)
+        check_range(name, "temperature_decay", self.temperature_decay, 1.0)
+        check_range(name, "temperature_min", self.temperature_min, 0.0, self.temperature0)
+        check_range(name, "backprop_repeats", self.backprop_repeats, 0, 1000)
+        check_range(name, "learning_rate", self.learning_rate, 0.0, 100.0)
+        check_range(name, "init_scale", self.init_scale, 0.0, 100.0)
+        check_levels(name, self.levels)
+
+    @property
+    def actions(self) -> int:
+        return len(self.levels) ** 2
+
+
+@dataclass
+class QNetState:
+    """A learner's network and schedules; leading dimensions are runs.
+
+    hidden_weights (..., H, 9), hidden_bias (..., H), output_weights (..., A, H),
+    output_bias (..., A); alpha (...), temperature (...), steps (...) updates so far,
+    episodes (...) episodes ended so far.
+    """
+
+    hidden_weights: np.ndarray
+    hidden_bias: np.ndarray
+    output_weights: np.ndarray
+    output_bias: np.ndarray
+    alpha: np.ndarray
+    temperature: np.ndarray
+    steps: np.ndarray
+    episodes: np.ndarray
+
+
+class Gradients(NamedTuple):
+    """d loss / d parameter, same shapes as the corresponding `QNetState` arrays."""
+
+    hidden_weights: np.ndarray
+    hidden_bias: np.ndarray
+    output_weights: np.ndarray
+    output_bias: np.ndarray
+
+
+def init(
+    rng: np.random.Generator, params: QNetParams, batch_shape: tuple[int, ...] = ()
+) -> QNetState:
+    """A fresh learner per run: weights and biases uniform in +-init_scale (drawn in the order
+    hidden weights, hidden bias, output weights, output bias), alpha0, temperature0."""
+    shape = tuple(batch_shape)
+    h, a, s = params.hidden, params.actions, params.init_scale
+
+    def draw(*dims: int) -> np.ndarray:
+        return rng.uniform(-s, s, (*shape, *dims))
+
+    return QNetState(
+        hidden_weights=draw(h, PROXIMITY_SENSORS),
+        hidden_bias=draw(h),
+        output_weights=draw(a, h),
+        output_bias=draw(a),
+        alpha=np.full(shape, params.alpha0 if params.learning_episodes > 0 else 0.0),
+        temperature=np.full(shape, params.temperature0),
+        steps=np.zeros(shape, dtype=np.int64),
+        episodes=np.zeros(shape, dtype=np.int64),
+    )
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    # The tanh form never overflows, unlike 1 / (1 + exp(-z)) for large negative z.
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
+
+
+def forward(state: QNetState, proximity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(hidden (..., H), output (..., A)) activations for proximity (..., 9).
+
+    The outputs are the scaled values y = (1 - gamma) Q in (0, 1); see `q_values`.
+    """
+    x = np.asarray(proximity, dtype=np.float64)
+    if x.shape[-1:] != (PROXIMITY_SENSORS,):
+        raise ValueError(f"proximity has shape {x.shape}: expected (..., {PROXIMITY_SENSORS})")
+    hidden = _sigmoid(np.matmul(state.hidden_weights, x[..., None])[..., 0] + state.hidden_bias)
+    output = _sigmoid(np.matmul(state.output_weights, hidden[..., None])[..., 0]
+                      + state.output_bias)
+    return hidden, output
+
+
+def q_values(state: QNetState, params: QNetParams, proximity: np.ndarray) -> np.ndarray:
+    """Q (..., A) of every action in the state seen as proximity (..., 9), in [0, 1/(1-gamma)]."""
+    return forward(state, proximity)[1] / (1.0 - params.gamma)
+
+
+def _one_hot(action: np.ndarray | int, actions: int) -> np.ndarray:
+    return np.arange(actions) == np.asarray(action)[..., None]
+
+
+def loss(
+    state: QNetState, proximity: np.ndarray, action: np.ndarray | int, target: np.ndarray | float
+) -> np.ndarray:
+    """0.5 (y_action - target)^2 per run (...): the error of the chosen output only."""
+    y = forward(state, proximity)[1]
+    y_a = np.take_along_axis(y, np.asarray(action)[..., None], axis=-1)[..., 0]
+    return 0.5 * (y_a - target) ** 2
+
+
+def gradients(
+    state: QNetState, proximity: np.ndarray, action: np.ndarray | int, target: np.ndarray | float
+) -> Gradients:
+    """The analytic gradient of `loss` with respect to every weight and bias, per run.
+
+    Only the chosen output has an error, so the output layer's gradient is zero outside row
+    ``action``, and the hidden layer sees that one output's error through its weights.
+    """
+    x = np.asarray(proximity, dtype=np.float64)
+    hidden, y = forward(state, x)
+    chosen = _one_hot(action, y.shape[-1])
+    delta_out = np.where(chosen, (y - np.asarray(target)[..., None]) * y * (1.0 - y), 0.0)
+    delta_hidden = np.matmul(delta_out[..., None, :], state.output_weights)[..., 0, :]
+    delta_hidden *= hidden * (1.0 - hidden)
+    return Gradients(
+        hidden_weights=delta_hidden[..., :, None] * x[..., None, :],
+        hidden_bias=delta_hidden,
+        output_weights=delta_out[..., :, None] * hidden[..., None, :],
+        output_bias=delta_out,
+    )
+
+
+def act(
+    rng: np.random.Generator, state: QNetState, params: QNetParams, proximity: np.ndarray
+) -> np.ndarray:
+    """Softmax action(s) (...) for proximity (..., 9); one uniform draw per run; no state change."""
+    return sample_softmax(rng, q_values(state, params, proximity), state.temperature)
+
+
+def action_wheels(
+    action: np.ndarray | int, levels: tuple[float, ...] = QNetParams.levels
+) -> np.ndarray:
+    """Wheel speeds (..., 2) of action(s): (levels[a // n], levels[a % n]), n = len(levels)."""
+    return _table_action_wheels(action, levels)
+
+
+def q_target(
+    state: QNetState,
+    params: QNetParams,
+    proximity: np.ndarray,
+    action: np.ndarray | int,
+    reward: np.ndarray | float,
+    proximity_next: np.ndarray,
+) -> np.ndarray:
+    """The scaled Q-learning target (...) of the chosen output, Eq. 9 in units of y:
+    (1 - alpha) y(s, a) + alpha ((1 - gamma) r + gamma max_a' y(s', a'))."""
+    g, alpha = params.gamma, state.alpha
+    y = forward(state, proximity)[1]
+    y_a = np.take_along_axis(y, np.asarray(action)[..., None], axis=-1)[..., 0]
+    bootstrap = forward(state, proximity_next)[1].max(axis=-1)
+    return (1.0 - alpha) * y_a + alpha * ((1.0 - g) * np.asarray(reward) + g * bootstrap)
+
+
+def update(
+    state: QNetState,
+    params: QNetParams,
+    proximity: np.ndarray,
+    action: np.ndarray | int,
+    reward: np.ndarray | float,
+    proximity_next: np.ndarray,
+) -> None:
+    """One Q-learning step per run on the network, then the per-step decays, in place.
+
+    The target of the chosen action is fixed before the ``backprop_repeats`` gradient steps
+    (same input, same target each time, as in the paper). Runs whose alpha is 0 get a target
+    equal to their output, hence zero error and unchanged weights.
+    """
+    alpha = state.alpha
+    if np.any(alpha > 0.0):  # skip the arithmetic only when no run is still learning
+        target = q_target(state, params, proximity, action, reward, proximity_next)
+        for _ in range(params.backprop_repeats):
+            grad = gradients(state, proximity, action, target)
+            state.hidden_weights -= params.learning_rate * grad.hidden_weights
+            state.hidden_bias -= params.learning_rate * grad.hidden_bias
+            state.output_weights -= params.learning_rate * grad.output_weights
+            state.output_bias -= params.learning_rate * grad.output_bias
+        np.divide(alpha, params.alpha_decay, out=alpha)
+    np.divide(state.temperature, params.temperature_decay, out=state.temperature)
+    np.maximum(state.temperature, params.temperature_min, out=state.temperature)
+    state.steps += 1
+
+
+def end_episode(state: QNetState, params: QNetParams, mask: np.ndarray | None = None) -> None:
+    """Count one finished episode (in every run, or where ``mask``); learning stops (alpha = 0)
+    once ``learning_episodes`` episodes have ended."""
+    np.add(state.episodes, 1, out=state.episodes, where=True if mask is None else mask)
+    state.alpha[state.episodes >= params.learning_episodes] = 0.0

@@ -1,0 +1,70 @@
+"""A scripted agent: fixed wheel speeds, answering every scan; for tests and benchmarks.
+
+    python -m robot_agent.scripted --robot 0 --left 0.5 --right 0.5 [--steps N] [--log]
+
+With --log it prints one JSON line per scan (step, proximity); with --steps it exits after
+answering step N and prints the answer rate between its 10th and last scan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m robot_agent.scripted")
+    p.add_argument("--robot", type=int, required=True)
+    p.add_argument("--left", type=float, default=0.0)
+    p.add_argument("--right", type=float, default=0.0)
+    p.add_argument("--evaluation", type=int, default=1)
+    p.add_argument("--steps", type=int, default=0, help="exit after answering this step")
+    p.add_argument("--log", action="store_true", help="print every scan as a JSON line")
+    args = p.parse_args(argv)
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from swarm_msgs.msg import ProximityScan, WheelSpeeds
+    from swarm_ros.topics import QOS, proximity_topic, wheels_topic
+
+    rclpy.init()
+    node = rclpy.create_node(f"scripted_agent_{args.robot}")
+    pub = node.create_publisher(WheelSpeeds, wheels_topic(args.robot), QOS)
+    cmd = WheelSpeeds(robot=args.robot, left=args.left, right=args.right,
+                      evaluation=args.evaluation)
+    marks: dict[str, float] = {}
+    done = []
+
+    def on_scan(scan: ProximityScan) -> None:
+        cmd.step = scan.step
+        cmd.header.stamp = scan.header.stamp
+        pub.publish(cmd)
+        if args.log:
+            print(json.dumps({"step": scan.step, "proximity": [float(x) for x in scan.proximity]}),
+                  flush=True)
+        if scan.step == 10:
+            marks["start"] = time.perf_counter()
+        if args.steps and scan.step >= args.steps:
+            marks["end"] = time.perf_counter()
+            done.append(True)
+
+    node.create_subscription(ProximityScan, proximity_topic(args.robot), on_scan, QOS)
+    try:
+        while not done:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        if "start" in marks:
+            rate = (args.steps - 10) / (marks["end"] - marks["start"])
+            print(json.dumps({"steps_per_s": rate}), flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

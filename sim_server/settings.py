@@ -1,0 +1,39 @@
+"""Settings of the world server around the world model (the model's own are `WorldConfig`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from swarm_common.config import check_range
+
+__all__ = ["NODE_NAME", "ServerConfig"]
+
+NODE_NAME = "world_server"
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """How the world server steps and what it publishes."""
+
+    seed: int = 0
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    # Lockstep: wall seconds to wait for a robot's command before it counts as a miss.
+    command_timeout: float = 2.0
+    # Lockstep: wall seconds to wait for every agent to connect and answer step 0.
+    startup_timeout: float = 120.0
+    # Realtime: a robot with no command for this long (wall seconds) stops.
+    command_expiry: float = 0.5
+    # Publish /world/poses every this many steps (0: never).
+    poses_every: int = 1
+    # Stop after this many steps (0: run until stopped).
+    max_steps: int = 0
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        check_range(name, "seed", self.seed, 0, 2**63 - 1)
+        check_range(name, "command_timeout", self.command_timeout, 0.0, 3600.0, low_open=True)
+        check_range(name, "startup_timeout", self.startup_timeout, 0.0, 86400.0, low_open=True)
+        check_range(name, "command_expiry", self.command_expiry, 0.0, 60.0, low_open=True)
+        check_range(name, "poses_every", self.poses_every, 0, 10**9)
+        check_range(name, "max_steps", self.max_steps, 0, 2**62)

@@ -1,0 +1,563 @@
+"""Many independent arenas stepped at once in vectorised numpy: the world model for sweeps.
+
+`BatchWorld` is the same model as `pybullet_world.PyBulletWorld` (same geometry, drive, slip,
+sensor response and noise, same pose rule) with a leading worlds dimension on every array:
+poses (worlds, robots, 3), proximity (worlds, robots, 9), wheels (worlds, robots, 2).
+It agrees with the PyBullet world statistically (tests/world/test_agreement.py), not bit for
+bit: the random streams are its own, and contacts are resolved by projection instead of
+Bullet's impulse solver.
+
+Model:
+- Arena: square of side `config.arena_size` centred on 0; walls' inner faces at +-half_size.
+- Robots: discs of radius `KHEPERA.body_radius`; differential drive
+  v = (vl + vr) / 2 * max_speed, w = (vr - vl) * max_speed / wheel_separation, commands
+  clipped to [-1, 1] (non-finite -> 0) and, with `config.wheel_slip = s`, each wheel's
+  realised speed multiplied by U(1 - s, 1 + s), drawn once per control step.
+- Motion: the control period is split into `config.physics_substeps` substeps; in each a free
+  robot moves along the chord of its exact unicycle arc (so free motion is exact), then
+  penetrations are removed by projection: clamp to the walls, push overlapping pairs apart
+  symmetrically along their centre line (Jacobi, iterated on the worlds that still overlap).
+  That is frictionless, perfectly inelastic contact between equal masses, as in the
+  PyBullet world: a robot driving into an obstacle slides along it.
+- Sensors: nine rays per robot from the body surface (`KHEPERA.sensor_radius`) at the sensor
+  angles, cast in closed form against the four walls and the other robots' circles; the
+  nearest hit's distance goes through the lookup-table response and noise of `sensor`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_server.world import sensor
+from sim_server.world.config import WorldConfig
+from sim_server.world.khepera import KHEPERA
+from swarm_common.rng import generator
+
+__all__ = ["BatchWorld", "noisy_proximity"]
+
+_MAX_POSE_ROUNDS = 100_000
+# Extra projection passes, each only over the worlds that still overlap after the last one.
+_CONTACT_ITERATIONS = 4
+_CONTACT_TOLERANCE = 1e-12  # m of remaining overlap that counts as resolved
+# Elements (worlds * robots * 9) handled per proximity chunk: small enough that the chunk's
+# scratch arrays stay in the L2 cache, large enough that numpy's per-call overhead is small.
+_CHUNK_ELEMENTS = 8192
+
+# ----------------------------------------------------------------------------- sensor tables
+# The lookup table's distances are all multiples of 4.5 mm and its raw values are integers, so
+# both directions of the response are linear inside every cell of a uniform grid: a table
+# lookup plus one multiply-add reproduces `np.interp` over the table exactly (to rounding),
+# at a fraction of the cost of its binary search.
+_CELL = 0.0045  # m
+_D_TAB = sensor.LOOKUP_TABLE[:, 0]
+_N_CELLS = round(float(_D_TAB[-1]) / _CELL)
+if not np.allclose(_D_TAB / _CELL, np.round(_D_TAB / _CELL), rtol=0.0, atol=1e-9):
+    raise AssertionError("sensor.LOOKUP_TABLE distances are no longer on the 4.5 mm grid")
+_GRID = np.arange(_N_CELLS + 1) * _CELL
+_RAW_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 1])
+_STD_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 2])
+_RAW0 = np.ascontiguousarray(_RAW_AT[:-1])
+_RAW1 = np.ascontiguousarray(np.diff(_RAW_AT))
+_STD0 = np.ascontiguousarray(_STD_AT[:-1])
+_STD1 = np.ascontiguousarray(np.diff(_STD_AT))
+_RAW_TOP = int(sensor.LOOKUP_TABLE[0, 1])  # raw value when touching; the inverse saturates
+if not np.array_equal(sensor.LOOKUP_TABLE[:, 1], np.round(sensor.LOOKUP_TABLE[:, 1])):
+    raise AssertionError("sensor.LOOKUP_TABLE raw values are no longer integers")
+# Proximity as a function of an integer raw value k = 0 .. _RAW_TOP, then per unit cell.
+_PROX_AT = np.clip(
+    1.0 - sensor.distance_from_raw(np.arange(_RAW_TOP + 1, dtype=np.float64))
+    / sensor.PROXIMITY_RANGE,
+    0.0,
+    1.0,
+)
+_PROX0 = np.ascontiguousarray(_PROX_AT)
+_PROX1 = np.ascontiguousarray(np.append(np.diff(_PROX_AT), 0.0))
+
+
+def noisy_proximity(
+    distance: np.ndarray,
+    z: np.ndarray,
+    out: np.ndarray | None = None,
+    *,
+    scratch: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """`sensor.proximity_from_distance(distance, rng)` for given standard normals `z`.
+
+    `distance` (m, >= 0, inf allowed) and `z` have the same shape; the result equals
+    sensor's to rounding when `z` holds the draws its `rng.standard_normal` would make.
+    `out` and `scratch` (two float64 arrays and one intp array of that shape) avoid
+    allocation; `distance` and `z` are left unchanged.
+    """
+    d = np.asarray(distance, dtype=np.float64)
+    if scratch is None:
+        u, v, idx = np.empty(d.shape), np.empty(d.shape), np.empty(d.shape, dtype=np.intp)
+    else:
+        u, v, idx = scratch
+    if out is None:
+        out = np.empty(d.shape)
+    raw = out  # the output array doubles as scratch
+    # Distance -> (raw, relative std), linear inside each 4.5 mm cell.
+    np.minimum(d, sensor.MAX_RANGE, out=u)
+    u *= 1.0 / _CELL
+    np.copyto(idx, u, casting="unsafe")  # truncation = floor for u >= 0
+    np.minimum(idx, _N_CELLS - 1, out=idx)
+    u -= idx  # position inside the cell, [0, 1]
+    np.take(_RAW1, idx, out=raw)
+    raw *= u
+    raw += np.take(_RAW0, idx, out=v)
+    np.take(_STD1, idx, out=v)
+    v *= u
+    v += np.take(_STD0, idx, out=u)
+    # Noisy raw value, as sensor.raw_from_distance: raw * (1 + std * z).
+    v *= z
+    v += 1.0
+    raw *= v
+    # Raw -> proximity through the inverse of the noise-free table, linear in unit cells.
+    np.clip(raw, 0.0, float(_RAW_TOP), out=raw)
+    np.copyto(idx, raw, casting="unsafe")
+    raw -= idx
+    np.take(_PROX1, idx, out=u)
+    u *= raw
+    np.take(_PROX0, idx, out=out)
+    out += u
+    return out
+
+
+class BatchWorld:
+    """`worlds` independent arenas of `config.robots` robots each, stepped together.
+
+    The calls are those of `interface.World` with a leading worlds dimension. Randomness
+    (all from `seed`): poses from `generator(seed, "batch.pose")`, sensor noise from
+    `generator(seed, "batch.sensor")`, slip from `generator(seed, "batch.slip")`; the same
+    seed, config, worlds and sequence of calls give bit-identical results.
+    """
+
+    def __init__(self, config: WorldConfig, worlds: int, seed: int) -> None:
+        """Make the arenas and give every robot a random valid pose (always, even when
+        `config.randomise_poses` is false, so that a fresh world is valid)."""
+        if isinstance(worlds, bool) or not isinstance(worlds, (int, np.integer)) or worlds < 1:
+            raise ValueError(f"worlds = {worlds!r}: expected a positive integer")
+        self.config = config
+        self.worlds = int(worlds)
+        self.robots = config.robots
+        self.seed = int(seed)
+        self._pose_rng = generator(self.seed, "batch.pose")
+        self._sensor_rng = generator(self.seed, "batch.sensor")
+        self._slip_rng = generator(self.seed, "batch.slip")
+        self._step_count = 0
+
+        w, n = self.worlds, self.robots
+        self._radius = KHEPERA.body_radius
+        self._limit = config.half_size - self._radius  # wall clamp of a centre
+        self._dt = config.control_period / config.physics_substeps
+        angles = KHEPERA.sensor_angles
+        self._cos_a = np.cos(angles)
+        self._sin_a = np.sin(angles)
+        m = self._cos_a.size
+
+        # State: x, y, heading, each (worlds, robots) and contiguous.
+        self._state = np.zeros((3, w, n))
+        self._x, self._y, self._th = self._state
+        self._reading = np.empty((w, n, m))  # cached proximity of the current state
+        self._reading_valid = False
+
+        # Robot pairs (i < j) and the signed incidence matrix that turns positions into pair
+        # differences (x @ D = x_i - x_j) and pair pushes back into robot moves (k @ D.T).
+        ii, jj = np.triu_indices(n, 1)
+        self._pairs = ii.size
+        inc = np.zeros((n, ii.size))
+        inc[ii, np.arange(ii.size)] = 1.0
+        inc[jj, np.arange(ii.size)] = -1.0
+        self._inc = inc
+        self._inc_i = np.maximum(inc, 0.0)  # robot i of each pair
+        self._inc_j = np.maximum(-inc, 0.0)  # robot j of each pair
+
+        # Scratch for step().
+        self._wheels = np.empty((w, n, 2))
+        self._slip = np.empty((w, n, 2))
+        self._v = np.empty((w, n))
+        self._om = np.empty((w, n))
+        self._c = np.empty((w, n))
+        self._s = np.empty((w, n))
+        self._cw = np.empty((w, n))
+        self._sw = np.empty((w, n))
+        self._tmp = np.empty((w, n))
+        self._tmp2 = np.empty((w, n))
+        p = max(ii.size, 1)
+        self._pdx = np.empty((w, p))
+        self._pdy = np.empty((w, p))
+        self._pd = np.empty((w, p))
+        self._pk = np.empty((w, p))
+
+        # Scratch for proximity(), per chunk of worlds.
+        self._chunk = max(1, min(w, _CHUNK_ELEMENTS // (n * m)))
+        size = self._chunk * n * m
+        self._buf = np.empty((7, size))
+        self._ibuf = np.empty(size, dtype=np.intp)
+        self._views: dict[int, tuple[np.ndarray, ...]] = {}
+
+        self._sample_poses(np.ones((w, n), dtype=bool))
+
+    # ----------------------------------------------------------------------------- protocol
+
+    @property
+    def time(self) -> float:
+        """Simulated time in seconds since the world was made (step_count * control_period)."""
+        return self._step_count * self.config.control_period
+
+    @property
+    def step_count(self) -> int:
+        """Number of control periods stepped (all worlds step together)."""
+        return self._step_count
+
+    def poses(self) -> np.ndarray:
+        """Ground truth, a new float64 array (worlds, robots, 3): x, y (m), heading in
+        (-pi, pi]."""
+        return np.moveaxis(self._state, 0, -1).copy()
+
+    def set_poses(self, poses: np.ndarray) -> None:
+        """Place the robots at `poses` (worlds, robots, 3) exactly; headings are wrapped to
+        (-pi, pi]. No validity check: overlapping poses are the caller's business (the next
+        step() separates them)."""
+        p = np.asarray(poses, dtype=np.float64)
+        if p.shape != (self.worlds, self.robots, 3):
+            raise ValueError(
+                f"poses have shape {p.shape}; expected ({self.worlds}, {self.robots}, 3)"
+            )
+        if not np.all(np.isfinite(p)):
+            raise ValueError("poses must be finite")
+        self._x[...] = p[..., 0]
+        self._y[...] = p[..., 1]
+        self._th[...] = p[..., 2]
+        _wrap(self._th)
+        self._reading_valid = False
+
+    def randomise_poses(self, which: np.ndarray | None = None) -> None:
+        """Give the robots where `which` (worlds, robots) is true (all if None) a random
+        valid pose: x, y uniform where the body plus `config.pose_clearance` is clear of the
+        walls and of every other robot of its world, heading uniform in [-pi, pi); in each
+        world robots are placed in index order, each clear of the robots not being moved and
+        of those already placed (the PyBullet world's rule).
+
+        If `config.randomise_poses` is false this does nothing: poses stay unchanged.
+        """
+        if not self.config.randomise_poses:
+            return
+        if which is None:
+            mask = np.ones((self.worlds, self.robots), dtype=bool)
+        else:
+            mask = np.asarray(which, dtype=bool)
+            if mask.shape != (self.worlds, self.robots):
+                raise ValueError(
+                    f"which has shape {mask.shape}; expected ({self.worlds}, {self.robots})"
+                )
+        if mask.any():
+            self._sample_poses(mask)
+
+    def reset_worlds(self, worlds: np.ndarray) -> None:
+        """`randomise_poses` for every robot of the worlds where `worlds` (worlds,) is true,
+        e.g. those starting a new evaluation."""
+        mask = np.asarray(worlds, dtype=bool)
+        if mask.shape != (self.worlds,):
+            raise ValueError(f"worlds has shape {mask.shape}; expected ({self.worlds},)")
+        self.randomise_poses(np.repeat(mask[:, None], self.robots, axis=1))
+
+    def distances(self) -> np.ndarray:
+        """Distance (m) along each IR beam from its mounting point to the first obstacle,
+        float64 (worlds, robots, 9); inf when nothing is within `sensor.MAX_RANGE`, 0 when an
+        obstacle already covers the mounting point (touching or penetrating)."""
+        out = np.empty((self.worlds, self.robots, self._cos_a.size))
+        for lo in range(0, self.worlds, self._chunk):
+            hi = min(lo + self._chunk, self.worlds)
+            views = self._chunk_views(hi - lo)
+            self._ray_chunk(lo, hi, views)
+            out[lo:hi] = views[0]
+        out[out > sensor.MAX_RANGE] = np.inf
+        return out
+
+    def proximity(self, out: np.ndarray | None = None) -> np.ndarray:
+        """The nine normalised proximities of each robot, float64 (worlds, robots, 9) in
+        [0, 1], ordered ds0..ds8: `sensor.proximity_from_distance` of the beam distances,
+        noisy when `config.sensor_noise`. Written to `out` if given, else a new array.
+
+        One reading per state: repeated calls without a step (or pose change) in between return
+        the same values and draw no new noise.
+        """
+        if not self._reading_valid:
+            self._read()
+        if out is None:
+            return self._reading.copy()
+        np.copyto(out, self._reading)
+        return out
+
+    def step(self, wheels: np.ndarray) -> None:
+        """Advance one control period with normalised wheel speeds (worlds, robots, 2)
+        (left, right).
+
+        Speeds are clipped to [-1, 1] and non-finite ones count as 0; with
+        `config.wheel_slip = s > 0` each wheel's realised speed is multiplied by an independent
+        U(1 - s, 1 + s) factor, drawn once per control step.
+        """
+        cmd = np.asarray(wheels, dtype=np.float64)
+        if cmd.shape != (self.worlds, self.robots, 2):
+            raise ValueError(
+                f"wheels have shape {cmd.shape}; expected ({self.worlds}, {self.robots}, 2)"
+            )
+        wh = self._wheels
+        np.copyto(wh, cmd)
+        if not np.isfinite(wh).all():
+            wh[~np.isfinite(wh)] = 0.0
+        np.clip(wh, -1.0, 1.0, out=wh)
+        s = self.config.wheel_slip
+        if s > 0.0:
+            f = self._slip
+            self._slip_rng.random(out=f)
+            f *= 2.0 * s
+            f += 1.0 - s
+            wh *= f
+        vl = wh[..., 0]
+        vr = wh[..., 1]
+        v, om, tmp = self._v, self._om, self._tmp
+        ms = KHEPERA.max_speed
+        dt = self._dt
+        k = self.config.physics_substeps
+        # Turn per substep and the chord of the arc per substep: v dt sinc(w dt / 2).
+        np.subtract(vr, vl, out=om)
+        om *= ms / KHEPERA.wheel_separation * dt
+        np.add(vl, vr, out=v)
+        v *= 0.5 * ms * dt
+        np.multiply(om, 0.5 / math.pi, out=tmp)
+        v *= np.sinc(tmp)
+        # Mid-substep heading of the first substep, then rotate by the turn per substep.
+        c, sn, cw, sw, tmp2 = self._c, self._s, self._cw, self._sw, self._tmp2
+        np.multiply(om, 0.5, out=tmp)
+        tmp += self._th
+        np.cos(tmp, out=c)
+        np.sin(tmp, out=sn)
+        if k > 1:
+            np.cos(om, out=cw)
+            np.sin(om, out=sw)
+        x, y = self._x, self._y
+        for sub in range(k):
+            np.multiply(v, c, out=tmp)
+            x += tmp
+            np.multiply(v, sn, out=tmp)
+            y += tmp
+            self._resolve_contacts()
+            if sub + 1 < k:
+                # (c, s) <- (c, s) rotated by the substep's turn.
+                np.multiply(c, sw, out=tmp)
+                np.multiply(sn, sw, out=tmp2)
+                c *= cw
+                c -= tmp2
+                sn *= cw
+                sn += tmp
+        om *= k
+        self._th += om
+        _wrap(self._th)
+        self._step_count += 1
+        self._reading_valid = False
+
+    def close(self) -> None:
+        """Nothing to release (numpy arrays only); present for `interface.World`."""
+
+    # ----------------------------------------------------------------------------- motion
+
+    def _resolve_contacts(self) -> None:
+        """Project every robot out of the walls and out of the other robots of its world."""
+        x, y, lim = self._x, self._y, self._limit
+        np.minimum(x, lim, out=x)
+        np.maximum(x, -lim, out=x)
+        np.minimum(y, lim, out=y)
+        np.maximum(y, -lim, out=y)
+        if self._pairs == 0:
+            return
+        dx, dy, d2 = self._pdx, self._pdy, self._pd
+        np.matmul(x, self._inc, out=dx)
+        np.matmul(y, self._inc, out=dy)
+        np.multiply(dx, dx, out=d2)
+        np.multiply(dy, dy, out=self._pk)
+        d2 += self._pk
+        # Contacts are rare per world and substep: only the worlds with an overlap go on.
+        rows = np.flatnonzero(np.minimum.reduce(d2, axis=1) < (2.0 * self._radius) ** 2)
+        if rows.size == 0:
+            return
+        xs, ys = x[rows], y[rows]
+        for _ in range(_CONTACT_ITERATIONS):
+            if self._push_apart(xs, ys):
+                break
+        x[rows] = xs
+        y[rows] = ys
+
+    def _push_apart(self, x: np.ndarray, y: np.ndarray) -> bool:
+        """One Jacobi projection pass over the worlds in `x`, `y` (rows, robots), in place:
+        the two robots of every overlapping pair move apart along their centre line until they
+        touch, half each, except that a robot pressed against a wall passes its share of the
+        motion into that wall on to the other robot; then clamp to the walls. Returns True if
+        no overlap (beyond `_CONTACT_TOLERANCE`) was found before the pass."""
+        r, lim = self._radius, self._limit
+        inc, inc_i, inc_j = self._inc, self._inc_i, self._inc_j
+        dx = x @ inc
+        dy = y @ inc
+        d = dx * dx
+        d += dy * dy
+        np.maximum(d, 1e-24, out=d)  # coincident centres: no direction, no push (no NaN)
+        np.sqrt(d, out=d)
+        if np.maximum.reduce(2.0 * r - d, axis=None) <= _CONTACT_TOLERANCE:
+            return True
+        # Robot i's half share moves it by k * (x_i - x_j, y_i - y_j): k = r / |d| - 1/2.
+        k = np.divide(r, d, out=d)
+        k -= 0.5
+        np.maximum(k, 0.0, out=k)
+        dx *= k
+        dy *= k
+        for pos, delta in ((x, dx), (y, dy)):
+            # +1 / -1 where a robot touches the + / - wall of this axis, 0 elsewhere.
+            side = (pos >= lim).astype(np.float64)
+            side -= pos <= -lim
+            # Blocked: the share would push the robot into the wall it touches.
+            blocked_i = (side @ inc_i) * delta > 0.0
+            blocked_j = (side @ inc_j) * delta < 0.0
+            share_i = (1.0 + blocked_j) * ~blocked_i
+            share_j = (1.0 + blocked_i) * ~blocked_j
+            pos += (delta * share_i) @ inc_i.T
+            pos -= (delta * share_j) @ inc_j.T
+            np.minimum(pos, lim, out=pos)
+            np.maximum(pos, -lim, out=pos)
+        return False
+
+    # ----------------------------------------------------------------------------- sensing
+
+    def _chunk_views(self, b: int) -> tuple[np.ndarray, ...]:
+        views = self._views.get(b)
+        if views is None:
+            n = b * self.robots * self._cos_a.size
+            shape = (b, self.robots, self._cos_a.size)
+            views = tuple(buf[:n].reshape(shape) for buf in self._buf) + (
+                self._ibuf[:n].reshape(shape),
+            )
+            self._views[b] = views
+        return views
+
+    def _ray_chunk(self, lo: int, hi: int, views: tuple[np.ndarray, ...]) -> None:
+        """Beam distances of worlds lo:hi into views[0] (from the mounting point, >= 0,
+        not yet limited to MAX_RANGE)."""
+        t, dx, dy, p, q = views[:5]
+        x = self._x[lo:hi]
+        y = self._y[lo:hi]
+        th = self._th[lo:hi]
+        c = np.cos(th)[:, :, None]
+        s = np.sin(th)[:, :, None]
+        ca, sa = self._cos_a, self._sin_a
+        # Beam directions (cos, sin of heading + sensor angle), by rotation.
+        np.multiply(c, ca, out=dx)
+        np.multiply(s, sa, out=q)
+        dx -= q
+        np.multiply(s, ca, out=dy)
+        np.multiply(c, sa, out=q)
+        dy += q
+        x3 = x[:, :, None]
+        y3 = y[:, :, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # Walls, measured from the centre: a beam leaves the convex arena through the wall
+            # its direction points to; a zero direction component divides to +inf.
+            h = self.config.half_size
+            np.copysign(h, dx, out=t)
+            t -= x3
+            t /= dx
+            np.copysign(h, dy, out=q)
+            q -= y3
+            q /= dy
+            np.minimum(t, q, out=t)
+            # Other robots: with q = c_j - c_i and p = q . d, the beam line meets circle j at
+            # p -+ sqrt(p^2 - (|q|^2 - r^2)) from the centre. Clamping p at 0 drops circles
+            # behind the robot (their discriminant turns negative; sqrt gives NaN, which fmin
+            # ignores). An origin inside circle j (overlap) gives entry < mounting radius and
+            # reads 0 below. Own circle: |q|^2 - r^2 = +inf, never hit.
+            r2 = self._radius * self._radius
+            for j in range(self.robots if self.robots > 1 else 0):
+                qx = x[:, j : j + 1] - x
+                qy = y[:, j : j + 1] - y
+                e = qx * qx
+                e += qy * qy
+                e -= r2
+                e[:, j] = np.inf
+                np.multiply(qx[:, :, None], dx, out=p)
+                np.multiply(qy[:, :, None], dy, out=q)
+                p += q
+                np.maximum(p, 0.0, out=p)
+                np.multiply(p, p, out=q)
+                q -= e[:, :, None]
+                np.sqrt(q, out=q)
+                p -= q
+                np.fmin(t, p, out=t)
+        t -= KHEPERA.sensor_radius
+        np.maximum(t, 0.0, out=t)
+
+    def _read(self) -> None:
+        """Fill the cached reading for the current state."""
+        noise = self.config.sensor_noise
+        out = self._reading
+        for lo in range(0, self.worlds, self._chunk):
+            hi = min(lo + self._chunk, self.worlds)
+            views = self._chunk_views(hi - lo)
+            self._ray_chunk(lo, hi, views)
+            t = views[0]
+            if noise:
+                z = views[1]
+                self._sensor_rng.standard_normal(out=z.reshape(-1))
+                noisy_proximity(t, z, out[lo:hi], scratch=(views[2], views[3], views[-1]))
+            else:
+                # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).
+                o = out[lo:hi]
+                np.divide(t, sensor.PROXIMITY_RANGE, out=o)
+                np.subtract(1.0, o, out=o)
+                np.clip(o, 0.0, 1.0, out=o)
+        self._reading_valid = True
+
+    # ----------------------------------------------------------------------------- poses
+
+    def _sample_poses(self, mask: np.ndarray) -> None:
+        """Rejection-sample valid poses where `mask` (worlds, robots), robot index by robot
+        index, redrawing only the rejected candidates."""
+        cfg = self.config
+        clearance = cfg.pose_clearance
+        limit = cfg.half_size - self._radius - clearance
+        min_sq = (2.0 * self._radius + clearance) ** 2
+        rng = self._pose_rng
+        x, y = self._x, self._y
+        placed = ~mask  # the obstacles a new robot must clear
+        for i in range(self.robots):
+            todo = np.flatnonzero(mask[:, i])
+            rounds = 0
+            while todo.size:
+                rounds += 1
+                if rounds > _MAX_POSE_ROUNDS:
+                    raise RuntimeError(
+                        f"no free pose for robot {i} after {_MAX_POSE_ROUNDS} attempts; "
+                        "use fewer robots, a larger arena_size or a smaller pose_clearance"
+                    )
+                cand = rng.uniform(-limit, limit, size=(todo.size, 2))
+                dx = x[todo] - cand[:, :1]
+                dy = y[todo] - cand[:, 1:]
+                clear = (dx * dx + dy * dy >= min_sq) | ~placed[todo]
+                ok = clear.all(axis=1)
+                rows = todo[ok]
+                x[rows, i] = cand[ok, 0]
+                y[rows, i] = cand[ok, 1]
+                placed[rows, i] = True
+                todo = todo[~ok]
+        rows, cols = np.nonzero(mask)
+        self._th[rows, cols] = rng.uniform(-math.pi, math.pi, size=rows.size)
+        _wrap(self._th)
+        self._reading_valid = False
+
+
+def _wrap(angle: np.ndarray) -> None:
+    """Wrap angles in place to (-pi, pi] (as the PyBullet world reports them)."""
+    angle += math.pi
+    np.mod(angle, 2.0 * math.pi, out=angle)
+    angle -= math.pi  # [-pi, pi)
+    np.copyto(angle, math.pi, where=angle <= -math.pi)

@@ -1,0 +1,41 @@
+"""The lab's topic names and the QoS every lockstep topic uses."""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# Reliable and deep enough that a lockstep exchange never loses a message to a slow reader.
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                 history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+# Latched for late joiners (the recorder, a user's inspection tool).
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     history=HistoryPolicy.KEEP_LAST,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+PROXIMITY = "/robot_{}/proximity"
+WHEELS = "/robot_{}/wheels"
+EVALUATION = "/robot_{}/evaluation"
+PARTICLE_BEST = "/pso/particle_{}/best"
+POSES = "/world/poses"
+STATUS = "/world/status"
+RUN_INFO = "/run/info"
+
+
+def proximity_topic(robot: int) -> str:
+    return PROXIMITY.format(robot)
+
+
+def wheels_topic(robot: int) -> str:
+    return WHEELS.format(robot)
+
+
+def cmd_vel_topic(robot: int) -> str:
+    return f"/robot_{robot}/cmd_vel"
+
+
+def evaluation_topic(robot: int) -> str:
+    return EVALUATION.format(robot)
+
+
+def particle_topic(particle: int) -> str:
+    return PARTICLE_BEST.format(particle)

@@ -1,0 +1,120 @@
+"""The `./swarm` command line: every subcommand, parsed fully before anything starts."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable
+
+from swarmlab import toolchain
+
+__all__ = ["main"]
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _cmd_test(args: argparse.Namespace) -> int:
+    os.chdir(toolchain.ROOT)
+    argv = [sys.executable, "-m", "pytest", *args.pytest_args]
+    os.execv(sys.executable, argv)
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from swarmlab.run import run_from_args
+
+    return run_from_args(args)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from swarmlab.run import demo
+
+    return demo(args)
+
+
+def _cmd_topics(args: argparse.Namespace) -> int:
+    from swarmlab.graph import list_topics
+
+    return list_topics(args)
+
+
+def _cmd_bag(args: argparse.Namespace) -> int:
+    from swarmlab.bag.cli import bag_main
+
+    return bag_main(args)
+
+
+def _cmd_repro(args: argparse.Namespace) -> int:
+    from swarmlab.repro import repro_main
+
+    return repro_main(args)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import runpy
+
+    sys.argv = [f"benchmarks.{args.name}", *args.bench_args]
+    runpy.run_module(f"benchmarks.{args.name}", run_name="__main__")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from swarmlab.run import add_run_arguments
+
+    parser = argparse.ArgumentParser(
+        prog="./swarm",
+        description="Swarm learning lab: distributed PSO and Q-learning of multi-robot "
+        "obstacle avoidance on ROS 2 Jazzy and PyBullet.",
+        epilog="setup, env and shell are handled before the venv exists: ./swarm setup | "
+        "eval \"$(./swarm env)\" | ./swarm shell",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("test", help="run the test suite (pytest; extra arguments go to pytest)")
+    p.add_argument("pytest_args", nargs=argparse.REMAINDER)
+    p.set_defaults(handler=_cmd_test)
+
+    p = sub.add_parser("run", help="a learning run: the world, one agent per robot, a recorder")
+    add_run_arguments(p)
+    p.set_defaults(handler=_cmd_run)
+
+    p = sub.add_parser("demo", help="a short recorded 4-robot PSO run (the README's main job)")
+    p.add_argument("--out", default=None, help="run folder (default runs/demo-<time>)")
+    p.set_defaults(handler=_cmd_demo)
+
+    p = sub.add_parser("topics", help="list the topics and types on a ROS domain")
+    p.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
+    p.add_argument("--wait", type=float, default=2.0, help="seconds of discovery (default 2)")
+    p.set_defaults(handler=_cmd_topics)
+
+    try:
+        from swarmlab.bag.cli import add_bag_arguments
+    except ImportError:  # the bag tools are optional until their issue lands
+        add_bag_arguments = None
+    if add_bag_arguments is not None:
+        p = sub.add_parser("bag", help="inspect, plot, export, re-score or repair a run's bag")
+        add_bag_arguments(p)
+        p.set_defaults(handler=_cmd_bag)
+
+    try:
+        from swarmlab.repro import add_repro_arguments
+    except ImportError:
+        add_repro_arguments = None
+    if add_repro_arguments is not None:
+        p = sub.add_parser("repro", help="reproduce the paper's Table IV on the batch engine")
+        add_repro_arguments(p)
+        p.set_defaults(handler=_cmd_repro)
+
+    p = sub.add_parser("bench", help="run a benchmark from benchmarks/ (e.g. lockstep)")
+    p.add_argument("name", help="benchmark module under benchmarks/")
+    p.add_argument("bench_args", nargs=argparse.REMAINDER)
+    p.set_defaults(handler=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str]) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler: Handler = args.handler
+    return handler(args)

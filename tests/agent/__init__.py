@@ -1,0 +1,1 @@
+"""Unit tests of the pure learning cores in robot_agent.core."""
