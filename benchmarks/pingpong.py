@@ -23,8 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-
     from swarm_msgs.msg import ProximityScan, WheelSpeeds
+
     from swarm_ros.topics import QOS, proximity_topic, wheels_topic
 
     rclpy.init()

@@ -26,8 +26,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
-
     from swarm_msgs.msg import ProximityScan, WheelSpeeds
+
     from swarm_ros.topics import QOS, proximity_topic, wheels_topic
 
     rclpy.init()

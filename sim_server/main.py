@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from typing import Any
 
@@ -87,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     from sim_server.node import WorldServer
     from sim_server.world.pybullet_world import PyBulletWorld
 
+    # A shell starts background jobs with SIGINT ignored; Ctrl-C / SIGINT must stop us.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     rclpy.init(args=["python", *ros_args])
     try:
         world_cfg, server_cfg = _apply_ros_parameters(world_cfg, server_cfg)
@@ -112,7 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if rclpy.ok():
             node.publish_status(force=True)
-        node.get_logger().info(node.summary())
+        if rclpy.ok():
+            node.get_logger().info(node.summary())
+        else:
+            print(f"[world_server] {node.summary()}", file=sys.stderr, flush=True)
         executor.shutdown()
         node.destroy_node()
         world.close()

@@ -24,13 +24,14 @@ from geometry_msgs.msg import Pose, PoseArray, Twist
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
+from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
 from sim_server.commands import CommandGate
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
 from sim_server.world.khepera import KHEPERA
-from swarm_msgs.msg import ProximityScan, WheelSpeeds
+from swarm_ros.spin import spin_once
 from swarm_ros.topics import (
     POSES,
     QOS,
@@ -121,7 +122,7 @@ class WorldServer(Node):
     def _stamp(self) -> tuple[int, int]:
         t = self.world.time
         sec = int(t)
-        return sec, int(round((t - sec) * 1e9))
+        return sec, round((t - sec) * 1e9)
 
     def publish_step(self) -> None:
         """Publish the clock, the scans of the current step and (if due) the poses."""
@@ -189,7 +190,7 @@ class WorldServer(Node):
         log = self.get_logger()
         deadline = time.monotonic() + self.server.startup_timeout
         while not self.agents_connected():
-            executor.spin_once(timeout_sec=0.05)
+            spin_once(executor, 0.05)
             if time.monotonic() > deadline:
                 raise TimeoutError(
                     f"not every agent connected within startup_timeout = "
@@ -202,7 +203,7 @@ class WorldServer(Node):
             if now >= resend:
                 self.publish_step()
                 resend = now + 0.5
-            executor.spin_once(timeout_sec=0.05)
+            spin_once(executor, 0.05)
             if now > deadline:
                 missing = [i for i in range(self.config.robots) if not self.received[i]]
                 raise TimeoutError(f"robots {missing} never answered step 0")
@@ -221,7 +222,7 @@ class WorldServer(Node):
                 if left <= 0:
                     self._count_misses()
                     break
-                executor.spin_once(timeout_sec=left)
+                spin_once(executor, left)
 
     def _count_misses(self) -> None:
         for i in np.flatnonzero(~self.received):
@@ -246,7 +247,7 @@ class WorldServer(Node):
                 break
             next_tick += period
             while (left := next_tick - time.monotonic()) > 0:
-                executor.spin_once(timeout_sec=left)
+                spin_once(executor, left)
             if time.monotonic() - next_tick > 1.0:  # fell behind (suspended?): don't sprint
                 next_tick = time.monotonic()
 

@@ -38,7 +38,7 @@ class DomainLease:
         start = (os.getpid() * 7) % len(order) if preferred is None else order.index(preferred)
         order = order[start:] + order[:start]
         for domain in order:
-            handle = open(_LOCK_DIR / f"{domain}.lock", "w")  # noqa: SIM115 - held open
+            handle = open(_LOCK_DIR / f"{domain}.lock", "w")
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -104,7 +104,7 @@ class ProcessGroup:
         elif self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             log_path = self.log_dir / f"{name}.log"
-            stdout = open(log_path, "wb")  # noqa: SIM115 - closed by the child's exit
+            stdout = open(log_path, "wb")
         popen = subprocess.Popen(
             cmd, env=self.env, stdout=stdout,
             stderr=subprocess.STDOUT if not capture else subprocess.PIPE,

@@ -27,6 +27,8 @@ __all__ = [
 
 ROOT = Path(__file__).resolve().parent.parent
 SUPPORTED = ((3, 10), (3, 13))
+# Bump when the set-up steps change in a way that needs existing venvs redone.
+SETUP_VERSION = 1
 _REGISTRY_FAILURES = (
     "NewConnectionError", "Max retries exceeded", "Network is unreachable",
     "Temporary failure in name resolution", "Connection refused", "ConnectTimeoutError",
@@ -83,7 +85,7 @@ def _lock_file() -> Path:
 
 
 def _log(msg: str) -> None:
-    print(f"[setup] {msg}", flush=True)
+    print(f"[setup] {msg}", file=sys.stderr, flush=True)
 
 
 def _run(cmd: list[str], what: str, env: dict[str, str] | None = None,
@@ -117,7 +119,8 @@ def _fix_cmake_paths(venv: Path) -> int:
         env={**os.environ, "_ROS_WHEELS_BOOTSTRAP_COMPLETE": "1"},
     ).stdout.split()
     py_include, np_include = out[0], out[1]
-    numpy_re = re.compile(r"/opt/python/cp3\d+-cp3\d+/lib/python3\.\d+/site-packages/numpy/_core/include")
+    numpy_re = re.compile(
+        r"/opt/python/cp3\d+-cp3\d+/lib/python3\.\d+/site-packages/numpy/_core/include")
     include_re = re.compile(r"/opt/python/cp3\d+-cp3\d+/include/python3\.\d+")
     fixed = 0
     for name in glob.glob(str(venv / "share" / "*" / "cmake" / "*.cmake")):
@@ -131,7 +134,7 @@ def _fix_cmake_paths(venv: Path) -> int:
 
 
 def _venv_fingerprint() -> str:
-    return _digest([_lock_file(), Path(__file__).resolve()], extra=sys.version)
+    return _digest([_lock_file()], extra=f"{sys.version} setup-{SETUP_VERSION}")
 
 
 def _msgs_fingerprint() -> str:

@@ -23,10 +23,10 @@ iteration t - 1, and a particle's own personal best does not change before its o
 the order in which particles are evaluated inside an iteration, and how they are split among
 robots (`particle_block`), cannot change the result: the distributed algorithm, where robot r
 evaluates its block sequentially and receives the bests of its block's two outside neighbours
-over topics before its next iteration, computes exactly the same swarm as one process
-evaluating all particles at once. An agent calls `move` once per iteration with its block's
-mask, then evaluates its particles one after the other with one-particle masks
-(`particle_mask`).
+over topics before its next iteration, computes the same swarm as one process evaluating
+all particles at once (bit for bit, given the same random draws; a test shows it). An agent
+calls `move` once per iteration with its block's mask, then evaluates its particles one after
+the other with one-particle masks (`particle_mask`).
 
 NaN fitness (a broken evaluation) counts as -inf: it never beats a finite fitness, and a NaN
 re-evaluation makes its personal best the worst, to be replaced by the next candidate.
@@ -174,7 +174,7 @@ def velocity_update(
     r_personal: np.ndarray,
     r_neighbour: np.ndarray,
 ) -> np.ndarray:
-    """Eq. 5 with given uniforms (..., P, D): the new velocities, clamped to +-v_max (a new array)."""
+    """Eq. 5 with the given uniforms (..., P, D): new velocities, clamped to +-v_max (new array)."""
     x = state.positions
     v = params.inertia * state.velocities
     v += params.w_personal * r_personal * (state.best_positions - x)

@@ -66,13 +66,13 @@ class QNetParams:
     temperature_decay: float = 1.000007  # T <- T / temperature_decay per step
     temperature_min: float = 0.0  # the paper gives no floor; 0 keeps its schedule
     backprop_repeats: int = 4  # gradient steps per control step, same input and target
-    # Backprop step size (not in the paper). 0.1: near the initial operating point one step
-    # moves the chosen (scaled) output about 3 % of the way to its target (sigmoid slope^2
-    # 1/16 times |hidden|^2 + 1 ~ 5.5, plus the hidden layer's share), so the 4 repeats close
-    # ~13 % per 32 ms step and a state region the robot stays in for ~1 s (30 steps) is
-    # learnt to > 95 %. Larger steps let the many consecutive free-space samples overwrite
-    # the rare near-wall ones (catastrophic interference); much smaller ones would not learn
-    # within the 1000 learning episodes.
+    # Backprop step size (not in the paper). 0.1: at the initial operating point one step
+    # moves the chosen (scaled) output ~3 % of the way to its target (sigmoid slope^2 1/16
+    # times |hidden|^2 + 1 ~ 5.5, plus the hidden layer's share; measured 3.2 %), so the 4
+    # repeats close ~12 % per 32 ms step, and a region of the state space the robot stays in
+    # for ~1 s (30 steps) is learnt to > 95 %. Much larger steps (1.0 closes 80 % per
+    # control step) let the long runs of correlated free-space samples overwrite the rare
+    # near-wall ones (interference in online backprop); much smaller ones only slow it down.
     learning_rate: float = 0.1
     init_scale: float = 0.5  # initial weights and biases uniform in [-init_scale, init_scale]
     levels: tuple[float, ...] = (-1.0, 0.0, 1.0)
@@ -221,6 +221,13 @@ def action_wheels(
     return _table_action_wheels(action, levels)
 
 
+def _target(state: QNetState, params: QNetParams, y_a: np.ndarray, reward: np.ndarray | float,
+            proximity_next: np.ndarray) -> np.ndarray:
+    g, alpha = params.gamma, state.alpha
+    bootstrap = forward(state, proximity_next)[1].max(axis=-1)
+    return (1.0 - alpha) * y_a + alpha * ((1.0 - g) * np.asarray(reward) + g * bootstrap)
+
+
 def q_target(
     state: QNetState,
     params: QNetParams,
@@ -231,11 +238,9 @@ def q_target(
 ) -> np.ndarray:
     """The scaled Q-learning target (...) of the chosen output, Eq. 9 in units of y:
     (1 - alpha) y(s, a) + alpha ((1 - gamma) r + gamma max_a' y(s', a'))."""
-    g, alpha = params.gamma, state.alpha
     y = forward(state, proximity)[1]
     y_a = np.take_along_axis(y, np.asarray(action)[..., None], axis=-1)[..., 0]
-    bootstrap = forward(state, proximity_next)[1].max(axis=-1)
-    return (1.0 - alpha) * y_a + alpha * ((1.0 - g) * np.asarray(reward) + g * bootstrap)
+    return _target(state, params, y_a, reward, proximity_next)
 
 
 def update(
@@ -248,23 +253,62 @@ def update(
 ) -> None:
     """One Q-learning step per run on the network, then the per-step decays, in place.
 
-    The target of the chosen action is fixed before the ``backprop_repeats`` gradient steps
-    (same input, same target each time, as in the paper). Runs whose alpha is 0 get a target
-    equal to their output, hence zero error and unchanged weights.
+    The target of the chosen action (`q_target`) is fixed, then ``backprop_repeats`` plain
+    gradient steps of size ``learning_rate`` on `loss` follow, with the same input and target
+    each time (as in the paper): the result equals applying `gradients` that many times.
+    Runs whose alpha is 0 get a target equal to their output, hence zero error and unchanged
+    weights.
     """
     alpha = state.alpha
     if np.any(alpha > 0.0):  # skip the arithmetic only when no run is still learning
-        target = q_target(state, params, proximity, action, reward, proximity_next)
-        for _ in range(params.backprop_repeats):
-            grad = gradients(state, proximity, action, target)
-            state.hidden_weights -= params.learning_rate * grad.hidden_weights
-            state.hidden_bias -= params.learning_rate * grad.hidden_bias
-            state.output_weights -= params.learning_rate * grad.output_weights
-            state.output_bias -= params.learning_rate * grad.output_bias
+        _backprop(state, params, proximity, action, reward, proximity_next)
         np.divide(alpha, params.alpha_decay, out=alpha)
     np.divide(state.temperature, params.temperature_decay, out=state.temperature)
     np.maximum(state.temperature, params.temperature_min, out=state.temperature)
     state.steps += 1
+
+
+def _backprop(
+    state: QNetState,
+    params: QNetParams,
+    proximity: np.ndarray,
+    action: np.ndarray | int,
+    reward: np.ndarray | float,
+    proximity_next: np.ndarray,
+) -> None:
+    """The repeated gradient steps of `update`, in closed form for speed.
+
+    With one input x and only output a in error, a step changes the output layer in row a
+    only, and the hidden layer by the rank-1 -lr delta_h x^T (bias -lr delta_h), which moves
+    the hidden pre-activation W1 x + b1 by exactly -lr delta_h (|x|^2 + 1). So the repeats
+    run on (..., H) vectors, and the (..., H, 9) hidden weights get one summed rank-1 update
+    at the end: about 10x faster batched than k full backward passes, same arithmetic.
+    """
+    x = np.asarray(proximity, dtype=np.float64)
+    a = np.asarray(action)[..., None]
+    lr = params.learning_rate
+    z_hidden = np.matmul(state.hidden_weights, x[..., None])[..., 0] + state.hidden_bias
+    hidden = _sigmoid(z_hidden)
+    w_a = np.take_along_axis(state.output_weights, a[..., None], axis=-2)[..., 0, :]  # a copy
+    b_a = np.take_along_axis(state.output_bias, a, axis=-1)[..., 0]
+    y_a = _sigmoid(np.sum(w_a * hidden, axis=-1) + b_a)
+    target = _target(state, params, y_a, reward, proximity_next)
+    x_norm = (np.sum(x * x, axis=-1) + 1.0)[..., None]
+    delta_hidden_sum = np.zeros_like(hidden)
+    for _ in range(params.backprop_repeats):
+        delta_out = (y_a - target) * y_a * (1.0 - y_a)
+        delta_hidden = delta_out[..., None] * w_a * hidden * (1.0 - hidden)  # old w_a
+        w_a -= lr * delta_out[..., None] * hidden
+        b_a = b_a - lr * delta_out
+        delta_hidden_sum += delta_hidden
+        z_hidden -= lr * x_norm * delta_hidden
+        hidden = _sigmoid(z_hidden)
+        y_a = _sigmoid(np.sum(w_a * hidden, axis=-1) + b_a)
+    delta_hidden_sum *= lr
+    state.hidden_weights -= delta_hidden_sum[..., :, None] * x[..., None, :]
+    state.hidden_bias -= delta_hidden_sum
+    np.put_along_axis(state.output_weights, a[..., None], w_a[..., None, :], axis=-2)
+    np.put_along_axis(state.output_bias, a, b_a[..., None], axis=-1)
 
 
 def end_episode(state: QNetState, params: QNetParams, mask: np.ndarray | None = None) -> None:

@@ -18,6 +18,7 @@ beyond a few run-sized index arrays, for one agent or thousands of runs at once.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -44,7 +45,7 @@ _BITS = 1 << np.arange(PROXIMITY_SENSORS, dtype=np.int64)
 
 def check_levels(owner: str, levels: tuple[float, ...]) -> None:
     """Speed levels must be at least 2 distinct, increasing values in [-1, 1]."""
-    if len(levels) < 2 or any(b <= a for a, b in zip(levels, levels[1:])):
+    if len(levels) < 2 or any(b <= a for a, b in itertools.pairwise(levels)):
         raise ConfigError(f"{owner}.levels = {levels!r}: expected >= 2 increasing values")
     for v in levels:
         check_range(owner, "levels", v, -1.0, 1.0)
@@ -134,7 +135,7 @@ def _row_offsets(batch_shape: tuple[int, ...], row_size: int) -> np.ndarray:
     return offsets
 
 
-def _rows(q: np.ndarray, s: np.ndarray) -> np.ndarray:
+def _rows(q: np.ndarray, s: np.ndarray | int) -> np.ndarray:
     """The action values (..., A) of state(s) s (...) in table q (..., S, A)."""
     return np.take_along_axis(q, np.asarray(s)[..., None, None], axis=-2)[..., 0, :]
 

@@ -39,11 +39,11 @@ __all__ = ["BatchWorld", "noisy_proximity"]
 
 _MAX_POSE_ROUNDS = 100_000
 # Extra projection passes, each only over the worlds that still overlap after the last one.
-_CONTACT_ITERATIONS = 4
+_CONTACT_ITERATIONS = 8
 _CONTACT_TOLERANCE = 1e-12  # m of remaining overlap that counts as resolved
 # Elements (worlds * robots * 9) handled per proximity chunk: small enough that the chunk's
 # scratch arrays stay in the L2 cache, large enough that numpy's per-call overhead is small.
-_CHUNK_ELEMENTS = 8192
+_CHUNK_ELEMENTS = 32768
 
 # ----------------------------------------------------------------------------- sensor tables
 # The lookup table's distances are all multiples of 4.5 mm and its raw values are integers, so
@@ -81,23 +81,23 @@ def noisy_proximity(
     z: np.ndarray,
     out: np.ndarray | None = None,
     *,
-    scratch: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    scratch: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """`sensor.proximity_from_distance(distance, rng)` for given standard normals `z`.
 
     `distance` (m, >= 0, inf allowed) and `z` have the same shape; the result equals
     sensor's to rounding when `z` holds the draws its `rng.standard_normal` would make.
-    `out` and `scratch` (two float64 arrays and one intp array of that shape) avoid
-    allocation; `distance` and `z` are left unchanged.
+    `out` (any layout) and `scratch` (three contiguous float64 arrays and one contiguous intp
+    array of that shape) avoid allocation; `distance` and `z` are left unchanged.
     """
     d = np.asarray(distance, dtype=np.float64)
     if scratch is None:
-        u, v, idx = np.empty(d.shape), np.empty(d.shape), np.empty(d.shape, dtype=np.intp)
+        u, v, raw = np.empty(d.shape), np.empty(d.shape), np.empty(d.shape)
+        idx = np.empty(d.shape, dtype=np.intp)
     else:
-        u, v, idx = scratch
+        u, v, raw, idx = scratch
     if out is None:
         out = np.empty(d.shape)
-    raw = out  # the output array doubles as scratch
     # Distance -> (raw, relative std), linear inside each 4.5 mm cell.
     np.minimum(d, sensor.MAX_RANGE, out=u)
     u *= 1.0 / _CELL
@@ -120,8 +120,7 @@ def noisy_proximity(
     raw -= idx
     np.take(_PROX1, idx, out=u)
     u *= raw
-    np.take(_PROX0, idx, out=out)
-    out += u
+    np.add(np.take(_PROX0, idx, out=v), u, out=out)
     return out
 
 
@@ -160,7 +159,10 @@ class BatchWorld:
         # State: x, y, heading, each (worlds, robots) and contiguous.
         self._state = np.zeros((3, w, n))
         self._x, self._y, self._th = self._state
-        self._reading = np.empty((w, n, m))  # cached proximity of the current state
+        # Cached proximity of the current state, sensor-major (9, worlds, robots): with the
+        # sensor axis outermost every broadcast of a per-robot value runs over long
+        # contiguous inner loops (numpy's per-loop overhead dominates on loops of 9).
+        self._reading = np.empty((m, w, n))
         self._reading_valid = False
 
         # Robot pairs (i < j) and the signed incidence matrix that turns positions into pair
@@ -194,7 +196,7 @@ class BatchWorld:
         # Scratch for proximity(), per chunk of worlds.
         self._chunk = max(1, min(w, _CHUNK_ELEMENTS // (n * m)))
         size = self._chunk * n * m
-        self._buf = np.empty((7, size))
+        self._buf = np.empty((6, size))
         self._ibuf = np.empty(size, dtype=np.intp)
         self._views: dict[int, tuple[np.ndarray, ...]] = {}
 
@@ -273,7 +275,7 @@ class BatchWorld:
             hi = min(lo + self._chunk, self.worlds)
             views = self._chunk_views(hi - lo)
             self._ray_chunk(lo, hi, views)
-            out[lo:hi] = views[0]
+            out[lo:hi] = np.moveaxis(views[0], 0, -1)
         out[out > sensor.MAX_RANGE] = np.inf
         return out
 
@@ -287,9 +289,10 @@ class BatchWorld:
         """
         if not self._reading_valid:
             self._read()
+        reading = np.moveaxis(self._reading, 0, -1)
         if out is None:
-            return self._reading.copy()
-        np.copyto(out, self._reading)
+            return reading.copy()
+        np.copyto(out, reading)
         return out
 
     def step(self, wheels: np.ndarray) -> None:
@@ -434,23 +437,21 @@ class BatchWorld:
         views = self._views.get(b)
         if views is None:
             n = b * self.robots * self._cos_a.size
-            shape = (b, self.robots, self._cos_a.size)
-            views = tuple(buf[:n].reshape(shape) for buf in self._buf) + (
-                self._ibuf[:n].reshape(shape),
-            )
+            shape = (self._cos_a.size, b, self.robots)
+            views = (*tuple(buf[:n].reshape(shape) for buf in self._buf), self._ibuf[:n].reshape(shape))
             self._views[b] = views
         return views
 
     def _ray_chunk(self, lo: int, hi: int, views: tuple[np.ndarray, ...]) -> None:
-        """Beam distances of worlds lo:hi into views[0] (from the mounting point, >= 0,
-        not yet limited to MAX_RANGE)."""
+        """Beam distances of worlds lo:hi into views[0], shaped (9, hi - lo, robots): from
+        the mounting point, >= 0, not yet limited to MAX_RANGE."""
         t, dx, dy, p, q = views[:5]
         x = self._x[lo:hi]
         y = self._y[lo:hi]
         th = self._th[lo:hi]
-        c = np.cos(th)[:, :, None]
-        s = np.sin(th)[:, :, None]
-        ca, sa = self._cos_a, self._sin_a
+        c = np.cos(th)
+        s = np.sin(th)
+        ca, sa = self._cos_a[:, None, None], self._sin_a[:, None, None]
         # Beam directions (cos, sin of heading + sensor angle), by rotation.
         np.multiply(c, ca, out=dx)
         np.multiply(s, sa, out=q)
@@ -458,17 +459,15 @@ class BatchWorld:
         np.multiply(s, ca, out=dy)
         np.multiply(c, sa, out=q)
         dy += q
-        x3 = x[:, :, None]
-        y3 = y[:, :, None]
         with np.errstate(divide="ignore", invalid="ignore"):
             # Walls, measured from the centre: a beam leaves the convex arena through the wall
             # its direction points to; a zero direction component divides to +inf.
             h = self.config.half_size
             np.copysign(h, dx, out=t)
-            t -= x3
+            t -= x
             t /= dx
             np.copysign(h, dy, out=q)
-            q -= y3
+            q -= y
             q /= dy
             np.minimum(t, q, out=t)
             # Other robots: with q = c_j - c_i and p = q . d, the beam line meets circle j at
@@ -484,12 +483,12 @@ class BatchWorld:
                 e += qy * qy
                 e -= r2
                 e[:, j] = np.inf
-                np.multiply(qx[:, :, None], dx, out=p)
-                np.multiply(qy[:, :, None], dy, out=q)
+                np.multiply(qx, dx, out=p)
+                np.multiply(qy, dy, out=q)
                 p += q
                 np.maximum(p, 0.0, out=p)
                 np.multiply(p, p, out=q)
-                q -= e[:, :, None]
+                q -= e
                 np.sqrt(q, out=q)
                 p -= q
                 np.fmin(t, p, out=t)
@@ -499,19 +498,18 @@ class BatchWorld:
     def _read(self) -> None:
         """Fill the cached reading for the current state."""
         noise = self.config.sensor_noise
-        out = self._reading
         for lo in range(0, self.worlds, self._chunk):
             hi = min(lo + self._chunk, self.worlds)
             views = self._chunk_views(hi - lo)
             self._ray_chunk(lo, hi, views)
             t = views[0]
+            o = self._reading[:, lo:hi]
             if noise:
                 z = views[1]
                 self._sensor_rng.standard_normal(out=z.reshape(-1))
-                noisy_proximity(t, z, out[lo:hi], scratch=(views[2], views[3], views[-1]))
+                noisy_proximity(t, z, o, scratch=(views[2], views[3], views[4], views[-1]))
             else:
                 # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).
-                o = out[lo:hi]
                 np.divide(t, sensor.PROXIMITY_RANGE, out=o)
                 np.subtract(1.0, o, out=o)
                 np.clip(o, 0.0, 1.0, out=o)

@@ -87,8 +87,12 @@ class PyBulletWorld:
         self._dt = config.control_period / config.physics_substeps
         self._angles = KHEPERA.sensor_angles  # (9,)
         self._step_count = 0
-        # Ground truth (robots, 3), refreshed once per control step from Bullet.
+        # Ground truth (robots, 3), refreshed once per control step from Bullet, and the same
+        # as complex numbers for the ray casting: centres x + iy and headings exp(i theta).
         self._poses = np.zeros((n, 3), dtype=np.float64)
+        self._centres = np.zeros(n, dtype=np.complex128)
+        self._units = np.ones(n, dtype=np.complex128)
+        self._sensor_units = np.exp(1j * self._angles)  # (9,)
         self._reading: np.ndarray | None = None  # cached proximity of the current state
 
         self._client = pb.connect(pb.DIRECT)
@@ -112,6 +116,7 @@ class PyBulletWorld:
             numSubSteps=0,
             # Same pair order on every run: part of bitwise reproducibility.
             deterministicOverlappingPairs=1,
+            contactBreakingThreshold=_contact_threshold_factor(self._dt, self.config.wheel_slip),
             physicsClientId=cid,
         )
         half = self.config.half_size
@@ -157,12 +162,12 @@ class PyBulletWorld:
             pb.changeDynamics(
                 body, -1, lateralFriction=0.0, spinningFriction=0.0, rollingFriction=0.0,
                 restitution=0.0, linearDamping=0.0, angularDamping=0.0,
-                # Zero = infinite inertia: contacts can neither tilt the robot (a rim contact
-                # would otherwise absorb impulse in roll and let it sink into a wall) nor turn
-                # it (frictionless contact normals pass through the axis anyway); its heading
-                # follows the commanded angular velocity alone.
-                # (pybullet sets the inertia of a maximal-coordinate body to NaN unless the
-                # mass is passed with it.)
+                # A huge inertia: contacts can practically neither tilt the robot (with its
+                # own inertia a rim contact absorbs impulse in roll and lets the robot sink
+                # ~1 cm into a wall) nor turn it (frictionless normals pass through the axis
+                # anyway); the heading follows the commanded angular velocity. (Zero, which
+                # Bullet reads as infinite, gives NaN poses here; and pybullet sets the
+                # inertia of a maximal-coordinate body to NaN unless the mass is passed too.)
                 mass=KHEPERA.mass,
                 localInertiaDiagonal=[_BIG_INERTIA] * 3,
                 activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
@@ -201,8 +206,7 @@ class PyBulletWorld:
         p[:, 2] = _wrap(p[:, 2])
         for i in range(self._n):
             self._place(i, p[i])
-        self._poses = p
-        self._reading = None
+        self._set_pose_cache(p)
 
     def randomise_poses(self, which: np.ndarray | None = None) -> None:
         """Give the robots where `which` (robots,) is true (all if None) a random valid pose:
@@ -233,7 +237,12 @@ class PyBulletWorld:
         """
         if self._reading is None:
             rng = self._sensor_rng if self.config.sensor_noise else None
-            self._reading = sensor.proximity_from_distance(self.ray_distances(), rng)
+            # Beyond MAX_RANGE the response is that of inf: no need to mark misses.
+            if self.ray_test == "analytic":
+                d = self._analytic_distances()
+            else:
+                d = self._bullet_distances()
+            self._reading = sensor.proximity_from_distance(d, rng)
         return self._reading.copy()
 
     def step(self, wheels: np.ndarray) -> None:
@@ -260,7 +269,7 @@ class PyBulletWorld:
         chords = []  # linear speed along the chord of each substep's arc, m/s
         omegas = []  # rad/s
         starts = []  # heading at the middle of the first substep
-        for (left, right), heading in zip(w.tolist(), self._poses[:, 2].tolist()):
+        for (left, right), heading in zip(w.tolist(), self._poses[:, 2].tolist(), strict=True):
             v = half_v * (left + right)
             om = turn * (right - left)
             half_turn = 0.5 * om * dt
@@ -277,7 +286,7 @@ class PyBulletWorld:
         cos = math.cos
         sin = math.sin
         for s in range(self.config.physics_substeps):
-            for body, chord, om, start in zip(bodies, chords, omegas, starts):
+            for body, chord, om, start in zip(bodies, chords, omegas, starts, strict=True):
                 heading = start + s * (om * dt)
                 reset_velocity(
                     body, (chord * cos(heading), chord * sin(heading), 0.0), (0.0, 0.0, om),
@@ -328,19 +337,21 @@ class PyBulletWorld:
         """
         method = self.ray_test if method is None else method
         if method == "analytic":
-            return self._analytic_distances()
+            d = self._analytic_distances()
+            return np.where(d <= sensor.MAX_RANGE, d, np.inf)
         if method == "bullet":
             return self._bullet_distances()
         raise ValueError(f"method = {method!r}: expected 'analytic' or 'bullet'")
 
     def _beams(self) -> tuple[np.ndarray, np.ndarray]:
         """Beam origins and unit directions as complex numbers x + iy, each (robots, 9)."""
-        p = self._poses
-        d = np.exp(1j * (p[:, 2:3] + self._angles[None, :]))
-        o = (p[:, 0:1] + 1j * p[:, 1:2]) + KHEPERA.sensor_radius * d
+        d = self._units[:, None] * self._sensor_units[None, :]
+        o = self._centres[:, None] + KHEPERA.sensor_radius * d
         return o, d
 
     def _analytic_distances(self) -> np.ndarray:
+        """Exact beam distances, >= 0, not limited to MAX_RANGE (inf only if no wall is ahead,
+        which cannot happen inside the arena)."""
         n = self._n
         o, d = self._beams()
         # Walls, x and y at once on the interleaved float view: a beam leaves the (convex)
@@ -354,9 +365,7 @@ class PyBulletWorld:
             # Beam against robot j's circle: in the beam's frame (rotate by conj(d)) the centre
             # is at along = -b, across = e; the ray meets the circle where |e| <= R, first at
             # t = -b - sqrt(R^2 - e^2), and not at all if the circle is behind (b > root).
-            q = (o[:, :, None] - (self._poses[:, 0] + 1j * self._poses[:, 1])[None, None, :]) * (
-                d.conj()[:, :, None]
-            )
+            q = (o[:, :, None] - self._centres[None, None, :]) * d.conj()[:, :, None]
             b = q.real
             e = q.imag
             # R^2, or -1 against the beam's own body (a beam leaves it radially).
@@ -365,8 +374,7 @@ class PyBulletWorld:
             far = np.where(root >= b, b + root, -np.inf)  # NaN (a miss) compares false
             # Nearest hit over robots = -max(b + root); an origin inside a circle gives < 0.
             t = np.minimum(t, -far.max(axis=2))
-        t = np.maximum(t, 0.0)  # an obstacle covering the mounting point reads 0
-        return np.where(t <= sensor.MAX_RANGE, t, np.inf)
+        return np.maximum(t, 0.0)  # an obstacle covering the mounting point reads 0
 
     def _bullet_distances(self) -> np.ndarray:
         o, d = self._beams()
@@ -406,6 +414,8 @@ class PyBulletWorld:
         contacts moved them off it by more than rounding."""
         cid = self._client
         out = self._poses
+        centres = self._centres
+        units = self._units
         tol = _UPRIGHT_TOLERANCE
         for i, body in enumerate(self._bodies):
             (x, y, z), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
@@ -417,6 +427,8 @@ class PyBulletWorld:
             out[i, 0] = x
             out[i, 1] = y
             out[i, 2] = yaw
+            centres[i] = complex(x, y)
+            units[i] = complex(math.cos(yaw), math.sin(yaw))
             if abs(z - self._z) > tol or abs(qx) > tol or abs(qy) > tol:
                 half = 0.5 * yaw
                 pb.resetBasePositionAndOrientation(
@@ -450,8 +462,33 @@ class PyBulletWorld:
         poses[:, 2] = _wrap(poses[:, 2])
         for i in np.flatnonzero(mask):
             self._place(int(i), poses[i])
+        self._set_pose_cache(poses)
+
+    def _set_pose_cache(self, poses: np.ndarray) -> None:
         self._poses = poses
+        self._centres = poses[:, 0] + 1j * poses[:, 1]
+        self._units = np.exp(1j * poses[:, 2])
         self._reading = None
+
+
+def _contact_threshold_factor(dt: float, slip: float) -> float:
+    """Bullet's contact breaking threshold factor for physics steps of `dt` s and wheel slip.
+
+    Bullet makes contact points (speculative ones, at positive distance, included) only for
+    pairs closer than this factor times the smaller shape's bounding radius (the robot's:
+    half the diagonal of its bounding box, 0.0957 m); the factor also widens every bounding
+    box by that many metres in the broad phase. Two robots closing head-on at full speed
+    approach by 2 * max_speed * (1 + slip) * dt per step (7.1 mm at 8 ms and 10 % slip):
+    unless their contact exists before they touch, they overlap by up to that much and the
+    solver then pushes them apart over several steps. 1.25 times that distance keeps the
+    penetration at Bullet's ~10 um slop; more only costs time (every pair within the
+    widened boxes goes through the narrow phase).
+    """
+    bounding_radius = math.hypot(
+        KHEPERA.body_radius, KHEPERA.body_radius, 0.5 * KHEPERA.body_height
+    )
+    closing = 2.0 * KHEPERA.max_speed * (1.0 + slip) * dt
+    return max(0.02, 1.25 * closing / bounding_radius)
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ STEPS = 625
 
 def _evaluate(proximity, wheels) -> tuple[float, float, float]:
     acc = FitnessAccumulator()
-    for p, w in zip(proximity, wheels):
+    for p, w in zip(proximity, wheels, strict=True):
         acc.add(p, w)
     f, fv, fi = acc.result()
     return float(f), float(fv), float(fi)
@@ -84,7 +84,7 @@ def test_add_rejects_wrong_shape() -> None:
 def test_unbatched_reset_with_mask() -> None:
     acc = FitnessAccumulator()
     acc.add(np.zeros(9), np.ones(2))
-    acc.reset(np.bool_(False))
+    acc.reset(np.array(False))
     assert acc.steps == 1
-    acc.reset(np.bool_(True))
+    acc.reset(np.array(True))
     assert acc.steps == 0

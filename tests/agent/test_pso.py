@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from typing import cast
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from robot_agent.core import pso
 from robot_agent.core.pso import PsoParams
 
 
-class ReplayRng:
+class _Replay:
     """Stands in for a Generator: `random` returns the given arrays, in order."""
 
     def __init__(self, *draws: np.ndarray) -> None:
@@ -21,6 +22,10 @@ class ReplayRng:
         out = self.draws.pop(0)
         assert out.shape == tuple(shape)
         return out
+
+
+def replay_rng(*draws: np.ndarray) -> np.random.Generator:
+    return cast(np.random.Generator, _Replay(*draws))
 
 
 def _state(positions, velocities, best_positions, best_fitness) -> pso.PsoState:
@@ -220,10 +225,10 @@ def test_batched_equals_unbatched_for_the_same_draws() -> None:
         mask = rng.random((runs, 5)) < 0.7
         if it > 0:
             u = rng.random((2, runs, 5, 3))
-            pso.move(ReplayRng(u), st, params,
+            pso.move(replay_rng(u), st, params,
                      pso.neighbourhood_best(st.best_positions, st.best_fitness), mask)
             for b, s in enumerate(singles):
-                pso.move(ReplayRng(u[:, b]), s, params,
+                pso.move(replay_rng(u[:, b]), s, params,
                          pso.neighbourhood_best(s.best_positions, s.best_fitness), mask[b])
         m = mask if it > 0 else None  # iteration 0: everyone has to get a best
         pso.record_candidate(st, params, fc, m)
@@ -234,7 +239,7 @@ def test_batched_equals_unbatched_for_the_same_draws() -> None:
     for b, s in enumerate(singles):
         for f in pso.PsoState.__dataclass_fields__:
             np.testing.assert_array_equal(getattr(st, f)[b], getattr(s, f), err_msg=f)
-    pos, fit = pso.swarm_best(st)
+    _, fit = pso.swarm_best(st)
     np.testing.assert_array_equal(fit, [pso.swarm_best(s)[1] for s in singles])
 
 
@@ -253,7 +258,7 @@ def test_distributed_sequential_equals_synchronous() -> None:
     ref = pso.init(np.random.default_rng(3), params)
     for it in range(params.iterations):
         if it:
-            pso.move(ReplayRng(draws[it]), ref, params,
+            pso.move(replay_rng(draws[it]), ref, params,
                      pso.neighbourhood_best(ref.best_positions, ref.best_fitness))
         pso.record_candidate(ref, params, fitness(ref.positions, it, 0))
         pso.record_reevaluation(ref, params, fitness(ref.best_positions, it, 1))
@@ -264,7 +269,7 @@ def test_distributed_sequential_equals_synchronous() -> None:
         for r, st in enumerate(agents):
             if it:
                 nb = pso.neighbourhood_best(st.best_positions, st.best_fitness)
-                pso.move(ReplayRng(draws[it]), st, params, nb,
+                pso.move(replay_rng(draws[it]), st, params, nb,
                          pso.particle_mask(blocks[r], params.particles))
             for j in blocks[r]:  # sequential evaluations with one-particle masks
                 one = pso.particle_mask([j], params.particles)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -77,4 +79,4 @@ def test_noise_statistics_are_plausible() -> None:
         assert np.mean(p > 0.0) < 1e-3, dist
     # Noise spreads readings but never reverses the ordering of the means.
     means = [sample(x).mean() for x in (0.0, 0.02, 0.04, 0.06, 0.08, 0.12)]
-    assert all(a > b for a, b in zip(means, means[1:]))
+    assert all(a > b for a, b in itertools.pairwise(means))

@@ -1,0 +1,233 @@
+"""One robot's share of the distributed noise-resistant PSO, step by step (pure; no ROS).
+
+The agent owns the particles `pso.particle_block(robot, robots, P)` and drives them, one
+evaluation after the other, as the paper's Fig. 2: each iteration, for each owned particle,
+evaluate its new position (a "candidate"), re-evaluate its personal best, then share the
+personal best. Moves use the neighbours' bests from the end of the previous iteration
+(synchronous PSO, see `pso`), so the agent moves all its particles when an iteration starts.
+
+An evaluation is one settling step (zero speed, a new evaluation id, which asks the world to
+randomise the pose; the scan it answers was taken at the old pose, so it is not scored)
+followed by `evaluation_steps` scored steps. Every robot runs ceil(P / N) rounds per
+iteration; a robot with fewer particles stands still through its missing rounds ("idle"), so
+all robots reach an iteration's end at the same step and nobody waits in simulated time.
+After the last iteration every agent tests the swarm's best with `final_evaluations`.
+
+The node feeds `on_scan` and `receive_best`; at an iteration boundary `missing_bests()` says
+which neighbours' bests it still needs (the node waits for them, bounded, then calls
+`proceed_without_missing`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from robot_agent.core import pso
+from robot_agent.core.controller import Control, braitenberg
+from robot_agent.core.fitness import FitnessAccumulator
+
+__all__ = ["EvaluationResult", "PsoAgent", "SharedBest", "Task"]
+
+Kind = Literal["candidate", "reevaluation", "final", "idle", "episode"]
+
+
+@dataclass(frozen=True)
+class Task:
+    """One evaluation slot of the schedule."""
+
+    kind: Kind
+    iteration: int
+    particle: int  # -1 for idle and final
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    kind: Kind
+    iteration: int
+    particle: int
+    evaluation: int
+    fitness: float
+    f_v: float
+    f_i: float
+    steps: int
+    start_step: int
+    end_step: int
+    position: np.ndarray
+
+
+@dataclass(frozen=True)
+class SharedBest:
+    particle: int
+    iteration: int
+    position: np.ndarray
+    fitness: float
+    evaluations: int
+
+
+@dataclass
+class StepOutput:
+    left: float
+    right: float
+    evaluation: int
+    finished: list[EvaluationResult] = field(default_factory=list)
+    share: list[SharedBest] = field(default_factory=list)
+
+
+class PsoAgent:
+    """The PSO schedule of robot `robot` of `robots`."""
+
+    def __init__(self, robot: int, robots: int, params: pso.PsoParams, control: Control,
+                 rng: np.random.Generator, evaluation_steps: int = 625,
+                 final_evaluations: int = 40) -> None:
+        self.robot, self.robots, self.params, self.control = robot, robots, params, control
+        self.rng = rng
+        self.evaluation_steps = evaluation_steps
+        self.final_evaluations = final_evaluations
+        self.block = pso.particle_block(robot, robots, params.particles)
+        self.rounds = math.ceil(params.particles / robots)
+        self.state = pso.init(rng, params)
+        self.ring = sorted({n for p in self.block for n in pso.ring_neighbours(p, params.particles)}
+                           - set(self.block))
+        # Bests received from other robots: particle -> iteration -> (position, fitness, count).
+        self.received: dict[int, dict[int, tuple[np.ndarray, float, int]]] = {}
+        self.fitness = FitnessAccumulator()
+        self.tasks = self._schedule()
+        self.task_index = 0
+        self.step_in_task = -1  # -1: the settling step comes next
+        self.evaluation = 0  # the id of the evaluation under way (0: none yet)
+        self.start_step = 0
+        self._gave_up_at = -1  # task index at which missing bests were given up on
+        self.best_position: np.ndarray | None = None
+        self.done = False
+        self._zero = (0.0, 0.0)
+
+    # --- schedule ---------------------------------------------------------------------------
+    def _schedule(self) -> list[Task]:
+        tasks: list[Task] = []
+        owned = list(self.block)
+        for it in range(self.params.iterations):
+            for r in range(self.rounds):
+                if r < len(owned):
+                    tasks.append(Task("candidate", it, owned[r]))
+                    tasks += [Task("reevaluation", it, owned[r])] * self.params.reevaluations
+                else:
+                    tasks += [Task("idle", it, -1)] * (1 + self.params.reevaluations)
+        tasks += [Task("final", self.params.iterations, -1)] * self.final_evaluations
+        return tasks
+
+    @property
+    def total_evaluations(self) -> int:
+        """Evaluations this agent reports (idle slots are not evaluations)."""
+        return sum(t.kind != "idle" for t in self.tasks)
+
+    # --- neighbours -------------------------------------------------------------------------
+    def receive_best(self, best: SharedBest) -> None:
+        """A personal best shared by another robot (ignored if it is one of ours)."""
+        if best.particle in self.block or not 0 <= best.particle < self.params.particles:
+            return
+        self.received.setdefault(best.particle, {})[best.iteration] = (
+            np.asarray(best.position, dtype=np.float64), float(best.fitness), best.evaluations)
+
+    def missing_bests(self) -> list[int]:
+        """Particles whose best of the needed iteration is not in yet (empty: go on)."""
+        task = self.tasks[self.task_index] if not self.done else None
+        if task is None or self.step_in_task != -1:
+            return []
+        first_of_iteration = self.task_index == 0 or self.tasks[self.task_index - 1].iteration \
+            != task.iteration
+        if not first_of_iteration or task.iteration == 0 or self._gave_up_at == self.task_index:
+            return []
+        need = self.ring if task.kind != "final" else [
+            p for p in range(self.params.particles) if p not in self.block]
+        return [p for p in need if task.iteration - 1 not in self.received.get(p, {})]
+
+    def proceed_without_missing(self) -> None:
+        """Go on with the last known bests of the particles still missing (a robot is gone)."""
+        self._gave_up_at = self.task_index
+
+    def _take_snapshot(self, iteration: int) -> None:
+        """Write the others' bests of `iteration` (or the latest known) into the state."""
+        for p, by_iteration in self.received.items():
+            known = [i for i in by_iteration if i <= iteration]
+            if not known:
+                continue
+            position, fitness, count = by_iteration[max(known)]
+            self.state.best_positions[p] = position
+            self.state.best_fitness[p] = fitness
+            self.state.best_count[p] = count
+            for old in [i for i in by_iteration if i < max(known)]:
+                del by_iteration[old]
+
+    def _begin_iteration(self, task: Task) -> None:
+        self._take_snapshot(task.iteration - 1)
+        if task.kind == "final":
+            position, _ = pso.swarm_best(self.state)
+            self.best_position = position.copy()
+        elif task.iteration > 0:
+            nb = pso.neighbourhood_best(self.state.best_positions, self.state.best_fitness)
+            mask = pso.particle_mask(self.block, self.params.particles)
+            pso.move(self.rng, self.state, self.params, nb, mask)
+
+    # --- stepping ---------------------------------------------------------------------------
+    def _weights(self, task: Task) -> np.ndarray:
+        if task.kind == "candidate":
+            return self.state.positions[task.particle]
+        if task.kind == "reevaluation":
+            return self.state.best_positions[task.particle]
+        assert self.best_position is not None
+        return self.best_position
+
+    def on_scan(self, step: int, proximity: np.ndarray) -> StepOutput:
+        """The command answering scan `step`, and what finished with it."""
+        if self.done:
+            return StepOutput(0.0, 0.0, self.evaluation)
+        task = self.tasks[self.task_index]
+        if self.step_in_task == -1:  # settling step of a new evaluation
+            if self.task_index == 0 or self.tasks[self.task_index - 1].iteration != task.iteration:
+                self._begin_iteration(task)
+            self.step_in_task = 0
+            self.fitness.reset()
+            self.start_step = step + 1
+            if task.kind != "idle":
+                self.evaluation += 1
+            return StepOutput(0.0, 0.0, self.evaluation)
+        if task.kind == "idle":
+            left, right = self._zero
+        else:
+            left, right = braitenberg(self._weights(task), proximity, self.control).tolist()
+            self.fitness.add(proximity, np.array((left, right)))
+        self.step_in_task += 1
+        out = StepOutput(left, right, self.evaluation)
+        if self.step_in_task >= self.evaluation_steps:
+            self._finish(task, step, out)
+        return out
+
+    def _finish(self, task: Task, step: int, out: StepOutput) -> None:
+        if task.kind != "idle":
+            f, f_v, f_i = (float(x) for x in self.fitness.result())
+            position = self._weights(task).copy()
+            mask = pso.particle_mask([task.particle], self.params.particles) \
+                if task.particle >= 0 else None
+            if task.kind == "candidate":
+                pso.record_candidate(self.state, self.params, f, mask)
+            elif task.kind == "reevaluation":
+                pso.record_reevaluation(self.state, self.params, f, mask)
+            out.finished.append(EvaluationResult(
+                task.kind, task.iteration, task.particle, self.evaluation, f, f_v, f_i,
+                int(self.fitness.steps), self.start_step, step, position))
+            last_of_particle = (self.task_index + 1 >= len(self.tasks)
+                                or self.tasks[self.task_index + 1].particle != task.particle
+                                or self.tasks[self.task_index + 1].iteration != task.iteration)
+            if task.kind in ("candidate", "reevaluation") and last_of_particle:
+                p = task.particle
+                out.share.append(SharedBest(
+                    p, task.iteration, self.state.best_positions[p].copy(),
+                    float(self.state.best_fitness[p]), int(self.state.best_count[p])))
+        self.task_index += 1
+        self.step_in_task = -1
+        if self.task_index >= len(self.tasks):
+            self.done = True

@@ -1,0 +1,127 @@
+"""One robot's online Q-learner, step by step (pure; no ROS): the table or the network.
+
+Episodes as PSO's evaluations: a settling step (zero speed, a new episode id, which asks the
+world to randomise the pose) and `episode_steps` steps in which the learner acts. The reward
+of the action taken at scan k is the per-step fitness of its consequence,
+``|v_l + v_r| / 2 * (1 - i_max)`` with the speeds of the action and the proximities of scan
+k + 1, and it is learnt from (Eq. 9) as soon as scan k + 1 arrives; the scan that answers an
+episode's last action is the next episode's settling scan (taken before the re-pose). An
+episode's fitness is its mean reward (the paper's Q-learning performance measure), with f_v
+and f_i the means of the two factors.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from robot_agent.core import qnet, qtable
+from robot_agent.core.pso_agent import EvaluationResult, StepOutput
+
+__all__ = ["QAgent"]
+
+Algorithm = Literal["qlearn-table", "qlearn-nn"]
+_EMPTY = np.zeros(0)
+
+
+class QAgent:
+    """The Q-learning schedule of one robot: `episodes` episodes, then it stands still."""
+
+    def __init__(self, algorithm: Algorithm, params: qtable.QTableParams | qnet.QNetParams,
+                 rng: np.random.Generator, episodes: int, episode_steps: int = 625) -> None:
+        self.algorithm, self.params, self.rng = algorithm, params, rng
+        self.episodes, self.episode_steps = episodes, episode_steps
+        if algorithm == "qlearn-table":
+            assert isinstance(params, qtable.QTableParams)
+            self.table = qtable.init(params)
+        else:
+            assert isinstance(params, qnet.QNetParams)
+            self.net = qnet.init(rng, params)
+        self.levels = params.levels
+        self.episode = 0  # episodes started so far; the id of the one under way
+        self.step_in_episode = -1  # -1: the settling step comes next
+        self.prev_state: int | np.ndarray | None = None
+        self.prev_action = 0
+        self.prev_speed = 0.0
+        self.sums = np.zeros(3)  # reward, speed term, i_max
+        self.count = 0
+        self.start_step = 0
+        self.done = False
+
+    @property
+    def total_evaluations(self) -> int:
+        return self.episodes
+
+    def missing_bests(self) -> list[int]:
+        return []  # no communication: the robots are only each other's obstacles
+
+    def _observe(self, proximity: np.ndarray) -> int | np.ndarray:
+        if self.algorithm == "qlearn-table":
+            return int(qtable.encode_state(proximity))
+        return proximity
+
+    def _learn(self, proximity: np.ndarray, observed: int | np.ndarray) -> None:
+        """Reward and Eq. 9 update of the previous action, now that its consequence is seen."""
+        i_max = float(proximity.max())
+        reward = self.prev_speed * (1.0 - i_max)
+        if self.algorithm == "qlearn-table":
+            assert isinstance(self.params, qtable.QTableParams)
+            qtable.update(self.table, self.params, self.prev_state, self.prev_action, reward,
+                          observed)
+        else:
+            assert isinstance(self.params, qnet.QNetParams)
+            qnet.update(self.net, self.params, self.prev_state, self.prev_action, reward,
+                        observed)
+        self.sums += (reward, self.prev_speed, i_max)
+        self.count += 1
+
+    def _act(self, observed: int | np.ndarray) -> int:
+        if self.algorithm == "qlearn-table":
+            return int(qtable.act(self.rng, self.table, observed))
+        assert isinstance(self.params, qnet.QNetParams)
+        return int(qnet.act(self.rng, self.net, self.params, observed))
+
+    def on_scan(self, step: int, proximity: np.ndarray) -> StepOutput:
+        """The command answering scan `step`, and the episode that finished with it."""
+        proximity = np.asarray(proximity, dtype=np.float64)
+        if self.done:
+            return StepOutput(0.0, 0.0, self.episode)
+        observed = self._observe(proximity)
+        if self.prev_state is not None:
+            self._learn(proximity, observed)
+        if self.step_in_episode == -1:
+            out = StepOutput(0.0, 0.0, self.episode)
+            if self.episode > 0:
+                out.finished.append(self._finish(step))
+            if self.episode >= self.episodes:
+                self.done = True
+                return out
+            self.episode += 1
+            out.evaluation = self.episode
+            self.step_in_episode = 0
+            self.start_step = step + 1
+            self.sums[:] = 0.0
+            self.count = 0
+            self.prev_state = None
+            return out
+        action = self._act(observed)
+        left, right = (self.levels[action // len(self.levels)],
+                       self.levels[action % len(self.levels)])
+        self.prev_state = observed.copy() if isinstance(observed, np.ndarray) else observed
+        self.prev_action = action
+        self.prev_speed = abs(left + right) * 0.5
+        self.step_in_episode += 1
+        if self.step_in_episode >= self.episode_steps:
+            self.step_in_episode = -1
+        return StepOutput(float(left), float(right), self.episode)
+
+    def _finish(self, step: int) -> EvaluationResult:
+        if self.algorithm == "qlearn-nn":
+            assert isinstance(self.params, qnet.QNetParams)
+            qnet.end_episode(self.net, self.params)
+        self.prev_state = None
+        reward, f_v, f_i = self.sums / max(self.count, 1)
+        return EvaluationResult("episode", self.episode - 1, -1, self.episode, float(reward),
+                                float(f_v), float(f_i), self.count, self.start_step, step - 1,
+                                _EMPTY)
