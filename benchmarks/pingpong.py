@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
-    from swarm_ros.topics import QOS, proximity_topic, wheels_topic
+    from swarm_ros.topics import QOS, QOS_LIVE, proximity_topic, wheels_topic
 
     rclpy.init()
     node = rclpy.create_node("pingpong")
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     got = np.zeros(n, dtype=bool)
     for i in range(n):
         node.create_subscription(WheelSpeeds, wheels_topic(i),
-                                 lambda m, i=i: got.__setitem__(i, True), QOS)
+                                 lambda m, i=i: got.__setitem__(i, True), QOS_LIVE)
     while not all(pb.get_subscription_count() > 0 for pb in pubs) or not all(
             node.count_publishers(wheels_topic(i)) > 0 for i in range(n)):
         executor.spin_once(timeout_sec=0.05)

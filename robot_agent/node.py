@@ -27,6 +27,7 @@ from robot_agent.settings import AgentConfig, node_name
 from swarm_ros.spin import spin_once
 from swarm_ros.topics import (
     QOS,
+    QOS_LIVE,
     evaluation_topic,
     particle_topic,
     proximity_topic,
@@ -51,7 +52,7 @@ class AgentNode(Node):
         self.command = WheelSpeeds(robot=i)
         self.command.header.frame_id = f"robot_{i}"
         self.create_subscription(ProximityScan, proximity_topic(i),
-                                 lambda scan: self.scans.append(scan), QOS)
+                                 lambda scan: self.scans.append(scan), QOS_LIVE)
         self.best_pubs: dict[int, Any] = {}
         if isinstance(learner, PsoAgent):
             for j in learner.block:

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
-    from swarm_ros.topics import QOS, proximity_topic, wheels_topic
+    from swarm_ros.topics import QOS, QOS_LIVE, proximity_topic, wheels_topic
 
     rclpy.init()
     node = rclpy.create_node(f"scripted_agent_{args.robot}")
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             marks["end"] = time.perf_counter()
             done.append(True)
 
-    node.create_subscription(ProximityScan, proximity_topic(args.robot), on_scan, QOS)
+    node.create_subscription(ProximityScan, proximity_topic(args.robot), on_scan, QOS_LIVE)
     try:
         while not done:
             rclpy.spin_once(node, timeout_sec=0.1)

@@ -35,6 +35,7 @@ from swarm_ros.spin import spin_once
 from swarm_ros.topics import (
     POSES,
     QOS,
+    QOS_LIVE,
     STATUS,
     cmd_vel_topic,
     proximity_topic,
@@ -69,7 +70,7 @@ class WorldServer(Node):
             self.scans[i].header.frame_id = f"robot_{i}"
             self.create_subscription(
                 WheelSpeeds, wheels_topic(i), lambda raw, i=i: self._on_wheels(i, raw),
-                QOS, raw=True)
+                QOS_LIVE, raw=True)
             if server.clock == "realtime":  # lockstep waits only for agents' WheelSpeeds
                 self.create_subscription(
                     Twist, cmd_vel_topic(i), lambda msg, i=i: self._on_twist(i, msg), 10)
@@ -182,7 +183,8 @@ class WorldServer(Node):
         self.publish_status()
 
     def agents_connected(self) -> bool:
-        return all(p.get_subscription_count() > 0 for p in self.scan_pubs) and all(
+        readers = 1 + self.server.extra_subscribers
+        return all(p.get_subscription_count() >= readers for p in self.scan_pubs) and all(
             self.count_publishers(wheels_topic(i)) > 0 for i in range(self.config.robots))
 
     def run_lockstep(self, executor: Any) -> None:

@@ -28,6 +28,9 @@ class ServerConfig:
     poses_every: int = 1
     # Stop after this many steps (0: run until stopped).
     max_steps: int = 0
+    # Lockstep: also wait for this many more readers of every scan topic (e.g. 1 for the
+    # recorder) before stepping, so that they see the run from step 0.
+    extra_subscribers: int = 0
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -37,3 +40,4 @@ class ServerConfig:
         check_range(name, "command_expiry", self.command_expiry, 0.0, 60.0, low_open=True)
         check_range(name, "poses_every", self.poses_every, 0, 10**9)
         check_range(name, "max_steps", self.max_steps, 0, 2**62)
+        check_range(name, "extra_subscribers", self.extra_subscribers, 0, 100)

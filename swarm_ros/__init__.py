@@ -6,6 +6,7 @@ from swarm_ros.topics import (
     POSES,
     PROXIMITY,
     QOS,
+    QOS_LIVE,
     RUN_INFO,
     STATUS,
     WHEELS,

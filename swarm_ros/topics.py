@@ -4,9 +4,14 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# Reliable and deep enough that a lockstep exchange never loses a message to a slow reader.
+# Publishers: reliable, and deep enough that a lockstep exchange never loses a message to a
+# slow reader; transient-local, so a reader that matches late (the recorder) still gets the
+# last `depth` messages. Subscribers of the lockstep loop use volatile `QOS_LIVE` (they want
+# only what is new); the recorder subscribes with `QOS` and so receives that history.
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                 history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+                 history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_LIVE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
 # Latched for late joiners (the recorder, a user's inspection tool).
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST,

@@ -76,6 +76,35 @@ _PROX0 = np.ascontiguousarray(_PROX_AT)
 _PROX1 = np.ascontiguousarray(np.append(np.diff(_PROX_AT), 0.0))
 
 
+# Taylor coefficients in h^2 of sin(h) / h and cos(h), to h^8 and h^10: the truncation error is
+# below 1e-19 for |h| <= 0.125.
+_SINC_SERIES = tuple((-1.0) ** i / math.factorial(2 * i + 1) for i in range(5))
+_COS_SERIES = tuple((-1.0) ** i / math.factorial(2 * i) for i in range(6))
+
+
+def _horner(h2: np.ndarray, coefficients: tuple[float, ...], out: np.ndarray) -> np.ndarray:
+    """sum_i coefficients[i] * h2**i into `out` (not aliasing h2)."""
+    out.fill(coefficients[-1])
+    for a in coefficients[-2::-1]:
+        out *= h2
+        out += a
+    return out
+
+
+def _rotate(
+    c: np.ndarray, s: np.ndarray, cr: np.ndarray, sr: np.ndarray,
+    out_c: np.ndarray, out_s: np.ndarray, tmp: np.ndarray, tmp2: np.ndarray,
+) -> None:
+    """(out_c, out_s) = (c, s) rotated by the angle whose (cos, sin) is (cr, sr); the outputs
+    may be c and s themselves."""
+    np.multiply(s, sr, out=tmp)
+    np.multiply(c, sr, out=tmp2)
+    np.multiply(c, cr, out=out_c)
+    out_c -= tmp
+    np.multiply(s, cr, out=out_s)
+    out_s += tmp2
+
+
 def noisy_proximity(
     distance: np.ndarray,
     z: np.ndarray,
@@ -156,9 +185,13 @@ class BatchWorld:
         self._sin_a = np.sin(angles)
         m = self._cos_a.size
 
-        # State: x, y, heading, each (worlds, robots) and contiguous.
-        self._state = np.zeros((3, w, n))
-        self._x, self._y, self._th = self._state
+        # State, each (worlds, robots) and contiguous: x, y, heading, and the heading's cos
+        # and sin, kept up to date by rotation (float64 sin/cos cost ~20 ns each here, more
+        # than all the rest of a robot's substep).
+        self._pose = np.zeros((3, w, n))
+        self._x, self._y, self._th = self._pose
+        self._cs = np.zeros((2, w, n))
+        self._c, self._s = self._cs
         # Cached proximity of the current state, sensor-major (9, worlds, robots): with the
         # sensor axis outermost every broadcast of a per-robot value runs over long
         # contiguous inner loops (numpy's per-loop overhead dominates on loops of 9).
@@ -166,32 +199,25 @@ class BatchWorld:
         self._reading_valid = False
 
         # Robot pairs (i < j) and the signed incidence matrix that turns positions into pair
-        # differences (x @ D = x_i - x_j) and pair pushes back into robot moves (k @ D.T).
+        # differences (x @ inc = x_i - x_j) and pair moves back into robot moves.
         ii, jj = np.triu_indices(n, 1)
         self._pairs = ii.size
         inc = np.zeros((n, ii.size))
         inc[ii, np.arange(ii.size)] = 1.0
         inc[jj, np.arange(ii.size)] = -1.0
         self._inc = inc
+        self._inc_t = np.ascontiguousarray(inc.T)
         self._inc_i = np.maximum(inc, 0.0)  # robot i of each pair
         self._inc_j = np.maximum(-inc, 0.0)  # robot j of each pair
+        self._inc_it = np.ascontiguousarray(self._inc_i.T)
+        self._inc_jt = np.ascontiguousarray(self._inc_j.T)
 
         # Scratch for step().
         self._wheels = np.empty((w, n, 2))
         self._slip = np.empty((w, n, 2))
-        self._v = np.empty((w, n))
-        self._om = np.empty((w, n))
-        self._c = np.empty((w, n))
-        self._s = np.empty((w, n))
-        self._cw = np.empty((w, n))
-        self._sw = np.empty((w, n))
-        self._tmp = np.empty((w, n))
-        self._tmp2 = np.empty((w, n))
+        self._scratch = np.empty((11, w, n))
         p = max(ii.size, 1)
-        self._pdx = np.empty((w, p))
-        self._pdy = np.empty((w, p))
-        self._pd = np.empty((w, p))
-        self._pk = np.empty((w, p))
+        self._pair_scratch = np.empty((3, w, p))
 
         # Scratch for proximity(), per chunk of worlds.
         self._chunk = max(1, min(w, _CHUNK_ELEMENTS // (n * m)))
@@ -217,7 +243,7 @@ class BatchWorld:
     def poses(self) -> np.ndarray:
         """Ground truth, a new float64 array (worlds, robots, 3): x, y (m), heading in
         (-pi, pi]."""
-        return np.moveaxis(self._state, 0, -1).copy()
+        return np.moveaxis(self._pose, 0, -1).copy()
 
     def set_poses(self, poses: np.ndarray) -> None:
         """Place the robots at `poses` (worlds, robots, 3) exactly; headings are wrapped to
@@ -234,6 +260,8 @@ class BatchWorld:
         self._y[...] = p[..., 1]
         self._th[...] = p[..., 2]
         _wrap(self._th)
+        np.cos(self._th, out=self._c)
+        np.sin(self._th, out=self._s)
         self._reading_valid = False
 
     def randomise_poses(self, which: np.ndarray | None = None) -> None:
@@ -313,53 +341,73 @@ class BatchWorld:
         if not np.isfinite(wh).all():
             wh[~np.isfinite(wh)] = 0.0
         np.clip(wh, -1.0, 1.0, out=wh)
-        s = self.config.wheel_slip
-        if s > 0.0:
+        slip = self.config.wheel_slip
+        if slip > 0.0:
             f = self._slip
             self._slip_rng.random(out=f)
-            f *= 2.0 * s
-            f += 1.0 - s
+            f *= 2.0 * slip
+            f += 1.0 - slip
             wh *= f
         vl = wh[..., 0]
         vr = wh[..., 1]
-        v, om, tmp = self._v, self._om, self._tmp
+        chord, turn, half, ch, sh, cw, sw, cm, sm, tmp, tmp2 = self._scratch
         ms = KHEPERA.max_speed
         dt = self._dt
         k = self.config.physics_substeps
-        # Turn per substep and the chord of the arc per substep: v dt sinc(w dt / 2).
-        np.subtract(vr, vl, out=om)
-        om *= ms / KHEPERA.wheel_separation * dt
-        np.add(vl, vr, out=v)
-        v *= 0.5 * ms * dt
-        np.multiply(om, 0.5 / math.pi, out=tmp)
-        v *= np.sinc(tmp)
-        # Mid-substep heading of the first substep, then rotate by the turn per substep.
-        c, sn, cw, sw, tmp2 = self._c, self._s, self._cw, self._sw, self._tmp2
-        np.multiply(om, 0.5, out=tmp)
-        tmp += self._th
-        np.cos(tmp, out=c)
-        np.sin(tmp, out=sn)
-        if k > 1:
-            np.cos(om, out=cw)
-            np.sin(om, out=sw)
+        # Per substep: turn w dt, and the chord of that arc, v dt sinc(w dt / 2), travelled
+        # along the substep's mid heading (exact for free motion, as in the PyBullet world).
+        np.subtract(vr, vl, out=turn)
+        turn *= ms / KHEPERA.wheel_separation * dt
+        np.add(vl, vr, out=chord)
+        chord *= 0.5 * ms * dt
+        np.multiply(turn, 0.5, out=half)
+        if max(np.maximum.reduce(half, axis=None), -np.minimum.reduce(half, axis=None)) <= 0.125:
+            # Small half-turns (the paper's set-up: <= 0.04 rad): Taylor series, exact to
+            # rounding for |h| <= 0.125 and ~10x cheaper than np.sin / np.cos.
+            np.multiply(half, half, out=tmp)
+            _horner(tmp, _SINC_SERIES, sh)  # sin(h) / h
+            chord *= sh
+            sh *= half
+            _horner(tmp, _COS_SERIES, ch)
+        else:
+            np.sin(half, out=sh)
+            np.cos(half, out=ch)
+            np.divide(half, math.pi, out=tmp)
+            chord *= np.sinc(tmp)
+        # Rotation by the full turn of a substep: double angle of the half turn.
+        np.multiply(ch, ch, out=cw)
+        np.multiply(sh, sh, out=tmp)
+        cw -= tmp
+        np.multiply(sh, ch, out=sw)
+        sw *= 2.0
+        c, s = self._c, self._s
+        _rotate(c, s, ch, sh, cm, sm, tmp, tmp2)  # mid heading of the first substep
         x, y = self._x, self._y
         for sub in range(k):
-            np.multiply(v, c, out=tmp)
+            np.multiply(chord, cm, out=tmp)
             x += tmp
-            np.multiply(v, sn, out=tmp)
+            np.multiply(chord, sm, out=tmp)
             y += tmp
             self._resolve_contacts()
             if sub + 1 < k:
-                # (c, s) <- (c, s) rotated by the substep's turn.
-                np.multiply(c, sw, out=tmp)
-                np.multiply(sn, sw, out=tmp2)
-                c *= cw
-                c -= tmp2
-                sn *= cw
-                sn += tmp
-        om *= k
-        self._th += om
-        _wrap(self._th)
+                _rotate(cm, sm, cw, sw, cm, sm, tmp, tmp2)
+        _rotate(cm, sm, ch, sh, c, s, tmp, tmp2)  # end heading
+        # Keep (c, s) on the unit circle: one Newton step of 1 / |(c, s)| (rounding drift).
+        np.multiply(c, c, out=tmp)
+        np.multiply(s, s, out=cm)
+        tmp += cm
+        tmp *= -0.5
+        tmp += 1.5
+        c *= tmp
+        s *= tmp
+        th = self._th
+        turn *= k
+        th += turn
+        if max(np.maximum.reduce(th, axis=None), -np.minimum.reduce(th, axis=None)) < 3 * math.pi:
+            np.subtract(th, 2.0 * math.pi, out=th, where=th > math.pi)
+            np.add(th, 2.0 * math.pi, out=th, where=th <= -math.pi)
+        else:
+            _wrap(th)
         self._step_count += 1
         self._reading_valid = False
 
@@ -377,39 +425,45 @@ class BatchWorld:
         np.maximum(y, -lim, out=y)
         if self._pairs == 0:
             return
-        dx, dy, d2 = self._pdx, self._pdy, self._pd
+        dx, dy, d2 = self._pair_scratch
         np.matmul(x, self._inc, out=dx)
         np.matmul(y, self._inc, out=dy)
         np.multiply(dx, dx, out=d2)
-        np.multiply(dy, dy, out=self._pk)
-        d2 += self._pk
-        # Contacts are rare per world and substep: only the worlds with an overlap go on.
-        rows = np.flatnonzero(np.minimum.reduce(d2, axis=1) < (2.0 * self._radius) ** 2)
-        if rows.size == 0:
+        np.multiply(dy, dy, out=dx)
+        d2 += dx
+        touch = (2.0 * self._radius) ** 2
+        # One reduction over the flat array (a reduction along the short pairs axis costs
+        # ~40 ns per world); contacts are rare, so only the worlds with one go on.
+        if np.minimum.reduce(d2, axis=None) >= touch:
             return
+        rows = np.unique(np.flatnonzero(d2.reshape(-1) < touch) // self._pairs)
         xs, ys = x[rows], y[rows]
+        active = np.arange(rows.size)
         for _ in range(_CONTACT_ITERATIONS):
-            if self._push_apart(xs, ys):
+            xa, ya = xs[active], ys[active]
+            still = self._push_apart(xa, ya)
+            xs[active] = xa
+            ys[active] = ya
+            active = active[still]
+            if active.size == 0:
                 break
         x[rows] = xs
         y[rows] = ys
 
-    def _push_apart(self, x: np.ndarray, y: np.ndarray) -> bool:
+    def _push_apart(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """One Jacobi projection pass over the worlds in `x`, `y` (rows, robots), in place:
         the two robots of every overlapping pair move apart along their centre line until they
         touch, half each, except that a robot pressed against a wall passes its share of the
-        motion into that wall on to the other robot; then clamp to the walls. Returns True if
-        no overlap (beyond `_CONTACT_TOLERANCE`) was found before the pass."""
+        motion into that wall on to the other robot; then clamp to the walls. Returns which
+        rows still overlap (by more than `_CONTACT_TOLERANCE`) after the pass."""
         r, lim = self._radius, self._limit
-        inc, inc_i, inc_j = self._inc, self._inc_i, self._inc_j
+        inc = self._inc
         dx = x @ inc
         dy = y @ inc
         d = dx * dx
         d += dy * dy
         np.maximum(d, 1e-24, out=d)  # coincident centres: no direction, no push (no NaN)
         np.sqrt(d, out=d)
-        if np.maximum.reduce(2.0 * r - d, axis=None) <= _CONTACT_TOLERANCE:
-            return True
         # Robot i's half share moves it by k * (x_i - x_j, y_i - y_j): k = r / |d| - 1/2.
         k = np.divide(r, d, out=d)
         k -= 0.5
@@ -417,19 +471,28 @@ class BatchWorld:
         dx *= k
         dy *= k
         for pos, delta in ((x, dx), (y, dy)):
+            if np.maximum.reduce(np.abs(pos), axis=None) < lim:
+                pos += delta @ self._inc_t  # nobody at a wall of this axis
+                continue
             # +1 / -1 where a robot touches the + / - wall of this axis, 0 elsewhere.
             side = (pos >= lim).astype(np.float64)
             side -= pos <= -lim
             # Blocked: the share would push the robot into the wall it touches.
-            blocked_i = (side @ inc_i) * delta > 0.0
-            blocked_j = (side @ inc_j) * delta < 0.0
+            blocked_i = (side @ self._inc_i) * delta > 0.0
+            blocked_j = (side @ self._inc_j) * delta < 0.0
             share_i = (1.0 + blocked_j) * ~blocked_i
             share_j = (1.0 + blocked_i) * ~blocked_j
-            pos += (delta * share_i) @ inc_i.T
-            pos -= (delta * share_j) @ inc_j.T
+            pos += (delta * share_i) @ self._inc_it
+            pos -= (delta * share_j) @ self._inc_jt
             np.minimum(pos, lim, out=pos)
             np.maximum(pos, -lim, out=pos)
-        return False
+        # Overlap left.
+        np.matmul(x, inc, out=dx)
+        np.matmul(y, inc, out=dy)
+        np.multiply(dx, dx, out=d)
+        dy *= dy
+        d += dy
+        return np.minimum.reduce(d, axis=1) < (2.0 * r - _CONTACT_TOLERANCE) ** 2
 
     # ----------------------------------------------------------------------------- sensing
 
@@ -438,7 +501,8 @@ class BatchWorld:
         if views is None:
             n = b * self.robots * self._cos_a.size
             shape = (self._cos_a.size, b, self.robots)
-            views = (*tuple(buf[:n].reshape(shape) for buf in self._buf), self._ibuf[:n].reshape(shape))
+            floats = tuple(buf[:n].reshape(shape) for buf in self._buf)
+            views = (*floats, self._ibuf[:n].reshape(shape))
             self._views[b] = views
         return views
 
@@ -448,9 +512,8 @@ class BatchWorld:
         t, dx, dy, p, q = views[:5]
         x = self._x[lo:hi]
         y = self._y[lo:hi]
-        th = self._th[lo:hi]
-        c = np.cos(th)
-        s = np.sin(th)
+        c = self._c[lo:hi]
+        s = self._s[lo:hi]
         ca, sa = self._cos_a[:, None, None], self._sin_a[:, None, None]
         # Beam directions (cos, sin of heading + sensor angle), by rotation.
         np.multiply(c, ca, out=dx)
@@ -548,8 +611,11 @@ class BatchWorld:
                 placed[rows, i] = True
                 todo = todo[~ok]
         rows, cols = np.nonzero(mask)
-        self._th[rows, cols] = rng.uniform(-math.pi, math.pi, size=rows.size)
-        _wrap(self._th)
+        heading = rng.uniform(-math.pi, math.pi, size=rows.size)
+        heading[heading <= -math.pi] = math.pi  # (-pi, pi], as reported everywhere
+        self._th[rows, cols] = heading
+        self._c[rows, cols] = np.cos(heading)
+        self._s[rows, cols] = np.sin(heading)
         self._reading_valid = False
 
 

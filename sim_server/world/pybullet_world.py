@@ -174,8 +174,11 @@ class PyBulletWorld:
                 physicsClientId=cid,
             )
             self._bodies.append(body)
-        r2 = np.full((self._n, 1, self._n), self._radius * self._radius)
-        r2[np.arange(self._n), 0, np.arange(self._n)] = -1.0
+        # R^2 per (robot j, beam of robot i), -1 where i == j: a beam never hits its own body.
+        m = self._sensor_units.size
+        r2 = np.full((self._n, self._n * m), self._radius * self._radius)
+        for j in range(self._n):
+            r2[j, j * m : (j + 1) * m] = -1.0
         self._circle_r2 = r2
 
     # ----------------------------------------------------------------------------- protocol
@@ -350,31 +353,33 @@ class PyBulletWorld:
         return o, d
 
     def _analytic_distances(self) -> np.ndarray:
-        """Exact beam distances, >= 0, not limited to MAX_RANGE (inf only if no wall is ahead,
-        which cannot happen inside the arena)."""
+        """Exact beam distances (robots, 9), >= 0, not limited to MAX_RANGE."""
         n = self._n
-        o, d = self._beams()
-        # Walls, x and y at once on the interleaved float view: a beam leaves the (convex)
+        # All beams of all robots in one flat axis: origins o and unit directions d as x + iy.
+        d = (self._units[:, None] * self._sensor_units[None, :]).ravel()
+        o = np.repeat(self._centres, self._sensor_units.size) + KHEPERA.sensor_radius * d
+        # Walls, x and y at once on the interleaved float views: a beam leaves the (convex)
         # arena through the wall plane it points to, at t = (+-h - o) / d. A zero component
         # keeps its sign on the denominator and gives a huge t instead of a division by zero.
         dv = d.view(np.float64)
         ov = o.view(np.float64)
         t_axis = (np.copysign(self.config.half_size, dv) - ov) / (dv + np.copysign(1e-300, dv))
-        t = t_axis.reshape(n, -1, 2).min(axis=2)
+        t = np.minimum(t_axis[0::2], t_axis[1::2])
         if n > 1:
-            # Beam against robot j's circle: in the beam's frame (rotate by conj(d)) the centre
-            # is at along = -b, across = e; the ray meets the circle where |e| <= R, first at
-            # t = -b - sqrt(R^2 - e^2), and not at all if the circle is behind (b > root).
-            q = (o[:, :, None] - self._centres[None, None, :]) * d.conj()[:, :, None]
+            # Beam against robot j's circle, (robots j, beams): in the beam's frame (rotate by
+            # conj(d)) the origin is at along = b, across = e from the centre; the ray meets
+            # the circle iff |e| <= R, first at t = -b - sqrt(R^2 - e^2), and not at all if the
+            # circle is behind the origin (far intersection -b + sqrt(...) < 0).
+            q = (o[None, :] - self._centres[:, None]) * d.conj()[None, :]
             b = q.real
             e = q.imag
-            # R^2, or -1 against the beam's own body (a beam leaves it radially).
-            disc = self._circle_r2 - e * e
-            root = np.sqrt(disc, out=np.full_like(disc, np.nan), where=disc >= 0.0)
-            far = np.where(root >= b, b + root, -np.inf)  # NaN (a miss) compares false
+            disc = self._circle_r2 - e * e  # R^2 is -1 against the beam's own body: no hit
+            root = np.sqrt(np.maximum(disc, 0.0))
+            key = np.where((disc >= 0.0) & (root >= b), b + root, -np.inf)
             # Nearest hit over robots = -max(b + root); an origin inside a circle gives < 0.
-            t = np.minimum(t, -far.max(axis=2))
-        return np.maximum(t, 0.0)  # an obstacle covering the mounting point reads 0
+            t = np.minimum(t, -key.max(axis=0))
+        # An obstacle covering the mounting point (touching or penetrating) reads 0.
+        return np.maximum(t, 0.0).reshape(n, -1)
 
     def _bullet_distances(self) -> np.ndarray:
         o, d = self._beams()
