@@ -22,17 +22,25 @@ __all__ = ["measure"]
 def measure(robots: int, steps: int, seed: int = 0) -> float:
     """Robot-steps per second (robots * control steps / wall s) of step + proximity over
     `steps` control steps, after a short warm-up; noise and slip on."""
+    return _measure(robots, steps, seed)[0]
+
+
+def _measure(robots: int, steps: int, seed: int = 0) -> tuple[float, float]:
+    """(wall-clock, process-CPU) robot-steps/s. The CPU rate is less disturbed by other
+    processes on a shared machine (not entirely: they share caches and cores)."""
     commands = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(steps, robots, 2))
     with PyBulletWorld(WorldConfig(robots=robots, sensor_noise=True, wheel_slip=0.1), seed) as w:
         for k in range(min(100, steps)):
             w.step(commands[k])
             w.proximity()
-        start = time.perf_counter()
+        wall = time.perf_counter()
+        cpu = time.process_time()
         for k in range(steps):
             w.step(commands[k])
             w.proximity()
-        elapsed = time.perf_counter() - start
-    return robots * steps / elapsed
+        wall = time.perf_counter() - wall
+        cpu = time.process_time() - cpu
+    return robots * steps / wall, robots * steps / cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,10 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=5000)
     p.add_argument("--robots", type=int, nargs="+", default=[1, 4])
     args = p.parse_args(argv)
-    print(f"{'robots':>6} {'control steps/s':>16} {'robot-steps/s':>14}")
+    print(f"{'robots':>6} {'control steps/s':>16} {'robot-steps/s':>14} {'(per CPU s)':>12}")
     for n in args.robots:
-        rate = measure(n, args.steps)
-        print(f"{n:>6} {rate / n:>16.0f} {rate:>14.0f}")
+        rate, cpu_rate = _measure(n, args.steps)
+        print(f"{n:>6} {rate / n:>16.0f} {rate:>14.0f} {cpu_rate:>12.0f}")
     return 0
 
 

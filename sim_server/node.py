@@ -227,6 +227,7 @@ class WorldServer(Node):
                 spin_once(executor, left)
 
     def _count_misses(self) -> None:
+        self._last_status = -math.inf  # report every miss at once: the run's result counts them
         for i in np.flatnonzero(~self.received):
             self.misses[i] += 1
             self.wheels[i] = 0.0

@@ -39,8 +39,11 @@ __all__ = ["BatchWorld", "noisy_proximity"]
 
 _MAX_POSE_ROUNDS = 100_000
 # Extra projection passes, each only over the worlds that still overlap after the last one.
-_CONTACT_ITERATIONS = 8
-_CONTACT_TOLERANCE = 1e-12  # m of remaining overlap that counts as resolved
+_CONTACT_ITERATIONS = 4
+# Overlap (m) that counts as contact. Resting contacts (exactly touching, up to rounding) are
+# not worth a pass; a pass resolves a lone pair exactly, while chains of three robots converge
+# geometrically (about halving per pass), and what is left over carries to the next substep.
+_CONTACT_TOLERANCE = 1e-6
 # Elements (worlds * robots * 9) handled per proximity chunk: small enough that the chunk's
 # scratch arrays stay in the L2 cache, large enough that numpy's per-call overhead is small.
 _CHUNK_ELEMENTS = 32768
@@ -431,7 +434,7 @@ class BatchWorld:
         np.multiply(dx, dx, out=d2)
         np.multiply(dy, dy, out=dx)
         d2 += dx
-        touch = (2.0 * self._radius) ** 2
+        touch = (2.0 * self._radius - _CONTACT_TOLERANCE) ** 2
         # One reduction over the flat array (a reduction along the short pairs axis costs
         # ~40 ns per world); contacts are rare, so only the worlds with one go on.
         if np.minimum.reduce(d2, axis=None) >= touch:

@@ -282,6 +282,7 @@ class PyBulletWorld:
             chords.append(v * math.sin(half_turn) / half_turn if half_turn != 0.0 else v)
             omegas.append(om)
             starts.append(heading + half_turn)
+        # The hot loop passes physicsClientId positionally: pybullet parses that faster.
         cid = self._client
         bodies = self._bodies
         reset_velocity = pb.resetBaseVelocity
@@ -292,10 +293,9 @@ class PyBulletWorld:
             for body, chord, om, start in zip(bodies, chords, omegas, starts, strict=True):
                 heading = start + s * (om * dt)
                 reset_velocity(
-                    body, (chord * cos(heading), chord * sin(heading), 0.0), (0.0, 0.0, om),
-                    physicsClientId=cid,
+                    body, (chord * cos(heading), chord * sin(heading), 0.0), (0.0, 0.0, om), cid
                 )
-            step_simulation(physicsClientId=cid)
+            step_simulation(cid)
         self._step_count += 1
         self._read_poses()
         self._reading = None
@@ -422,10 +422,9 @@ class PyBulletWorld:
         centres = self._centres
         units = self._units
         tol = _UPRIGHT_TOLERANCE
+        get_pose = pb.getBasePositionAndOrientation
         for i, body in enumerate(self._bodies):
-            (x, y, z), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
-                body, physicsClientId=cid
-            )
+            (x, y, z), (qx, qy, qz, qw) = get_pose(body, cid)  # cid = physicsClientId
             yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
             if yaw <= -math.pi:
                 yaw = math.pi

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,12 +27,13 @@ def make_world() -> Iterator[MakeWorld]:
     """Build worlds (noise and slip off unless asked) and close them after the test."""
     made: list[PyBulletWorld] = []
 
-    def make(robots: int = 1, seed: int = 0, ray_test: str = "analytic", **kw: object) -> (
+    def make(robots: int = 1, seed: int = 0, ray_test: str = "analytic", **kw: Any) -> (
         PyBulletWorld
     ):
         kw.setdefault("sensor_noise", False)
         kw.setdefault("wheel_slip", 0.0)
-        world = PyBulletWorld(WorldConfig(robots=robots, **kw), seed, ray_test=ray_test)  # type: ignore[arg-type]
+        config = WorldConfig(robots=robots, **kw)
+        world = PyBulletWorld(config, seed, ray_test=ray_test)  # type: ignore[arg-type]
         made.append(world)
         return world
 

@@ -1,0 +1,182 @@
+"""The run's monitor: follows Evaluations and personal bests over ROS, and sums them up.
+
+It runs inside `./swarm run` on the run's domain, in a context of its own, so one process can
+monitor several runs one after the other (tests do).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections import defaultdict
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+from swarm_msgs.msg import Evaluation, ParticleBest
+from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic
+
+__all__ = ["Monitor", "Progress", "final_window"]
+
+
+def final_window(algorithm: str, episodes: int) -> tuple[int, int]:
+    """Episodes [first, end) whose mean reward is the paper's final performance.
+
+    The table learner: the last 200 of 1000 episodes; the network: episodes 1000-1500 of 1500.
+    Shorter runs keep the same fractions (the last fifth, the last third).
+    """
+    share = 200 / 1000 if algorithm == "qlearn-table" else 500 / 1500
+    first = episodes - max(1, round(episodes * share))
+    return max(0, first), episodes
+
+
+class Monitor:
+    def __init__(self, algorithm: str, robots: int, config: dict[str, Any], domain: int) -> None:
+        self.algorithm, self.robots, self.config = algorithm, robots, config
+        self.expected = config["expected_evaluations"]
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node("run_monitor", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.evaluations: list[list[Evaluation]] = [[] for _ in range(robots)]
+        self.bests: dict[int, dict[int, float]] = defaultdict(dict)  # iteration -> particle
+        self.status: dict[str, str] = {}
+        for i in range(robots):
+            self.node.create_subscription(Evaluation, evaluation_topic(i),
+                                          lambda m, i=i: self.evaluations[i].append(m), QOS)
+        for j in range(int(config["learner"].get("particles", 0)) if algorithm == "pso" else 0):
+            self.node.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
+        self.node.create_subscription(DiagnosticStatus, STATUS, self._on_status, 10)
+
+    def _on_best(self, msg: ParticleBest) -> None:
+        self.bests[msg.iteration][msg.particle] = msg.fitness
+
+    def _on_status(self, msg: DiagnosticStatus) -> None:
+        self.status = {kv.key: kv.value for kv in msg.values}
+
+    def spin(self, seconds: float) -> None:
+        """Wait up to `seconds` for messages, then take whatever else is ready."""
+        self.executor.spin_once(timeout_sec=seconds)
+        for _ in range(100):
+            self.executor.spin_once(timeout_sec=0)
+
+    def complete(self) -> bool:
+        return all(len(e) >= n for e, n in zip(self.evaluations, self.expected, strict=True))
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    # --- progress ---------------------------------------------------------------------------
+    def sim_time(self) -> float:
+        """Simulated seconds so far: the world's last status or the latest evaluation's end."""
+        ends = [e[-1].end.sec + e[-1].end.nanosec * 1e-9 for e in self.evaluations if e]
+        return max([float(self.status.get("time", 0.0)), *ends])
+
+    def progress_line(self, wall: float) -> str:
+        done = sum(len(e) for e in self.evaluations)
+        total = sum(self.expected)
+        sim = self.sim_time()
+        rtf = sim / wall if wall > 0 else 0.0
+        if self.algorithm == "pso":
+            iterations = int(self.config["learner"]["iterations"])
+            finished = [t for t in sorted(self.bests)
+                        if len(self.bests[t]) == int(self.config["learner"]["particles"])]
+            best = max(self.bests[finished[-1]].values()) if finished else math.nan
+            head = (f"iteration {len(finished)}/{iterations}  best fitness {best:.3f}")
+        else:
+            recent = [e[-1].fitness for e in self.evaluations if e]
+            episode = min((len(e) for e in self.evaluations), default=0)
+            head = (f"episode {episode}/{self.expected[0]}  mean reward "
+                    f"{np.mean(recent) if recent else math.nan:.3f}")
+        return (f"{head}  evaluations {done}/{total}  sim {sim:.0f} s  wall {wall:.0f} s  "
+                f"x{rtf:.1f} real time")
+
+    # --- result -----------------------------------------------------------------------------
+    def result(self, config: dict[str, Any], wall: float) -> dict[str, Any]:
+        world, agent, learner = config["world"], config["agent"], config["learner"]
+        t_e = agent["evaluation_steps"] * world["control_period"]
+        out: dict[str, Any] = {"algorithm": self.algorithm, "robots": self.robots,
+                               "config": config}
+        if self.algorithm == "pso":
+            out["iterations"] = self._pso_curve(t_e, learner)
+            finals = [e.fitness for ev in self.evaluations for e in ev if e.kind == "final"]
+            per_robot = [float(np.mean([e.fitness for e in ev if e.kind == "final"]))
+                         for ev in self.evaluations if any(e.kind == "final" for e in ev)]
+            what = f"mean of {agent['final_evaluations']} final evaluations on each robot"
+            values = finals
+            best = [e for ev in self.evaluations for e in ev if e.kind == "final"]
+            out["best_position"] = list(best[0].position) if best else []
+        else:
+            episodes = min(len(e) for e in self.evaluations)
+            rewards = np.array([[e.fitness for e in ev[:episodes]] for ev in self.evaluations])
+            out["episodes"] = [{"episode": k, "mean_reward": float(rewards[:, k].mean()),
+                                "per_robot": rewards[:, k].tolist()} for k in range(episodes)]
+            first, end = final_window(self.algorithm, episodes)
+            values = rewards[:, first:end].ravel().tolist()
+            per_robot = rewards[:, first:end].mean(axis=1).tolist()
+            what = f"mean reward of episodes {first}-{end - 1} of every robot"
+        out["final"] = {"mean": float(np.mean(values)) if values else math.nan,
+                        "std": float(np.std(values)) if values else math.nan,
+                        "n": len(values), "per_robot": per_robot, "what": what}
+        sim = self.sim_time()
+        out.update({"wall_time_s": wall, "sim_time_s": sim,
+                    "real_time_factor": sim / wall if wall else math.nan,
+                    "missed_commands": int(self.status.get("misses", 0)),
+                    "misses_per_robot": [int(self.status.get(f"misses_robot_{i}", 0))
+                                         for i in range(self.robots)],
+                    "rejected_commands": {k[len("rejected_"):]: int(v)
+                                          for k, v in self.status.items()
+                                          if k.startswith("rejected_")},
+                    "evaluations_received": [len(e) for e in self.evaluations]})
+        return out
+
+    def _pso_curve(self, t_e: float, learner: dict[str, Any]) -> list[dict[str, Any]]:
+        p, n_re = int(learner["particles"]), int(learner["reevaluations"])
+        per_robot = math.ceil(p / self.robots)
+        curve = []
+        for t in sorted(self.bests):
+            fitness = self.bests[t]
+            curve.append({
+                "iteration": t, "best_fitness": max(fitness.values()),
+                "particles_reported": len(fitness),
+                "evaluation_time_s": t_e * p * (n_re + 1) * (t + 1),
+                "wall_clock_evaluation_time_s": t_e * per_robot * (n_re + 1) * (t + 1)})
+        return curve
+
+
+class Progress:
+    """One status line on stderr: rewritten in place on a terminal, every 10 s otherwise."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.last = -math.inf
+
+    def show(self, line: str) -> None:
+        import time
+
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if self.tty:
+            if now - self.last >= 0.2:
+                sys.stderr.write("\r\033[K" + line)
+                sys.stderr.flush()
+                self.last = now
+        elif now - self.last >= 10.0:
+            print(line, file=sys.stderr, flush=True)
+            self.last = now
+
+    def done(self, line: str) -> None:
+        if not self.enabled:
+            return
+        if self.tty:
+            sys.stderr.write("\r\033[K")
+        print(line, file=sys.stderr, flush=True)
