@@ -65,6 +65,7 @@ def _apply_ros_parameters(world: WorldConfig, server: ServerConfig
 
 
 def main(argv: list[str] | None = None) -> int:
+    import numpy as np
     import rclpy
 
     ros_args: list[str] = []
@@ -98,6 +99,15 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     world = PyBulletWorld(world_cfg, seed=server_cfg.seed)
+    if server_cfg.initial_poses:
+        poses = np.asarray(server_cfg.initial_poses, dtype=np.float64).reshape(-1, 3)
+        if len(poses) != world_cfg.robots:
+            print(f"sim_server: initial_poses holds {len(poses)} poses for "
+                  f"{world_cfg.robots} robots", file=sys.stderr)
+            world.close()
+            rclpy.try_shutdown()
+            return 2
+        world.set_poses(poses)
     node = WorldServer(world, world_cfg, server_cfg)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from swarm_common.config import check_range
+from swarm_common.config import ConfigError, check_range
 
 __all__ = ["NODE_NAME", "ServerConfig"]
 
@@ -31,6 +31,9 @@ class ServerConfig:
     # Lockstep: also wait for this many more readers of every scan topic (e.g. 1 for the
     # recorder) before stepping, so that they see the run from step 0.
     extra_subscribers: int = 0
+    # Start poses x0, y0, heading0, x1, ... (m, rad; empty: random). Evaluation ids still
+    # re-pose robots unless the world's randomise_poses is false.
+    initial_poses: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -41,3 +44,6 @@ class ServerConfig:
         check_range(name, "poses_every", self.poses_every, 0, 10**9)
         check_range(name, "max_steps", self.max_steps, 0, 2**62)
         check_range(name, "extra_subscribers", self.extra_subscribers, 0, 100)
+        if len(self.initial_poses) % 3:
+            raise ConfigError(f"{name}.initial_poses has {len(self.initial_poses)} values: "
+                              f"expected x, y, heading for each robot")

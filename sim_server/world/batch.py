@@ -35,10 +35,16 @@ from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
 from swarm_common.rng import generator
 
-__all__ = ["BatchWorld", "noisy_proximity"]
+__all__ = ["NOISE_CUTOFF", "BatchWorld", "noisy_proximity"]
 
 _MAX_POSE_ROUNDS = 100_000
 # Extra projection passes, each only over the worlds that still overlap after the last one.
+# Beams ending at or beyond this distance (m) read 0 with sensor noise on, without a draw. The
+# noise-free reading there is 0 and the table's noise makes it non-zero only when the raw value
+# exceeds 67 (the 10 cm point), which takes z > 6.08 standard deviations at 0.252 m and more
+# beyond: probability < 6e-10 per reading. Skipping those draws saves more than half of the
+# sensor model's cost (normal draws are ~20 ns each here).
+NOISE_CUTOFF = 0.252
 _CONTACT_ITERATIONS = 4
 # Overlap (m) that counts as contact. Resting contacts (exactly touching, up to rounding) are
 # not worth a pass; a pass resolves a lone pair exactly, while chains of three robots converge
@@ -195,10 +201,7 @@ class BatchWorld:
         self._x, self._y, self._th = self._pose
         self._cs = np.zeros((2, w, n))
         self._c, self._s = self._cs
-        # Cached proximity of the current state, sensor-major (9, worlds, robots): with the
-        # sensor axis outermost every broadcast of a per-robot value runs over long
-        # contiguous inner loops (numpy's per-loop overhead dominates on loops of 9).
-        self._reading = np.empty((m, w, n))
+        self._reading = np.empty((w, n, m))  # cached proximity of the current state
         self._reading_valid = False
 
         # Robot pairs (i < j) and the signed incidence matrix that turns positions into pair
@@ -222,10 +225,12 @@ class BatchWorld:
         p = max(ii.size, 1)
         self._pair_scratch = np.empty((3, w, p))
 
-        # Scratch for proximity(), per chunk of worlds.
+        # Scratch for proximity(), per chunk of worlds, sensor-major (9, chunk, robots): with
+        # the sensor axis outermost every broadcast of a per-robot value runs over long
+        # contiguous inner loops (numpy's per-loop overhead dominates on loops of 9).
         self._chunk = max(1, min(w, _CHUNK_ELEMENTS // (n * m)))
         size = self._chunk * n * m
-        self._buf = np.empty((6, size))
+        self._buf = np.empty((8, size))
         self._ibuf = np.empty(size, dtype=np.intp)
         self._views: dict[int, tuple[np.ndarray, ...]] = {}
 
@@ -320,10 +325,9 @@ class BatchWorld:
         """
         if not self._reading_valid:
             self._read()
-        reading = np.moveaxis(self._reading, 0, -1)
         if out is None:
-            return reading.copy()
-        np.copyto(out, reading)
+            return self._reading.copy()
+        np.copyto(out, self._reading)
         return out
 
     def step(self, wheels: np.ndarray) -> None:
@@ -421,81 +425,72 @@ class BatchWorld:
 
     def _resolve_contacts(self) -> None:
         """Project every robot out of the walls and out of the other robots of its world."""
-        x, y, lim = self._x, self._y, self._limit
-        np.minimum(x, lim, out=x)
-        np.maximum(x, -lim, out=x)
-        np.minimum(y, lim, out=y)
-        np.maximum(y, -lim, out=y)
+        xy, lim = self._pose[:2], self._limit
+        np.minimum(xy, lim, out=xy)
+        np.maximum(xy, -lim, out=xy)
         if self._pairs == 0:
             return
-        dx, dy, d2 = self._pair_scratch
-        np.matmul(x, self._inc, out=dx)
-        np.matmul(y, self._inc, out=dy)
-        np.multiply(dx, dx, out=d2)
-        np.multiply(dy, dy, out=dx)
-        d2 += dx
+        diff, d2 = self._pair_scratch[:2], self._pair_scratch[2]
+        np.matmul(xy, self._inc, out=diff)  # (2, worlds, pairs): x_i - x_j, y_i - y_j
+        np.multiply(diff, diff, out=diff)
+        np.add(diff[0], diff[1], out=d2)
         touch = (2.0 * self._radius - _CONTACT_TOLERANCE) ** 2
-        # One reduction over the flat array (a reduction along the short pairs axis costs
-        # ~40 ns per world); contacts are rare, so only the worlds with one go on.
+        # Reductions along the short pairs axis cost ~40-80 ns per world in numpy: work on
+        # the flat array instead. Contacts are rare, so only the worlds with one go on.
         if np.minimum.reduce(d2, axis=None) >= touch:
             return
-        rows = np.unique(np.flatnonzero(d2.reshape(-1) < touch) // self._pairs)
-        xs, ys = x[rows], y[rows]
-        active = np.arange(rows.size)
-        for _ in range(_CONTACT_ITERATIONS):
-            xa, ya = xs[active], ys[active]
-            still = self._push_apart(xa, ya)
-            xs[active] = xa
-            ys[active] = ya
-            active = active[still]
+        rows = _unique_sorted(np.flatnonzero(d2.reshape(-1) < touch) // self._pairs)
+        sub = np.take(xy, rows, axis=1)  # (2, rows, robots); np.take beats fancy indexing
+        active = self._push_apart(sub)
+        for _ in range(_CONTACT_ITERATIONS - 1):
             if active.size == 0:
                 break
-        x[rows] = xs
-        y[rows] = ys
+            part = np.take(sub, active, axis=1)
+            still = self._push_apart(part)
+            sub[:, active] = part
+            active = active[still]
+        xy[:, rows] = sub
 
-    def _push_apart(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """One Jacobi projection pass over the worlds in `x`, `y` (rows, robots), in place:
+    def _push_apart(self, xy: np.ndarray) -> np.ndarray:
+        """One Jacobi projection pass over the worlds of `xy` (2, rows, robots), in place:
         the two robots of every overlapping pair move apart along their centre line until they
-        touch, half each, except that a robot pressed against a wall passes its share of the
-        motion into that wall on to the other robot; then clamp to the walls. Returns which
-        rows still overlap (by more than `_CONTACT_TOLERANCE`) after the pass."""
+        touch, half each, except that a robot touching a wall passes its share of the motion
+        along that wall's axis on to the other robot (a robot at a wall can only be pushed
+        into it: nobody fits between it and the wall); then clamp to the walls. Returns the
+        (sorted) rows that still overlap by more than `_CONTACT_TOLERANCE` after the pass."""
         r, lim = self._radius, self._limit
-        inc = self._inc
-        dx = x @ inc
-        dy = y @ inc
-        d = dx * dx
-        d += dy * dy
+        diff = xy @ self._inc  # (2, rows, pairs)
+        d = diff[0] * diff[0]
+        d += diff[1] * diff[1]
         np.maximum(d, 1e-24, out=d)  # coincident centres: no direction, no push (no NaN)
         np.sqrt(d, out=d)
         # Robot i's half share moves it by k * (x_i - x_j, y_i - y_j): k = r / |d| - 1/2.
         k = np.divide(r, d, out=d)
         k -= 0.5
         np.maximum(k, 0.0, out=k)
-        dx *= k
-        dy *= k
-        for pos, delta in ((x, dx), (y, dy)):
-            if np.maximum.reduce(np.abs(pos), axis=None) < lim:
-                pos += delta @ self._inc_t  # nobody at a wall of this axis
-                continue
-            # +1 / -1 where a robot touches the + / - wall of this axis, 0 elsewhere.
-            side = (pos >= lim).astype(np.float64)
-            side -= pos <= -lim
-            # Blocked: the share would push the robot into the wall it touches.
-            blocked_i = (side @ self._inc_i) * delta > 0.0
-            blocked_j = (side @ self._inc_j) * delta < 0.0
-            share_i = (1.0 + blocked_j) * ~blocked_i
-            share_j = (1.0 + blocked_i) * ~blocked_j
-            pos += (delta * share_i) @ self._inc_it
-            pos -= (delta * share_j) @ self._inc_jt
-            np.minimum(pos, lim, out=pos)
-            np.maximum(pos, -lim, out=pos)
+        diff *= k
+        walled = np.abs(xy) >= lim
+        if not walled.any():
+            xy += diff @ self._inc_t
+        else:
+            b = walled.astype(np.float64)
+            b_i = b @ self._inc_i  # 1 where robot i of a pair touches a wall of that axis
+            b_j = b @ self._inc_j
+            # Shares in half-overlaps: 1 each, or 0 and 2 if one of the two is walled.
+            share = 1.0 - b_i
+            share *= 1.0 + b_j
+            xy += (diff * share) @ self._inc_it
+            np.subtract(1.0, b_j, out=share)
+            share *= 1.0 + b_i
+            xy -= (diff * share) @ self._inc_jt
+            np.minimum(xy, lim, out=xy)
+            np.maximum(xy, -lim, out=xy)
         # Overlap left.
-        np.matmul(x, inc, out=dx)
-        np.matmul(y, inc, out=dy)
-        np.multiply(dx, dx, out=d)
-        dy *= dy
-        d += dy
-        return np.minimum.reduce(d, axis=1) < (2.0 * r - _CONTACT_TOLERANCE) ** 2
+        np.matmul(xy, self._inc, out=diff)
+        diff *= diff
+        np.add(diff[0], diff[1], out=d)
+        touch = (2.0 * r - _CONTACT_TOLERANCE) ** 2
+        return _unique_sorted(np.flatnonzero(d.reshape(-1) < touch) // self._pairs)
 
     # ----------------------------------------------------------------------------- sensing
 
@@ -564,21 +559,32 @@ class BatchWorld:
     def _read(self) -> None:
         """Fill the cached reading for the current state."""
         noise = self.config.sensor_noise
+        rng = self._sensor_rng
         for lo in range(0, self.worlds, self._chunk):
             hi = min(lo + self._chunk, self.worlds)
             views = self._chunk_views(hi - lo)
             self._ray_chunk(lo, hi, views)
-            t = views[0]
-            o = self._reading[:, lo:hi]
+            t, o = views[0], views[5]
             if noise:
-                z = views[1]
-                self._sensor_rng.standard_normal(out=z.reshape(-1))
-                noisy_proximity(t, z, o, scratch=(views[2], views[3], views[4], views[-1]))
+                # Only beams that end within NOISE_CUTOFF can read non-zero: draw noise for
+                # those alone (about 40% of beams with 4 robots) and read 0 elsewhere.
+                flat = t.reshape(-1)
+                near = np.flatnonzero(flat < NOISE_CUTOFF)
+                m = near.size
+                o.fill(0.0)
+                if m:
+                    bufs = self._buf
+                    d, z, val, u, v, raw = (bufs[i, :m] for i in (1, 2, 3, 4, 6, 7))
+                    np.take(flat, near, out=d)
+                    rng.standard_normal(out=z)
+                    noisy_proximity(d, z, val, scratch=(u, v, raw, self._ibuf[:m]))
+                    np.put(o.reshape(-1), near, val)
             else:
                 # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).
                 np.divide(t, sensor.PROXIMITY_RANGE, out=o)
                 np.subtract(1.0, o, out=o)
                 np.clip(o, 0.0, 1.0, out=o)
+            np.copyto(self._reading[lo:hi], np.moveaxis(o, 0, -1))
         self._reading_valid = True
 
     # ----------------------------------------------------------------------------- poses
@@ -620,6 +626,16 @@ class BatchWorld:
         self._c[rows, cols] = np.cos(heading)
         self._s[rows, cols] = np.sin(heading)
         self._reading_valid = False
+
+
+def _unique_sorted(a: np.ndarray) -> np.ndarray:
+    """The distinct values of the sorted integer array `a` (np.unique hashes; this is cheap)."""
+    if a.size < 2:
+        return a
+    keep = np.empty(a.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(a[1:], a[:-1], out=keep[1:])
+    return a[keep]
 
 
 def _wrap(angle: np.ndarray) -> None:

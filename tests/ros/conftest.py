@@ -8,6 +8,7 @@ from collections.abc import Iterator
 import pytest
 
 from swarmlab.procs import DomainLease, ProcessGroup, ros_environment
+from tests.ros.probe import Probe
 
 
 @pytest.fixture
@@ -29,3 +30,13 @@ def processes(ros_env: dict[str, str], tmp_path) -> Iterator[ProcessGroup]:
             assert member.popen.poll() is not None, f"{member.name} (pid {member.pid}) left behind"
             with pytest.raises(ProcessLookupError):
                 os.kill(member.pid, 0)
+
+
+@pytest.fixture
+def probe(ros_env: dict[str, str]) -> Iterator[Probe]:
+    """An in-test node on the same isolated domain as `processes`."""
+    p = Probe(int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        yield p
+    finally:
+        p.close()

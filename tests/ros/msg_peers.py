@@ -30,12 +30,12 @@ def _fill(msg: Any, seed: int) -> Any:
             setattr(msg, field, f"{field}-{v} ünïcode: a: [1, 2]")
         elif kind == "boolean":
             setattr(msg, field, True)
-        elif kind.startswith(("float", "double")):
-            setattr(msg, field, v + 0.25)
         elif kind.startswith(("sequence<double", "double[")):
             setattr(msg, field, [v + 0.5 * k for k in range(20)])
-        elif kind.startswith("float[") or kind.startswith("float32["):
+        elif kind.startswith("float["):
             setattr(msg, field, np.linspace(0.0, 1.0, len(cur), dtype=np.float32) + 0.125)
+        elif kind in ("float", "double"):
+            setattr(msg, field, v + 0.25)
         elif kind.startswith(("int", "uint")):
             bits = int("".join(c for c in kind if c.isdigit()) or 32)
             setattr(msg, field, (v * 1009) % (2 ** (bits - 1)))

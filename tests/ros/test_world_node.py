@@ -1,0 +1,127 @@
+"""The world server as a real process: lockstep driving, real-time Twist, bad input."""
+
+from __future__ import annotations
+
+import math
+import signal
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseArray, Twist
+from rclpy.serialization import serialize_message
+
+from swarm_msgs.msg import ProximityScan, WheelSpeeds
+from swarm_ros.topics import QOS, QOS_LIVE
+
+pytestmark = pytest.mark.ros
+
+QUIET = ["--set", "sensor_noise=false", "--set", "wheel_slip=0.0",
+         "--set", "randomise_poses=false"]
+
+
+def _heading(pose) -> float:
+    return 2.0 * math.atan2(pose.orientation.z, pose.orientation.w)
+
+
+def _status(msgs: list[DiagnosticStatus]) -> dict[str, str]:
+    return {kv.key: kv.value for kv in msgs[-1].values} if msgs else {}
+
+
+def test_scripted_agent_drives_into_the_wall_and_stops(processes, probe) -> None:
+    # Robot 0 at the centre facing +x; the wall's inner face is at x = 0.5.
+    processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "1", *QUIET,
+                              "--set", "initial_poses=[0.0, 0.0, 0.0]", "--set",
+                              "max_steps=200", "--set", "extra_subscribers=1"])
+    scans = probe.collect(ProximityScan, "/robot_0/proximity", QOS)
+    poses = probe.collect(PoseArray, "/world/poses", QOS)
+    agent = processes.spawn("agent", ["robot_agent.scripted", "--robot", "0", "--left", "0.5",
+                                      "--right", "0.5", "--steps", "199"])
+    probe.spin_until(lambda: len(scans) >= 199 and len(poses) >= 199, 120, "200 steps")
+    assert agent.popen.wait(timeout=30) == 0
+    front = np.array([max(s.proximity[3], s.proximity[4]) for s in scans])
+    assert front[0] == 0.0  # 0.436 m from the wall
+    assert front[-1] > 0.95  # touching
+    assert np.all(np.diff(front) >= -1e-6)  # rises monotonically on the way
+    x = np.array([p.poses[0].position.x for p in poses])
+    assert x[-1] == pytest.approx(0.5 - 0.064, abs=1e-3)  # at the wall, not through it
+    assert np.ptp(x[-20:]) < 1e-3  # and stopped there
+
+
+def test_twist_turns_a_robot_in_realtime(processes, probe) -> None:
+    processes.spawn("world", ["sim_server", "--robots", "1", "--clock", "realtime", *QUIET,
+                              "--set", "initial_poses=[0.0, 0.0, 0.0]"])
+    poses = probe.collect(PoseArray, "/world/poses", QOS)
+    cmd = probe.publisher(Twist, "/robot_0/cmd_vel")
+    probe.spin_until(lambda: cmd.get_subscription_count() > 0 and len(poses) > 0, 60,
+                     "the world")
+    twist = Twist()
+    twist.angular.z = 2.0
+    turned = []
+    for _ in range(40):  # 2 s of commands at 20 Hz
+        cmd.publish(twist)
+        n = len(poses)
+        probe.spin_until(lambda n=n: len(poses) > n, 5, "poses")
+        probe.executor.spin_once(timeout_sec=0.05)
+        turned.append(_heading(poses[-1].poses[0]))
+    heading = np.unwrap(turned)
+    assert heading[-1] - heading[0] > 1.0  # turned (2 rad/s for ~2 s, counter-clockwise)
+    p = poses[-1].poses[0].position
+    assert math.hypot(p.x, p.y) < 1e-3  # in place
+    # Silence: after command_expiry (0.5 s) the robot stops.
+    start = len(poses)
+    probe.spin_until(lambda: len(poses) > start + 40, 10, "1.3 s of poses")
+    late = [_heading(m.poses[0]) for m in poses[start + 25:]]
+    assert np.ptp(np.unwrap(late)) < 1e-6
+
+
+def test_malformed_commands_are_counted_and_the_world_keeps_stepping(processes, probe) -> None:
+    processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "2", "--set",
+                              "extra_subscribers=1"])
+    scans = probe.collect(ProximityScan, "/robot_0/proximity", QOS)
+    status = probe.collect(DiagnosticStatus, "/world/status")
+    processes.spawn("agent", ["robot_agent.scripted", "--robot", "0", "--left", "0.2",
+                              "--right", "0.2"])
+    bad = probe.publisher(WheelSpeeds, "/robot_0/wheels", QOS_LIVE)
+    probe.spin_until(lambda: len(scans) > 5, 60, "stepping")
+    good = serialize_message(WheelSpeeds(robot=0, step=0, left=0.1, right=0.1))
+    rejects = {
+        "not_finite": WheelSpeeds(robot=0, left=math.nan, right=0.0),
+        "out_of_range": WheelSpeeds(robot=0, left=1.5, right=0.0),
+        "unknown_robot": WheelSpeeds(robot=7, left=0.0, right=0.0),
+        "future_step": WheelSpeeds(robot=0, step=10**9, left=0.0, right=0.0),
+        "stale_step": WheelSpeeds(robot=0, step=0, left=0.0, right=0.0),
+    }
+    for _ in range(5):
+        step = scans[-1].step
+        for reason, msg in rejects.items():
+            if reason in ("not_finite", "out_of_range", "unknown_robot"):
+                msg.step = step + 1
+            bad.publish(msg)
+        bad.publish(good[:-6])  # truncated
+        bad.publish(good + b"\0" * 8)  # too long
+        probe.spin_until(lambda s=step: scans[-1].step > s + 20, 30, "more steps")
+    probe.spin_until(lambda: all(f"rejected_{r}" in _status(status) for r in
+                                 [*rejects, "malformed"]), 30, "the counters")
+    counters = _status(status)
+    for reason in [*rejects, "malformed"]:
+        assert int(counters[f"rejected_{reason}"]) >= 1, reason
+    assert int(counters["misses"]) == 0
+    before = scans[-1].step
+    probe.spin_until(lambda: scans[-1].step > before + 50, 30, "stepping on")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_world_stops_cleanly_on_signals(processes, probe, sig) -> None:
+    world = processes.spawn("world", ["sim_server", "--robots", "1", "--clock", "realtime"])
+    poses = probe.collect(PoseArray, "/world/poses", QOS)
+    probe.spin_until(lambda: len(poses) > 3, 60, "the world")
+    world.popen.send_signal(sig)
+    assert world.popen.wait(timeout=20) == 0
+
+
+def test_bad_settings_are_refused_before_anything_starts(processes) -> None:
+    world = processes.spawn("world", ["sim_server", "--set", "wheel_slip=2"], capture=True)
+    _, err = world.popen.communicate(timeout=60)
+    assert world.popen.returncode == 2
+    assert b"wheel_slip = 2.0: expected a value in [0.0, 1.0)" in err
