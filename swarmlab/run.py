@@ -151,6 +151,8 @@ def execute(spec: RunSpec, out: Path, progress: bool = True,
             group.spawn("world", ["sim_server", *spec.world_argv()])
             for i in range(spec.robots):
                 group.spawn(f"agent_{i}", ["robot_agent", *spec.agent_argv(i)])
+            (out / "processes.json").write_text(json.dumps(
+                {m.name: m.pid for m in group.members}, indent=2))
             while not monitor.complete():
                 monitor.spin(0.2)
                 dead = group.poll()

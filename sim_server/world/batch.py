@@ -232,6 +232,14 @@ class BatchWorld:
         size = self._chunk * n * m
         self._buf = np.empty((8, size))
         self._ibuf = np.empty(size, dtype=np.intp)
+        # Beam direction from the heading's (cos, sin): x = cos a c - sin a s, y = sin a c +
+        # cos a s; and the beam's unit vector in the robot frame (forward, left).
+        self._rot_x = np.stack([self._cos_a, -self._sin_a], axis=1)
+        self._rot_y = np.stack([self._sin_a, self._cos_a], axis=1)
+        self._beam_frame = np.stack([self._cos_a, self._sin_a], axis=1)
+        self._rel = np.empty((2, self._chunk, n))
+        self._frame = np.empty((2, self._chunk * n))
+        self._e = np.empty(self._chunk * n)
         self._views: dict[int, tuple[np.ndarray, ...]] = {}
 
         self._sample_poses(np.ones((w, n), dtype=bool))
@@ -507,52 +515,62 @@ class BatchWorld:
     def _ray_chunk(self, lo: int, hi: int, views: tuple[np.ndarray, ...]) -> None:
         """Beam distances of worlds lo:hi into views[0], shaped (9, hi - lo, robots): from
         the mounting point, >= 0, not yet limited to MAX_RANGE."""
-        t, dx, dy, p, q = views[:5]
+        m = self._cos_a.size
+        b, n = hi - lo, (hi - lo) * self.robots
+        t, dx, dy, p, q = (v.reshape(m, n) for v in views[:5])
         x = self._x[lo:hi]
         y = self._y[lo:hi]
-        c = self._c[lo:hi]
-        s = self._s[lo:hi]
-        ca, sa = self._cos_a[:, None, None], self._sin_a[:, None, None]
-        # Beam directions (cos, sin of heading + sensor angle), by rotation.
-        np.multiply(c, ca, out=dx)
-        np.multiply(s, sa, out=q)
-        dx -= q
-        np.multiply(s, ca, out=dy)
-        np.multiply(c, sa, out=q)
-        dy += q
+        cs = self._cs[:, lo:hi].reshape(2, n)
+        xf = x.reshape(n)
+        yf = y.reshape(n)
+        # Beam directions: (cos, sin) of heading + sensor angle = a (9, 2) rotation of the
+        # heading's (cos, sin); a BLAS product is ~5x cheaper than the broadcast arithmetic.
+        np.matmul(self._rot_x, cs, out=dx)
+        np.matmul(self._rot_y, cs, out=dy)
         with np.errstate(divide="ignore", invalid="ignore"):
             # Walls, measured from the centre: a beam leaves the convex arena through the wall
             # its direction points to; a zero direction component divides to +inf.
             h = self.config.half_size
             np.copysign(h, dx, out=t)
-            t -= x
+            t -= xf
             t /= dx
             np.copysign(h, dy, out=q)
-            q -= y
+            q -= yf
             q /= dy
             np.minimum(t, q, out=t)
-            # Other robots: with q = c_j - c_i and p = q . d, the beam line meets circle j at
-            # p -+ sqrt(p^2 - (|q|^2 - r^2)) from the centre. Clamping p at 0 drops circles
-            # behind the robot (their discriminant turns negative; sqrt gives NaN, which fmin
-            # ignores). An origin inside circle j (overlap) gives entry < mounting radius and
-            # reads 0 below. Own circle: |q|^2 - r^2 = +inf, never hit.
-            r2 = self._radius * self._radius
-            for j in range(self.robots if self.robots > 1 else 0):
-                qx = x[:, j : j + 1] - x
-                qy = y[:, j : j + 1] - y
-                e = qx * qx
-                e += qy * qy
-                e -= r2
-                e[:, j] = np.inf
-                np.multiply(qx, dx, out=p)
-                np.multiply(qy, dy, out=q)
-                p += q
-                np.maximum(p, 0.0, out=p)
-                np.multiply(p, p, out=q)
-                q -= e
-                np.sqrt(q, out=q)
-                p -= q
-                np.fmin(t, p, out=t)
+            # Other robots, robot i against robot (i + k) mod robots for k = 1 .. robots - 1
+            # (never itself). With q = c_j - c_i in i's frame (forward, left) and the beam's
+            # unit direction u in that frame, p = q . u is a (9, 2) product; the beam line
+            # meets circle j at p -+ sqrt(p^2 - (|q|^2 - r^2)) from the centre. Clamping p at 0
+            # drops circles behind the robot (their discriminant turns negative; sqrt gives
+            # NaN, which fmin ignores). A mounting point inside circle j (overlap) gives an
+            # entry below the mounting radius and reads 0 below.
+            if self.robots > 1:
+                r2 = self._radius * self._radius
+                xx = np.concatenate((x, x), axis=1)
+                yy = np.concatenate((y, y), axis=1)
+                c, s = cs[0].reshape(b, -1), cs[1].reshape(b, -1)
+                rel, frame, e = self._rel[:, :b], self._frame[:, :n], self._e[:n]
+                qx, qy = rel[0], rel[1]
+                for k in range(1, self.robots):
+                    np.subtract(xx[:, k : k + self.robots], x, out=qx)
+                    np.subtract(yy[:, k : k + self.robots], y, out=qy)
+                    fwd = frame[0].reshape(b, -1)
+                    left = frame[1].reshape(b, -1)
+                    np.multiply(qx, c, out=fwd)
+                    fwd += qy * s
+                    np.multiply(qy, c, out=left)
+                    left -= qx * s
+                    np.multiply(qx, qx, out=e.reshape(b, -1))
+                    e += (qy * qy).reshape(n)
+                    e -= r2
+                    np.matmul(self._beam_frame, frame, out=p)
+                    np.maximum(p, 0.0, out=p)
+                    np.multiply(p, p, out=q)
+                    q -= e
+                    np.sqrt(q, out=q)
+                    p -= q
+                    np.fmin(t, p, out=t)
         t -= KHEPERA.sensor_radius
         np.maximum(t, 0.0, out=t)
 

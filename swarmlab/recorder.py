@@ -1,0 +1,257 @@
+"""The recorder: every message of a run's topics into a ROS 2 bag (MCAP), as it arrives.
+
+    python -m swarmlab.recorder --bag RUN_DIR/bag --robots N [--particles P]
+        [--record all|learning] [--info RUN_DIR/run_info.yaml] [--flush-every 1.0]
+
+Subscriptions are raw: the serialised bytes go into the bag untouched. The first message of
+the bag is `/run/info` (swarm_msgs/RunInfo from --info, logged at time 0), also published
+latched on /run/info for live inspectors. Topic sets (see `recorded_topics`):
+
+  learning  /run/info, /robot_<i>/evaluation, /pso/particle_<j>/best (PSO), /world/status
+  all       learning + /robot_<i>/proximity, /robot_<i>/wheels, /world/poses, /clock
+
+Time axis: a message is logged at its own simulated time, read from the first bytes of its
+CDR payload (every recorded type but DiagnosticStatus starts with a Header or a Time);
+/world/status at the world time it reports. So the bag's time axis is the run's simulated
+time from 0, the same on every machine and at any real-time factor.
+
+Crash safety: SIGINT and SIGTERM close the bag (exit 0). Every `--flush-every` wall seconds
+the MCAP chunk under way is written out, so after a SIGKILL everything up to the last flush
+can be recovered with `./swarm bag repair`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import struct
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from swarmlab.bag.errors import BagError
+from swarmlab.bag.writer import BagWriter, offered_qos
+
+__all__ = ["RecordedTopic", "Recorder", "load_run_info", "main", "recorded_topics"]
+
+_RUN_INFO_FIELDS = {"run_id": str, "seed": int, "algorithm": str, "robots": int,
+                    "config_yaml": str, "git_commit": str, "versions_yaml": str}
+_STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
+_STAMP = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}  # by the CDR endianness byte
+
+
+@dataclass(frozen=True)
+class RecordedTopic:
+    """A topic of the run and the QoS its publisher offers."""
+
+    name: str
+    msgtype: str  # e.g. "swarm_msgs/msg/ProximityScan"
+    depth: int = 100
+    transient_local: bool = True
+
+
+def recorded_topics(robots: int, particles: int, record: str,
+                    algorithm: str = "pso") -> list[RecordedTopic]:
+    """The topics of a run, in recording order (without /run/info, which the recorder writes)."""
+    from swarm_ros import topics as t  # the names live with the nodes (imports rclpy.qos)
+
+    if record not in ("all", "learning"):
+        raise ValueError(f"record = {record!r}: expected 'all' or 'learning'")
+    out = [RecordedTopic(t.evaluation_topic(i), "swarm_msgs/msg/Evaluation")
+           for i in range(robots)]
+    if algorithm == "pso":
+        out += [RecordedTopic(t.particle_topic(j), "swarm_msgs/msg/ParticleBest")
+                for j in range(particles)]
+    out.append(RecordedTopic(t.STATUS, _STATUS, depth=10, transient_local=False))
+    if record == "all":
+        out += [RecordedTopic(t.proximity_topic(i), "swarm_msgs/msg/ProximityScan")
+                for i in range(robots)]
+        out += [RecordedTopic(t.wheels_topic(i), "swarm_msgs/msg/WheelSpeeds")
+                for i in range(robots)]
+        out.append(RecordedTopic(t.POSES, "geometry_msgs/msg/PoseArray"))
+        out.append(RecordedTopic("/clock", "rosgraph_msgs/msg/Clock", depth=10,
+                                 transient_local=False))
+    return out
+
+
+def load_run_info(path: Path | None, robots: int, bag: Path) -> dict[str, Any]:
+    """RunInfo's fields from run_info.yaml (defaults without one); errors name the bad key."""
+    info: dict[str, Any] = {"run_id": bag.resolve().parent.name, "seed": 0, "algorithm": "",
+                            "robots": robots, "config_yaml": "", "git_commit": "unknown",
+                            "versions_yaml": ""}
+    if path is None:
+        return info
+    try:
+        given = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise BagError(f"cannot read the run info {path}: {exc}") from None
+    if not isinstance(given, dict):
+        raise BagError(f"run info {path}: expected a mapping of RunInfo fields, got "
+                       f"{type(given).__name__}")
+    for key, value in given.items():
+        kind = _RUN_INFO_FIELDS.get(key)
+        if kind is None:
+            raise BagError(f"run info {path}: unknown key {key!r}; RunInfo has "
+                           f"{', '.join(_RUN_INFO_FIELDS)}")
+        if kind is str and not isinstance(value, str):  # a nested mapping: store it as YAML
+            value = yaml.safe_dump(value, sort_keys=False) if isinstance(value, dict | list) \
+                else str(value)
+        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+            raise BagError(f"run info {path}: {key} = {value!r}, expected an integer")
+        info[key] = value
+    return info
+
+
+def _message_class(msgtype: str) -> Any:
+    package, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+class Recorder:
+    """Subscribes raw to every topic and writes each message into `bag` at its sim time."""
+
+    def __init__(self, node: Any, bag: BagWriter, topics: list[RecordedTopic],
+                 info: dict[str, Any], flush_every: float = 1.0) -> None:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.serialization import serialize_message
+        from swarm_msgs.msg import RunInfo
+
+        from swarm_ros.topics import LATCHED, RUN_INFO
+
+        self.node, self.bag, self.flush_every = node, bag, flush_every
+        self.latest = 0  # the latest simulated time seen (ns)
+        self.counts: dict[str, int] = {}
+        self._last_flush = time.monotonic()
+        run_info = RunInfo(**info)  # header stamp 0: the run's start
+        conn = bag.add_topic(RUN_INFO, "swarm_msgs/msg/RunInfo", [offered_qos(1, True)])
+        self.connections = {RUN_INFO: conn}
+        for topic in topics:
+            self.connections[topic.name] = bag.add_topic(
+                topic.name, topic.msgtype, [offered_qos(topic.depth, topic.transient_local)])
+        bag.write(conn, 0, serialize_message(run_info))
+        self.counts[RUN_INFO] = 1
+        bag.flush()
+        self.info_pub = node.create_publisher(RunInfo, RUN_INFO, LATCHED)
+        self.info_pub.publish(run_info)
+        for topic in topics:
+            # A transient-local reader gets the publisher's history (depth 100) on matching;
+            # a volatile publisher (/clock, /world/status) needs a volatile reader.
+            durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local
+                          else DurabilityPolicy.VOLATILE)
+            qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                             history=HistoryPolicy.KEEP_LAST, durability=durability)
+            handler = self._on_status if topic.msgtype == _STATUS else self._on_stamped
+            conn = self.connections[topic.name]
+            self.counts[topic.name] = 0
+            node.create_subscription(_message_class(topic.msgtype), topic.name,
+                                     lambda data, c=conn, h=handler: h(c, data), qos, raw=True)
+
+    def _on_stamped(self, conn: Any, data: bytes) -> None:
+        sec, nsec = _STAMP[data[1] & 1].unpack_from(data, 4)
+        stamp = max(0, sec * 1_000_000_000 + nsec)
+        self.latest = max(self.latest, stamp)
+        self._write(conn, stamp, data)
+
+    def _on_status(self, conn: Any, data: bytes) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.serialization import deserialize_message
+
+        stamp = self.latest  # once a second: cheap enough to decode for the world's time
+        status = deserialize_message(data, DiagnosticStatus)
+        for kv in status.values:
+            if kv.key == "time":
+                try:
+                    stamp = max(0, round(float(kv.value) * 1e9))
+                except ValueError:
+                    pass
+                break
+        self._write(conn, stamp, data)
+
+    def _write(self, conn: Any, stamp: int, data: bytes) -> None:
+        self.bag.write(conn, stamp, data)
+        self.counts[conn.topic] += 1
+        self.maybe_flush()
+
+    def maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_every:
+            self._last_flush = now
+            self.bag.flush()
+
+    def summary(self) -> str:
+        total = sum(self.counts.values())
+        size = self.bag.file.stat().st_size if self.bag.file.exists() else 0
+        return (f"recorded {total} messages on {sum(1 for c in self.counts.values() if c)} "
+                f"topics, {size / 1e6:.1f} MB, to {self.bag.path}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m swarmlab.recorder",
+                                description="Record a run's topics into a ROS 2 bag (MCAP).")
+    p.add_argument("--bag", required=True, help="bag directory to create (must not exist)")
+    p.add_argument("--robots", type=int, required=True, help="robots in the run")
+    p.add_argument("--particles", type=int, default=0, help="PSO particles (0: none)")
+    p.add_argument("--record", choices=["all", "learning"], default="all",
+                   help="topic set (default all)")
+    p.add_argument("--info", help="run_info.yaml with the RunInfo fields")
+    p.add_argument("--flush-every", type=float, default=1.0,
+                   help="wall seconds between flushes to disk (default 1)")
+    p.add_argument("--no-compress", action="store_true", help="no zstd chunk compression")
+    p.add_argument("--executor", choices=["events", "single"], default="events",
+                   help="rclpy executor (default: the C++ events executor)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.robots < 1 or args.particles < 0 or args.flush_every <= 0:
+        print("recorder: expected --robots >= 1, --particles >= 0, --flush-every > 0",
+              file=sys.stderr)
+        return 2
+    bag_path = Path(args.bag)
+    try:
+        info = load_run_info(Path(args.info) if args.info else None, args.robots, bag_path)
+        algorithm = info["algorithm"] or ("pso" if args.particles else "")
+        topics = recorded_topics(args.robots, args.particles, args.record, algorithm)
+        bag = BagWriter(bag_path, compress=not args.no_compress)
+    except BagError as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        return 2
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    # A shell starts background jobs with SIGINT ignored; SIGINT must stop us.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    rclpy.init(args=["python"])  # rclpy's handlers turn SIGINT / SIGTERM into a shutdown
+    node = rclpy.create_node("recorder", start_parameter_services=False)
+    recorder: Recorder | None = None
+    try:
+        recorder = Recorder(node, bag, topics, info, args.flush_every)
+        node.create_timer(min(args.flush_every, 1.0), recorder.maybe_flush)
+        if args.executor == "events":
+            from rclpy.experimental import EventsExecutor
+
+            executor: Any = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        bag.close()
+        if recorder is not None:
+            print(f"[recorder] {recorder.summary()}", file=sys.stderr, flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
