@@ -12,6 +12,12 @@ import argparse
 import json
 import sys
 import time
+from functools import partial
+from typing import Any
+
+
+def _mark(got: Any, robot: int, _msg: Any) -> None:
+    got[robot] = True
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,8 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     scans = [ProximityScan(robot=i) for i in range(n)]
     got = np.zeros(n, dtype=bool)
     for i in range(n):
-        node.create_subscription(WheelSpeeds, wheels_topic(i),
-                                 lambda m, i=i: got.__setitem__(i, True), QOS_LIVE)
+        node.create_subscription(WheelSpeeds, wheels_topic(i), partial(_mark, got, i), QOS_LIVE)
     while not all(pb.get_subscription_count() > 0 for pb in pubs) or not all(
             node.count_publishers(wheels_topic(i)) > 0 for i in range(n)):
         executor.spin_once(timeout_sec=0.05)

@@ -54,8 +54,8 @@ def _apply_ros_parameters(world: WorldConfig, server: ServerConfig
 
     probe = Node(NODE_NAME, automatically_declare_parameters_from_overrides=True)
     try:
-        given = {name: p.value for name, p in probe.get_parameters_by_prefix("").items()
-                 if name not in _ROS_OWN_PARAMETERS}
+        params: dict[str, Any] = probe.get_parameters_by_prefix("")
+        given = {name: p.value for name, p in params.items() if name not in _ROS_OWN_PARAMETERS}
     finally:
         probe.destroy_node()
     if not given:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -69,11 +70,9 @@ class WorldServer(Node):
         for i in range(n):
             self.scans[i].header.frame_id = f"robot_{i}"
             self.create_subscription(
-                WheelSpeeds, wheels_topic(i), lambda raw, i=i: self._on_wheels(i, raw),
-                QOS_LIVE, raw=True)
+                WheelSpeeds, wheels_topic(i), partial(self._on_wheels, i), QOS_LIVE, raw=True)
             if server.clock == "realtime":  # lockstep waits only for agents' WheelSpeeds
-                self.create_subscription(
-                    Twist, cmd_vel_topic(i), lambda msg, i=i: self._on_twist(i, msg), 10)
+                self.create_subscription(Twist, cmd_vel_topic(i), partial(self._on_twist, i), 10)
         self._last_status = 0.0
         self.pose_array = PoseArray()
         self.pose_array.header.frame_id = "arena"

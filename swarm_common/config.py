@@ -48,16 +48,15 @@ def _coerce(cls_name: str, name: str, kind: Any, value: Any) -> Any:
             )
         return value
     if origin is tuple:
-        args = typing.get_args(kind)
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{cls_name}.{name} = {value!r}: expected a list")
-        inner = args[0]
+        inner = typing.get_args(kind)[0]
         return tuple(_coerce(cls_name, name, inner, v) for v in value)
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(kind) if a is not type(None)]
+        options = [a for a in typing.get_args(kind) if a is not type(None)]
         if value is None:
             return None
-        return _coerce(cls_name, name, args[0], value)
+        return _coerce(cls_name, name, options[0], value)
     return value
 
 

@@ -18,6 +18,7 @@ from swarm_ros.topics import (
 )
 
 __all__ = [
-    "EVALUATION", "PARTICLE_BEST", "POSES", "PROXIMITY", "QOS", "RUN_INFO", "STATUS", "WHEELS",
+    "EVALUATION", "PARTICLE_BEST", "POSES", "PROXIMITY", "QOS", "QOS_LIVE", "RUN_INFO", "STATUS",
+    "WHEELS",
     "cmd_vel_topic", "evaluation_topic", "particle_topic", "proximity_topic", "wheels_topic",
 ]

@@ -16,8 +16,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-
 from swarm_msgs.msg import Evaluation, ParticleBest
+
 from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic
 
 __all__ = ["Monitor", "Progress", "final_window"]
@@ -48,7 +48,7 @@ class Monitor:
         self.status: dict[str, str] = {}
         for i in range(robots):
             self.node.create_subscription(Evaluation, evaluation_topic(i),
-                                          lambda m, i=i: self.evaluations[i].append(m), QOS)
+                                          self.evaluations[i].append, QOS)
         for j in range(int(config["learner"].get("particles", 0)) if algorithm == "pso" else 0):
             self.node.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
         self.node.create_subscription(DiagnosticStatus, STATUS, self._on_status, 10)

@@ -12,7 +12,7 @@ and f_i the means of the two factors.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -41,7 +41,7 @@ class QAgent:
         self.levels = params.levels
         self.episode = 0  # episodes started so far; the id of the one under way
         self.step_in_episode = -1  # -1: the settling step comes next
-        self.prev_state: int | np.ndarray | None = None
+        self.prev_state: Any = None  # int (table) or proximity (network); None: no action yet
         self.prev_action = 0
         self.prev_speed = 0.0
         self.sums = np.zeros(3)  # reward, speed term, i_max
@@ -56,12 +56,12 @@ class QAgent:
     def missing_bests(self) -> list[int]:
         return []  # no communication: the robots are only each other's obstacles
 
-    def _observe(self, proximity: np.ndarray) -> int | np.ndarray:
+    def _observe(self, proximity: np.ndarray) -> Any:
         if self.algorithm == "qlearn-table":
             return int(qtable.encode_state(proximity))
         return proximity
 
-    def _learn(self, proximity: np.ndarray, observed: int | np.ndarray) -> None:
+    def _learn(self, proximity: np.ndarray, observed: Any) -> None:
         """Reward and Eq. 9 update of the previous action, now that its consequence is seen."""
         i_max = float(proximity.max())
         reward = self.prev_speed * (1.0 - i_max)
@@ -76,7 +76,7 @@ class QAgent:
         self.sums += (reward, self.prev_speed, i_max)
         self.count += 1
 
-    def _act(self, observed: int | np.ndarray) -> int:
+    def _act(self, observed: Any) -> int:
         if self.algorithm == "qlearn-table":
             return int(qtable.act(self.rng, self.table, observed))
         assert isinstance(self.params, qnet.QNetParams)

@@ -88,6 +88,6 @@ def test_killing_an_agent_ends_the_run_with_a_report(tmp_path) -> None:
     assert run.returncode == 1
     text = err.decode()
     assert "agent_2" in text and "exited with code -9" in text
-    for name, pid in pids.items():
+    for pid in pids.values():
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)

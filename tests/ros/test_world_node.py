@@ -10,8 +10,8 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist
 from rclpy.serialization import serialize_message
-
 from swarm_msgs.msg import ProximityScan, WheelSpeeds
+
 from swarm_ros.topics import QOS, QOS_LIVE
 
 pytestmark = pytest.mark.ros
