@@ -190,6 +190,17 @@ class Recorder:
                 f"topics, {size / 1e6:.1f} MB, to {self.bag.path}")
 
 
+def _spin(executor: Any) -> None:
+    """Spin until shutdown, back in Python twice a second so that signals are handled
+    (the C++ events executor never returns to the interpreter on its own)."""
+    import rclpy
+    from rclpy.task import Future
+
+    never: Future = Future()
+    while rclpy.ok():
+        executor.spin_until_future_complete(never, timeout_sec=0.5)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m swarmlab.recorder",
                                 description="Record a run's topics into a ROS 2 bag (MCAP).")
@@ -241,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        _spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

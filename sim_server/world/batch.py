@@ -67,22 +67,23 @@ if not np.allclose(_D_TAB / _CELL, np.round(_D_TAB / _CELL), rtol=0.0, atol=1e-9
 _GRID = np.arange(_N_CELLS + 1) * _CELL
 _RAW_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 1])
 _STD_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 2])
-_RAW0 = np.ascontiguousarray(_RAW_AT[:-1])
-_RAW1 = np.ascontiguousarray(np.diff(_RAW_AT))
-_STD0 = np.ascontiguousarray(_STD_AT[:-1])
-_STD1 = np.ascontiguousarray(np.diff(_STD_AT))
+# Per 4.5 mm cell: raw value and relative std at the cell's start, and their rises over it.
+# One table, one gather per beam (np.take of a row is ~5x cheaper than four scalar takes).
+_RAW_STD = np.ascontiguousarray(
+    np.stack([_RAW_AT[:-1], np.diff(_RAW_AT), _STD_AT[:-1], np.diff(_STD_AT)], axis=1)
+)
 _RAW_TOP = int(sensor.LOOKUP_TABLE[0, 1])  # raw value when touching; the inverse saturates
 if not np.array_equal(sensor.LOOKUP_TABLE[:, 1], np.round(sensor.LOOKUP_TABLE[:, 1])):
     raise AssertionError("sensor.LOOKUP_TABLE raw values are no longer integers")
-# Proximity as a function of an integer raw value k = 0 .. _RAW_TOP, then per unit cell.
+# Proximity as a function of an integer raw value k = 0 .. _RAW_TOP, then per unit cell:
+# value at k and rise to k + 1.
 _PROX_AT = np.clip(
     1.0 - sensor.distance_from_raw(np.arange(_RAW_TOP + 1, dtype=np.float64))
     / sensor.PROXIMITY_RANGE,
     0.0,
     1.0,
 )
-_PROX0 = np.ascontiguousarray(_PROX_AT)
-_PROX1 = np.ascontiguousarray(np.append(np.diff(_PROX_AT), 0.0))
+_PROX = np.ascontiguousarray(np.stack([_PROX_AT, np.append(np.diff(_PROX_AT), 0.0)], axis=1))
 
 
 # Taylor coefficients in h^2 of sin(h) / h and cos(h), to h^8 and h^10: the truncation error is
@@ -123,31 +124,31 @@ def noisy_proximity(
 ) -> np.ndarray:
     """`sensor.proximity_from_distance(distance, rng)` for given standard normals `z`.
 
-    `distance` (m, >= 0, inf allowed) and `z` have the same shape; the result equals
+    `distance` (m, >= 0, inf allowed) and `z` are 1-d of the same length; the result equals
     sensor's to rounding when `z` holds the draws its `rng.standard_normal` would make.
-    `out` (any layout) and `scratch` (three contiguous float64 arrays and one contiguous intp
-    array of that shape) avoid allocation; `distance` and `z` are left unchanged.
+    `out` and `scratch` (float64 arrays of shapes (n,), (n,), (n, 4) and an intp array of
+    shape (n,)) avoid allocation; `distance` and `z` are left unchanged.
     """
     d = np.asarray(distance, dtype=np.float64)
+    n = d.shape[0]
     if scratch is None:
-        u, v, raw = np.empty(d.shape), np.empty(d.shape), np.empty(d.shape)
-        idx = np.empty(d.shape, dtype=np.intp)
+        u, v, rows, idx = np.empty(n), np.empty(n), np.empty((n, 4)), np.empty(n, np.intp)
     else:
-        u, v, raw, idx = scratch
+        u, v, rows, idx = scratch
     if out is None:
-        out = np.empty(d.shape)
+        out = np.empty(n)
+    raw = out  # the output doubles as scratch
     # Distance -> (raw, relative std), linear inside each 4.5 mm cell.
     np.minimum(d, sensor.MAX_RANGE, out=u)
     u *= 1.0 / _CELL
     np.copyto(idx, u, casting="unsafe")  # truncation = floor for u >= 0
     np.minimum(idx, _N_CELLS - 1, out=idx)
     u -= idx  # position inside the cell, [0, 1]
-    np.take(_RAW1, idx, out=raw)
-    raw *= u
-    raw += np.take(_RAW0, idx, out=v)
-    np.take(_STD1, idx, out=v)
-    v *= u
-    v += np.take(_STD0, idx, out=u)
+    np.take(_RAW_STD, idx, axis=0, out=rows)
+    np.multiply(rows[:, 1], u, out=raw)
+    raw += rows[:, 0]
+    np.multiply(rows[:, 3], u, out=v)
+    v += rows[:, 2]
     # Noisy raw value, as sensor.raw_from_distance: raw * (1 + std * z).
     v *= z
     v += 1.0
@@ -156,9 +157,11 @@ def noisy_proximity(
     np.clip(raw, 0.0, float(_RAW_TOP), out=raw)
     np.copyto(idx, raw, casting="unsafe")
     raw -= idx
-    np.take(_PROX1, idx, out=u)
-    u *= raw
-    np.add(np.take(_PROX0, idx, out=v), u, out=out)
+    pq = rows[:, :2]
+    np.take(_PROX, idx, axis=0, out=pq) if pq.flags.c_contiguous else None
+    pq = np.take(_PROX, idx, axis=0) if not pq.flags.c_contiguous else pq
+    np.multiply(pq[:, 1], raw, out=out)
+    out += pq[:, 0]
     return out
 
 
