@@ -80,26 +80,23 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     from robot_agent.node import AgentNode
-    from swarm_ros.spin import spin_once
 
     # A shell starts background jobs with SIGINT ignored; Ctrl-C / SIGINT must stop us.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     rclpy.init(args=["python", *ros_args])
     node = AgentNode(agent_cfg, learner)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
     log = node.get_logger()
     log.info(f"robot {agent_cfg.robot}/{agent_cfg.robots}: {agent_cfg.algorithm}, "
              f"{learner.total_evaluations} evaluations to run")
     announced = False
     try:
         while rclpy.ok():
-            spin_once(executor, 0.5)
+            node.waiter.wait(0.5)
             while node.scans:
-                node.answer(node.scans.popleft(), executor)
+                node.answer(node.scans.popleft())
             if learner.done and not announced:
                 log.info(f"done after {node.answered} steps")
                 announced = True
@@ -108,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
+        node.waiter.close()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -24,7 +24,6 @@ from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
 from robot_agent.core.pso_agent import EvaluationResult, PsoAgent, SharedBest, StepOutput
 from robot_agent.core.q_agent import QAgent
 from robot_agent.settings import AgentConfig, node_name
-from swarm_ros.spin import spin_once
 from swarm_ros.topics import (
     QOS,
     QOS_LIVE,
@@ -33,6 +32,7 @@ from swarm_ros.topics import (
     proximity_topic,
     wheels_topic,
 )
+from swarm_ros.waiter import Waiter
 
 __all__ = ["AgentNode"]
 
@@ -63,6 +63,7 @@ class AgentNode(Node):
                                              self._on_best, QOS)
         self.answered = 0
         self.last_step = -1
+        self.waiter = Waiter(self)  # a lean wait on the scan (and best) subscriptions
 
     def _on_best(self, msg: ParticleBest) -> None:
         assert isinstance(self.learner, PsoAgent)
@@ -70,14 +71,14 @@ class AgentNode(Node):
                                              np.asarray(msg.position), msg.fitness,
                                              msg.evaluations))
 
-    def wait_for_bests(self, executor: Any) -> None:
+    def wait_for_bests(self) -> None:
         """Before an iteration starts: spin (wall-bounded) until the neighbours' bests are in."""
         missing = self.learner.missing_bests()
         if not missing:
             return
         deadline = time.monotonic() + self.config.neighbour_timeout
         while missing and time.monotonic() < deadline:
-            spin_once(executor, min(0.05, max(0.0, deadline - time.monotonic())))
+            self.waiter.wait(min(0.05, max(0.0, deadline - time.monotonic())))
             missing = self.learner.missing_bests()
         if missing:
             self.get_logger().warning(
@@ -87,7 +88,7 @@ class AgentNode(Node):
             assert isinstance(self.learner, PsoAgent)
             self.learner.proceed_without_missing()
 
-    def answer(self, scan: ProximityScan, executor: Any) -> None:
+    def answer(self, scan: ProximityScan) -> None:
         """Answer one scan: evaluations and bests first, then the command.
 
         A scan the agent already answered (the world repeats step 0 until every agent is
@@ -97,7 +98,7 @@ class AgentNode(Node):
             self.wheels_pub.publish(self.command)
             return
         self.last_step = scan.step
-        self.wait_for_bests(executor)
+        self.wait_for_bests()
         out = self.learner.on_scan(scan.step, np.asarray(scan.proximity, dtype=np.float64))
         self._publish_results(out, scan)
         cmd = self.command

@@ -29,6 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
     from swarm_ros.topics import QOS, QOS_LIVE, proximity_topic, wheels_topic
+    from swarm_ros.waiter import Waiter
 
     rclpy.init()
     node = rclpy.create_node(f"scripted_agent_{args.robot}")
@@ -52,15 +53,17 @@ def main(argv: list[str] | None = None) -> int:
             done.append(True)
 
     node.create_subscription(ProximityScan, proximity_topic(args.robot), on_scan, QOS_LIVE)
+    waiter = Waiter(node)
     try:
         while not done:
-            rclpy.spin_once(node, timeout_sec=0.1)
+            waiter.wait(0.1)
         if "start" in marks:
             rate = (args.steps - 10) / (marks["end"] - marks["start"])
             print(json.dumps({"steps_per_s": rate}), flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        waiter.close()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 from typing import Any
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         print(to_parameters_yaml(NODE_NAME, world_cfg, server_cfg), end="")
         return 0
 
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     from sim_server.node import WorldServer
     from sim_server.world.pybullet_world import PyBulletWorld
@@ -109,27 +110,25 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         world.set_poses(poses)
     node = WorldServer(world, world_cfg, server_cfg)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
     code = 0
     try:
         if server_cfg.clock == "lockstep":
-            node.run_lockstep(executor)
+            node.run_lockstep()
         else:
-            node.run_realtime(executor)
+            node.run_realtime()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except TimeoutError as exc:
         node.get_logger().error(str(exc))
         code = 3
     finally:
-        if rclpy.ok():
+        with contextlib.suppress(Exception):  # the context may be going down under us
             node.publish_status(force=True)
         if rclpy.ok():
             node.get_logger().info(node.summary())
         else:
             print(f"[world_server] {node.summary()}", file=sys.stderr, flush=True)
-        executor.shutdown()
+        node.waiter.close()
         node.destroy_node()
         world.close()
         rclpy.try_shutdown()

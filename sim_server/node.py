@@ -32,7 +32,6 @@ from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
 from sim_server.world.khepera import KHEPERA
-from swarm_ros.spin import spin_once
 from swarm_ros.topics import (
     POSES,
     QOS,
@@ -42,6 +41,7 @@ from swarm_ros.topics import (
     proximity_topic,
     wheels_topic,
 )
+from swarm_ros.waiter import Waiter
 
 __all__ = ["WorldServer"]
 
@@ -77,6 +77,7 @@ class WorldServer(Node):
         self.pose_array = PoseArray()
         self.pose_array.header.frame_id = "arena"
         self.pose_array.poses = [Pose() for _ in range(n)]
+        self.waiter = Waiter(self)  # the lockstep loop's lean wait on the command topics
 
     # --- commands -------------------------------------------------------------------------
     def _warn(self, robot: int, reason: str, detail: str) -> None:
@@ -186,12 +187,12 @@ class WorldServer(Node):
         return all(p.get_subscription_count() >= readers for p in self.scan_pubs) and all(
             self.count_publishers(wheels_topic(i)) > 0 for i in range(self.config.robots))
 
-    def run_lockstep(self, executor: Any) -> None:
+    def run_lockstep(self) -> None:
         """Step k: publish scans, wait for every robot's command for k (or its timeout), step."""
         log = self.get_logger()
         deadline = time.monotonic() + self.server.startup_timeout
         while not self.agents_connected():
-            spin_once(executor, 0.05)
+            self.waiter.wait(0.05)
             if time.monotonic() > deadline:
                 raise TimeoutError(
                     f"not every agent connected within startup_timeout = "
@@ -204,7 +205,7 @@ class WorldServer(Node):
             if now >= resend:
                 self.publish_step()
                 resend = now + 0.5
-            spin_once(executor, 0.05)
+            self.waiter.wait(0.05)
             if now > deadline:
                 missing = [i for i in range(self.config.robots) if not self.received[i]]
                 raise TimeoutError(f"robots {missing} never answered step 0")
@@ -223,7 +224,7 @@ class WorldServer(Node):
                 if left <= 0:
                     self._count_misses()
                     break
-                spin_once(executor, left)
+                self.waiter.wait(left)
 
     def _count_misses(self) -> None:
         self._last_status = -math.inf  # report every miss at once: the run's result counts them
@@ -235,7 +236,7 @@ class WorldServer(Node):
                 f"{self.server.command_timeout} s: it stands still this step "
                 f"({self.misses[i]} misses so far)", throttle_duration_sec=2.0)
 
-    def run_realtime(self, executor: Any) -> None:
+    def run_realtime(self) -> None:
         """Step at wall rate with the latest commands; a robot silent for too long stops."""
         period = self.config.control_period
         next_tick = time.monotonic()
@@ -249,7 +250,7 @@ class WorldServer(Node):
                 break
             next_tick += period
             while (left := next_tick - time.monotonic()) > 0:
-                spin_once(executor, left)
+                self.waiter.wait(left)
             if time.monotonic() - next_tick > 1.0:  # fell behind (suspended?): don't sprint
                 next_tick = time.monotonic()
 

@@ -38,13 +38,13 @@ from swarm_common.rng import generator
 __all__ = ["NOISE_CUTOFF", "BatchWorld", "noisy_proximity"]
 
 _MAX_POSE_ROUNDS = 100_000
-# Extra projection passes, each only over the worlds that still overlap after the last one.
 # Beams ending at or beyond this distance (m) read 0 with sensor noise on, without a draw. The
 # noise-free reading there is 0 and the table's noise makes it non-zero only when the raw value
 # exceeds 67 (the 10 cm point), which takes z > 6.08 standard deviations at 0.252 m and more
 # beyond: probability < 6e-10 per reading. Skipping those draws saves more than half of the
 # sensor model's cost (normal draws are ~20 ns each here).
 NOISE_CUTOFF = 0.252
+# Projection passes per substep; after the first, only worlds that still overlap take part.
 _CONTACT_ITERATIONS = 4
 # Overlap (m) that counts as contact. Resting contacts (exactly touching, up to rounding) are
 # not worth a pass; a pass resolves a lone pair exactly, while chains of three robots converge
@@ -120,30 +120,33 @@ def noisy_proximity(
     z: np.ndarray,
     out: np.ndarray | None = None,
     *,
-    scratch: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    scratch: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """`sensor.proximity_from_distance(distance, rng)` for given standard normals `z`.
 
-    `distance` (m, >= 0, inf allowed) and `z` are 1-d of the same length; the result equals
-    sensor's to rounding when `z` holds the draws its `rng.standard_normal` would make.
-    `out` and `scratch` (float64 arrays of shapes (n,), (n,), (n, 4) and an intp array of
-    shape (n,)) avoid allocation; `distance` and `z` are left unchanged.
+    `distance` (m, >= 0, inf allowed) and `z` are 1-d of the same length n; the result
+    equals sensor's to rounding when `z` holds the draws its `rng.standard_normal` would make.
+    `out` and `scratch` (contiguous float64 arrays shaped (n,), (n,), (n, 4), (n, 2) and an
+    intp array (n,)) avoid allocation; `distance` and `z` are left unchanged.
     """
     d = np.asarray(distance, dtype=np.float64)
     n = d.shape[0]
     if scratch is None:
-        u, v, rows, idx = np.empty(n), np.empty(n), np.empty((n, 4)), np.empty(n, np.intp)
+        u, v = np.empty(n), np.empty(n)
+        rows, pq, idx = np.empty((n, 4)), np.empty((n, 2)), np.empty(n, np.intp)
     else:
-        u, v, rows, idx = scratch
+        u, v, rows, pq, idx = scratch
     if out is None:
         out = np.empty(n)
     raw = out  # the output doubles as scratch
-    # Distance -> (raw, relative std), linear inside each 4.5 mm cell.
+    # Distance -> (raw, relative std), linear inside each 4.5 mm cell. (Floors stay float:
+    # mixed float - int arithmetic goes through numpy's slow casting loops.)
     np.minimum(d, sensor.MAX_RANGE, out=u)
     u *= 1.0 / _CELL
-    np.copyto(idx, u, casting="unsafe")  # truncation = floor for u >= 0
-    np.minimum(idx, _N_CELLS - 1, out=idx)
-    u -= idx  # position inside the cell, [0, 1]
+    np.floor(u, out=v)
+    np.minimum(v, _N_CELLS - 1, out=v)
+    u -= v  # position inside the cell, [0, 1]
+    np.copyto(idx, v, casting="unsafe")
     np.take(_RAW_STD, idx, axis=0, out=rows)
     np.multiply(rows[:, 1], u, out=raw)
     raw += rows[:, 0]
@@ -155,11 +158,10 @@ def noisy_proximity(
     raw *= v
     # Raw -> proximity through the inverse of the noise-free table, linear in unit cells.
     np.clip(raw, 0.0, float(_RAW_TOP), out=raw)
-    np.copyto(idx, raw, casting="unsafe")
-    raw -= idx
-    pq = rows[:, :2]
-    np.take(_PROX, idx, axis=0, out=pq) if pq.flags.c_contiguous else None
-    pq = np.take(_PROX, idx, axis=0) if not pq.flags.c_contiguous else pq
+    np.floor(raw, out=u)
+    raw -= u
+    np.copyto(idx, u, casting="unsafe")
+    np.take(_PROX, idx, axis=0, out=pq)
     np.multiply(pq[:, 1], raw, out=out)
     out += pq[:, 0]
     return out
@@ -233,7 +235,9 @@ class BatchWorld:
         # contiguous inner loops (numpy's per-loop overhead dominates on loops of 9).
         self._chunk = max(1, min(w, _CHUNK_ELEMENTS // (n * m)))
         size = self._chunk * n * m
-        self._buf = np.empty((8, size))
+        self._buf = np.empty((7, size))
+        self._rows = np.empty((size, 4))
+        self._pq = np.empty((size, 2))
         self._ibuf = np.empty(size, dtype=np.intp)
         # Beam direction from the heading's (cos, sin): x = cos a c - sin a s, y = sin a c +
         # cos a s; and the beam's unit vector in the robot frame (forward, left).
@@ -594,11 +598,11 @@ class BatchWorld:
                 m = near.size
                 o.fill(0.0)
                 if m:
-                    bufs = self._buf
-                    d, z, val, u, v, raw = (bufs[i, :m] for i in (1, 2, 3, 4, 6, 7))
+                    d, z, val, u, v = (self._buf[i, :m] for i in (1, 2, 3, 4, 6))
                     np.take(flat, near, out=d)
                     rng.standard_normal(out=z)
-                    noisy_proximity(d, z, val, scratch=(u, v, raw, self._ibuf[:m]))
+                    scratch = (u, v, self._rows[:m], self._pq[:m], self._ibuf[:m])
+                    noisy_proximity(d, z, val, scratch=scratch)
                     np.put(o.reshape(-1), near, val)
             else:
                 # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).

@@ -1,0 +1,113 @@
+"""`./swarm bag info`: what a bag holds and what run it is."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarmlab.bag.reader import Bag
+from swarmlab.bag.series import load_evaluations
+
+__all__ = ["BagSummary", "final_performance", "final_window", "format_summary", "summarise"]
+
+
+def final_window(algorithm: str, episodes: int) -> tuple[int, int]:
+    """Episodes [first, end) whose mean reward is the final performance (as `./swarm run`):
+    the table learner's last fifth (200 of 1000), the network's last third (1000-1500)."""
+    share = 200 / 1000 if algorithm == "qlearn-table" else 500 / 1500
+    first = episodes - max(1, round(episodes * share))
+    return max(0, first), episodes
+
+
+def final_performance(evaluations: list[Any], algorithm: str) -> dict[str, Any] | None:
+    """Mean/std/n of the final performance from Evaluation records (None if not there yet).
+
+    PSO: the final evaluations of the swarm's best; Q-learning: the mean reward of the final
+    window of episodes, over the episodes every robot finished.
+    """
+    if algorithm == "pso":
+        values = [e.fitness for e in evaluations if e.kind == "final"]
+        what = "mean of the final evaluations of the swarm's best"
+    else:
+        per_robot: dict[int, list[float]] = {}
+        for e in evaluations:
+            if e.kind == "episode":
+                per_robot.setdefault(e.robot, []).append(e.fitness)
+        if not per_robot:
+            return None
+        episodes = min(len(v) for v in per_robot.values())
+        first, end = final_window(algorithm, episodes)
+        values = [f for v in per_robot.values() for f in v[first:end]]
+        what = f"mean reward of episodes {first}-{end - 1} of every robot"
+    if not values:
+        return None
+    return {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values),
+            "what": what}
+
+
+@dataclass
+class BagSummary:
+    path: str
+    size_bytes: int
+    duration_s: float
+    start_s: float
+    end_s: float
+    messages: int
+    topics: list[tuple[str, str, int]]
+    run: dict[str, Any] = field(default_factory=dict)
+    evaluations: dict[str, int] = field(default_factory=dict)
+    final: dict[str, Any] | None = None
+    result_final: dict[str, Any] | None = None
+
+
+def summarise(bag: Bag) -> BagSummary:
+    info = bag.run_info
+    run: dict[str, Any] = {}
+    if info is not None:
+        run = {"run_id": info.run_id, "algorithm": info.algorithm, "robots": int(info.robots),
+               "seed": int(info.seed), "git_commit": info.git_commit}
+        control = bag.setting("agent", "control", None)
+        if control and info.algorithm == "pso":
+            run["control"] = control
+    evaluations = load_evaluations(bag)
+    kinds: dict[str, int] = {}
+    for e in evaluations:
+        kinds[e.kind] = kinds.get(e.kind, 0) + 1
+    algorithm = run.get("algorithm") or (evaluations[0].algorithm if evaluations else "")
+    result = bag.result
+    start = bag.start_ns * 1e-9 if bag.message_count else math.nan
+    return BagSummary(
+        str(bag.path), bag.size_bytes, bag.duration_s, start, start + bag.duration_s,
+        bag.message_count, [(t.name, t.msgtype, t.count) for t in bag.topics()], run, kinds,
+        final_performance(evaluations, algorithm) if algorithm else None,
+        result.get("final") if result else None)
+
+
+def format_summary(s: BagSummary) -> str:
+    lines = [f"bag:         {s.path}  ({s.size_bytes / 1e6:.2f} MB, MCAP)"]
+    if s.run:
+        r = s.run
+        lines.append(f"run:         {r['run_id']}  algorithm {r['algorithm']}"
+                     + (f" ({r['control']})" if "control" in r else "")
+                     + f", {r['robots']} robots, seed {r['seed']}, commit {r['git_commit']}")
+    else:
+        lines.append("run:         unknown (the bag has no /run/info)")
+    lines.append(f"duration:    {s.duration_s:.2f} s simulated ({s.start_s:.2f} - {s.end_s:.2f} s)"
+                 f", {s.messages} messages")
+    width = max((len(t[0]) for t in s.topics), default=10)
+    lines.append("topics:")
+    for name, msgtype, count in s.topics:
+        lines.append(f"  {name:<{width}}  {msgtype:<38} {count:>9}")
+    if s.evaluations:
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(s.evaluations.items()))
+        lines.append(f"evaluations: {sum(s.evaluations.values())} ({kinds})")
+    for label, final in (("final:", s.final), ("result.json:", s.result_final)):
+        if final and isinstance(final.get("mean"), float) and math.isfinite(final["mean"]):
+            lines.append(f"{label:<12} {final['mean']:.3f} +- {final['std']:.3f} "
+                         f"(n = {final['n']}, {final['what']})")
+    if s.final is None and s.result_final is None:
+        lines.append("final:       not in this bag (the run did not finish?)")
+    return "\n".join(lines)

@@ -1,0 +1,174 @@
+"""The batch engine and the PyBullet world are the same model: sensing agrees to rounding,
+free motion agrees exactly, and fixed controllers score the same fitness distributions.
+
+The fitness comparison runs whole evaluations (625 steps of 32 ms after a random pose, sensor
+noise and wheel slip on, 4 robots running the same Braitenberg controller) on both backends.
+Robots of one arena are correlated (a pair that collides both score low), so the unit of the
+two-sample tests is the arena: its robots' mean fitness.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from sim_server.world.batch import BatchWorld
+from sim_server.world.config import WorldConfig
+from sim_server.world.khepera import KHEPERA
+from sim_server.world.pybullet_world import PyBulletWorld
+
+R = KHEPERA.body_radius
+STEPS = 625  # 20 s at 32 ms
+
+# Braitenberg weights (Eq. 4): [0] left bias, [1:10] left weights of ds0..ds8, [10] right bias,
+# [11:20] right weights. GOOD is a hand-made avoider: full speed ahead; an obstacle on the left
+# (ds1-ds3) speeds the left wheel and brakes the right one (turn right), one on the right the
+# opposite, and one dead ahead (ds3 and ds4) turns right. It scores ~0.7 with 4 robots.
+GOOD = np.zeros(20)
+GOOD[0] = GOOD[10] = 1.0
+GOOD[1:10] = 8.0 * np.array([0.0, 0.3, 0.6, 1.0, 0.0, -0.6, -0.3, 0.0, 0.0])
+GOOD[11:20] = 8.0 * np.array([0.0, -0.3, -0.6, -2.0, 1.0, 0.6, 0.3, 0.0, 0.0])
+# POOR barely reacts: it drives into walls and robots and slides along them (~0.27), which
+# exercises the contact handling of both backends.
+POOR = np.zeros(20)
+POOR[0] = POOR[10] = 0.6
+POOR[3:5] = 0.3
+
+
+def braitenberg(weights: np.ndarray, proximity: np.ndarray) -> np.ndarray:
+    """v_l = w0 + sum_k i_k w_k, v_r = w10 + sum_k i_k w_(k+10), clipped to [-1, 1]."""
+    vl = weights[0] + proximity @ weights[1:10]
+    vr = weights[10] + proximity @ weights[11:20]
+    return np.clip(np.stack([vl, vr], axis=-1), -1.0, 1.0)
+
+
+def evaluate(world: PyBulletWorld | BatchWorld, weights: np.ndarray) -> np.ndarray:
+    """Fitness of every robot over one evaluation from the current poses (Eq. 1-3):
+    mean(|vl + vr| / 2) * (1 - mean(max_k i_k))."""
+    shape = world.poses().shape[:-1]
+    speed = np.zeros(shape)
+    near = np.zeros(shape)
+    for _ in range(STEPS):
+        p = world.proximity()
+        wheels = braitenberg(weights, p)
+        speed += np.abs(wheels[..., 0] + wheels[..., 1]) / 2.0
+        near += p.max(axis=-1)
+        world.step(wheels)
+    return (speed / STEPS) * (1.0 - near / STEPS)
+
+
+def pybullet_fitness(weights: np.ndarray, evaluations: int, seed: int) -> np.ndarray:
+    """(evaluations, robots) fitness on PyBullet, a new random pose before each."""
+    out = []
+    with PyBulletWorld(WorldConfig(), seed) as world:
+        for _ in range(evaluations):
+            world.randomise_poses()
+            out.append(evaluate(world, weights))
+    return np.array(out)
+
+
+def batch_fitness(weights: np.ndarray, evaluations: int, seed: int) -> np.ndarray:
+    """(evaluations, robots) fitness on the batch engine, one world per evaluation."""
+    return evaluate(BatchWorld(WorldConfig(), evaluations, seed), weights)
+
+
+# ----------------------------------------------------------------------------- sensing
+
+
+def scenes(count: int, seed: int) -> np.ndarray:
+    """(count, 4, 3) valid poses: random ones, and in every other scene robot 1 placed 0-12 cm
+    from robot 0 (so that beams meet robots at every distance the sensors resolve)."""
+    poses = BatchWorld(WorldConfig(), count, seed).poses()
+    rng = np.random.default_rng(seed)
+    lim = 0.5 - R
+    for w in range(0, count, 2):
+        for _ in range(1000):
+            a = rng.uniform(-math.pi, math.pi)
+            c = poses[w, 0, :2] + (2 * R + rng.uniform(0.0, 0.12)) * np.array(
+                [math.cos(a), math.sin(a)]
+            )
+            others = poses[w, 2:, :2]
+            if np.abs(c).max() <= lim and np.all(np.hypot(*(others - c).T) >= 2 * R):
+                poses[w, 1, :2] = c
+                break
+    return poses
+
+
+def test_sensor_readings_agree_to_rounding_without_noise() -> None:
+    config = WorldConfig(sensor_noise=False)
+    poses = scenes(600, seed=4)
+    batch = BatchWorld(config, len(poses), 0)
+    batch.set_poses(poses)
+    b_prox, b_dist = batch.proximity(), batch.distances()
+    walls_only = BatchWorld(WorldConfig(robots=1, sensor_noise=False), 4 * len(poses), 0)
+    walls_only.set_poses(poses.reshape(-1, 1, 3))
+    wall_dist = walls_only.distances().reshape(b_dist.shape)
+    worst = 0.0
+    with PyBulletWorld(config, 0) as world:
+        for w in range(len(poses)):
+            world.set_poses(poses[w])
+            d = world.ray_distances()
+            np.testing.assert_array_equal(np.isinf(d), np.isinf(b_dist[w]))
+            finite = np.isfinite(d)
+            np.testing.assert_allclose(d[finite], b_dist[w][finite], rtol=0, atol=1e-9)
+            worst = max(worst, float(np.abs(world.proximity() - b_prox[w]).max()))
+    assert worst < 1e-6
+    # The scenes put walls and robots in the beams' resolved range (10 cm) many times.
+    robot_hits = (b_dist < wall_dist - 1e-9) & (b_dist < 0.1)
+    wall_hits = (b_dist == wall_dist) & (b_dist < 0.1)
+    assert robot_hits.sum() > 500 and wall_hits.sum() > 500
+
+
+def test_free_motion_agrees_and_a_push_moves_both_alike() -> None:
+    config = WorldConfig(sensor_noise=False, wheel_slip=0.0)
+    start = np.array([[-0.3, -0.3, 0.0], [0.3, -0.3, math.pi / 2], [0.3, 0.3, 2.0],
+                      [-0.2, 0.25, -2.5]])
+    wheels = np.array([[1.0, 0.8], [-0.4, 0.6], [0.5, 0.5], [-1.0, 1.0]])
+    batch = BatchWorld(config, 1, 0)
+    batch.set_poses(start[None])
+    with PyBulletWorld(config, 0) as world:
+        world.set_poses(start)
+        for _ in range(20):  # nobody meets anything in 0.64 s
+            world.step(wheels)
+            batch.step(wheels[None])
+        np.testing.assert_allclose(batch.poses()[0], world.poses(), rtol=0, atol=1e-9)
+        # A pushes a resting B for 1 s, head on: both move at half speed in both backends.
+        push = np.array([[-0.3, 0.0, 0.0], [-0.3 + 2 * R + 0.01, 0.0, 0.0],
+                         [0.3, 0.3, 0.0], [0.3, -0.3, 0.0]])
+        cmd = np.array([[1.0, 1.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+        world.set_poses(push)
+        batch.set_poses(push[None])
+        for _ in range(31):
+            world.step(cmd)
+            batch.step(cmd[None])
+        np.testing.assert_allclose(batch.poses()[0, :2, :2], world.poses()[:2, :2], atol=2e-3)
+
+
+# ----------------------------------------------------------------------------- fitness
+
+
+def compare(weights: np.ndarray, evaluations: int, seed: int) -> tuple[float, float, float]:
+    """(mean difference, Mann-Whitney p, KS p) of arena-mean fitness, PyBullet vs batch
+    (the batch side with 10x the evaluations, so that its own sampling error is small)."""
+    pb = pybullet_fitness(weights, evaluations, seed).mean(axis=1)
+    bt = batch_fitness(weights, 10 * evaluations, seed).mean(axis=1)
+    mw = stats.mannwhitneyu(pb, bt).pvalue
+    ks = stats.ks_2samp(pb, bt).pvalue
+    return float(pb.mean() - bt.mean()), float(mw), float(ks)
+
+
+@pytest.mark.parametrize(("weights", "level"), [(GOOD, 0.7), (POOR, 0.27)], ids=["good", "poor"])
+def test_fitness_agrees_quick(weights: np.ndarray, level: float) -> None:
+    diff, mw, _ = compare(weights, 20, seed=21)
+    assert abs(diff) < 0.05 and mw > 0.01, (diff, mw)
+    assert batch_fitness(weights, 200, seed=22).mean() == pytest.approx(level, abs=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("weights", [GOOD, POOR], ids=["good", "poor"])
+def test_fitness_agrees_at_200_evaluations(weights: np.ndarray) -> None:
+    diff, mw, ks = compare(weights, 200, seed=31)
+    assert abs(diff) < 0.02 and mw > 0.05 and ks > 0.05, (diff, mw, ks)
