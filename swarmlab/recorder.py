@@ -126,7 +126,9 @@ class Recorder:
         self.node, self.bag, self.flush_every = node, bag, flush_every
         self.latest = 0  # the latest simulated time seen (ns)
         self.counts: dict[str, int] = {}
+        self.total = 0  # messages written
         self._last_flush = time.monotonic()
+        self._cpu0, self._wall0 = time.process_time(), time.monotonic()
         run_info = RunInfo(**info)  # header stamp 0: the run's start
         conn = bag.add_topic(RUN_INFO, "swarm_msgs/msg/RunInfo", [offered_qos(1, True)])
         self.connections = {RUN_INFO: conn}
@@ -175,6 +177,7 @@ class Recorder:
     def _write(self, conn: Any, stamp: int, data: bytes) -> None:
         self.bag.write(conn, stamp, data)
         self.counts[conn.topic] += 1
+        self.total += 1
         self.maybe_flush()
 
     def maybe_flush(self) -> None:
@@ -186,19 +189,40 @@ class Recorder:
     def summary(self) -> str:
         total = sum(self.counts.values())
         size = self.bag.file.stat().st_size if self.bag.file.exists() else 0
+        cpu, wall = time.process_time() - self._cpu0, time.monotonic() - self._wall0
         return (f"recorded {total} messages on {sum(1 for c in self.counts.values() if c)} "
-                f"topics, {size / 1e6:.1f} MB, to {self.bag.path}")
+                f"topics, {size / 1e6:.1f} MB, to {self.bag.path}; CPU {cpu:.1f} s in "
+                f"{wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f}% of a core)")
 
 
-def _spin(executor: Any) -> None:
-    """Spin until shutdown, back in Python twice a second so that signals are handled
-    (the C++ events executor never returns to the interpreter on its own)."""
+class _Stop:
+    """SIGINT / SIGTERM ask the recorder to stop; it then drains what is still in flight."""
+
+    def __init__(self) -> None:
+        self.requested: float | None = None
+        self.now = False  # a second signal: stop at once
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        if self.requested is not None:
+            self.now = True
+        self.requested = time.monotonic()
+
+
+def _spin(executor: Any, recorder: Recorder, stop: _Stop, drain: float = 1.0) -> None:
+    """Spin until a stop signal, then on until nothing arrived for 0.2 s (at most `drain` s):
+    the world's last step is still on its way when every process gets SIGINT at once.
+    Back in Python every 0.2 s, as the C++ events executor never returns on its own."""
     import rclpy
     from rclpy.task import Future
 
     never: Future = Future()
-    while rclpy.ok():
-        executor.spin_until_future_complete(never, timeout_sec=0.5)
+    while rclpy.ok() and not stop.now:
+        before = recorder.total
+        executor.spin_until_future_complete(never, timeout_sec=0.2)
+        if stop.requested is not None:
+            quiet = recorder.total == before
+            if quiet or time.monotonic() - stop.requested > drain:
+                break
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -236,10 +260,14 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    # A shell starts background jobs with SIGINT ignored; SIGINT must stop us.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    rclpy.init(args=["python"])  # rclpy's handlers turn SIGINT / SIGTERM into a shutdown
+    # Our own handlers (also where a shell started us with SIGINT ignored): a signal asks for
+    # a drained stop instead of rclpy's immediate shutdown of the context.
+    stop = _Stop()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    rclpy.init(args=["python"], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("recorder", start_parameter_services=False)
     recorder: Recorder | None = None
     try:
@@ -252,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
-        _spin(executor)
+        _spin(executor, recorder, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

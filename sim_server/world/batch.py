@@ -469,16 +469,15 @@ class BatchWorld:
     def _push_apart(self, xy: np.ndarray) -> np.ndarray:
         """One Jacobi projection pass over the worlds of `xy` (2, rows, robots), in place:
         the two robots of every overlapping pair move apart along their centre line until they
-        touch, half each, except that a robot touching a wall passes its share of the motion
-        along that wall's axis on to the other robot (a robot at a wall can only be pushed
-        into it: nobody fits between it and the wall); then clamp to the walls. Returns the
-        (sorted) rows that still overlap by more than `_CONTACT_TOLERANCE` after the pass."""
+        touch, half each, or mass-weighted when one of them can only slide along a wall; then
+        clamp to the walls. Returns the (sorted) rows that still overlap by more than
+        `_CONTACT_TOLERANCE` after the pass."""
         r, lim = self._radius, self._limit
         diff = xy @ self._inc  # (2, rows, pairs)
-        d = diff[0] * diff[0]
-        d += diff[1] * diff[1]
-        np.maximum(d, 1e-24, out=d)  # coincident centres: no direction, no push (no NaN)
-        np.sqrt(d, out=d)
+        d2 = diff[0] * diff[0]
+        d2 += diff[1] * diff[1]
+        np.maximum(d2, 1e-24, out=d2)  # coincident centres: no direction, no push (no NaN)
+        d = np.sqrt(d2)
         # Robot i's half share moves it by k * (x_i - x_j, y_i - y_j): k = r / |d| - 1/2.
         k = np.divide(r, d, out=d)
         k -= 0.5
@@ -488,16 +487,29 @@ class BatchWorld:
         if not walled.any():
             xy += diff @ self._inc_t
         else:
-            b = walled.astype(np.float64)
-            b_i = b @ self._inc_i  # 1 where robot i of a pair touches a wall of that axis
-            b_j = b @ self._inc_j
-            # Shares in half-overlaps: 1 each, or 0 and 2 if one of the two is walled.
-            share = 1.0 - b_i
-            share *= 1.0 + b_j
-            xy += (diff * share) @ self._inc_it
-            np.subtract(1.0, b_j, out=share)
-            share *= 1.0 + b_i
-            xy -= (diff * share) @ self._inc_jt
+            # Mass-weighted projection with walls: a robot touching a wall moves only along
+            # it (an overlap always pushes it into the wall: nobody fits between it and the
+            # wall). Robot i moves lam * M_i n, robot j moves -lam * M_j n, M = diag(free x,
+            # free y), lam = overlap / (n M_i n + n M_j n): the least (equal-mass) motion that
+            # makes the pair touch, as a frictionless impulse with the wall's reaction would.
+            # (Splitting per axis instead, x shares to the free robot, halves how far a robot
+            # pinned to a wall slides along it, and pinned robots get stuck in corners.)
+            free = 1.0 - walled
+            free_i = free @ self._inc_i  # (2, rows, pairs): mobility of robot i of each pair
+            free_j = free @ self._inc_j
+            nn = diff * diff  # k^2 d^2 n^2, per axis
+            denom = np.add(free_i, free_j) * nn
+            den = denom[0] + denom[1]  # k^2 d^2 (n M_i n + n M_j n)
+            # Free pair: den = 2 k^2 d^2 and robot i moves k d n; in general, scale that by
+            # 2 k^2 d^2 / den.
+            scale = np.multiply(k, k)
+            scale *= d2
+            scale *= 2.0
+            np.divide(scale, den, out=scale, where=den > 0.0)
+            scale[den <= 0.0] = 0.0
+            diff *= scale
+            xy += (diff * free_i) @ self._inc_it
+            xy -= (diff * free_j) @ self._inc_jt
             np.minimum(xy, lim, out=xy)
             np.maximum(xy, -lim, out=xy)
         # Overlap left.

@@ -496,17 +496,16 @@ def _contact_threshold_factor(dt: float, slip: float) -> float:
 
     Bullet makes contact points (speculative ones, at positive distance, included) only for
     pairs closer than this factor times the smaller shape's bounding radius (the robot's:
-    half the diagonal of its bounding box, 0.0957 m); the factor also widens every bounding
-    box by that many metres in the broad phase. Two robots closing head-on at full speed
-    approach by 2 * max_speed * (1 + slip) * dt per step (7.1 mm at 8 ms and 10 % slip):
+    half the diagonal of its capsule's bounding box, 0.131 m); the factor also widens every
+    bounding box by that many metres in the broad phase. Two robots closing head-on at full
+    speed approach by 2 * max_speed * (1 + slip) * dt per step (7.1 mm at 8 ms and 10 % slip):
     unless their contact exists before they touch, they overlap by up to that much and the
     solver then pushes them apart over several steps. 1.25 times that distance keeps the
-    penetration at Bullet's ~10 um slop; more only costs time (every pair within the
-    widened boxes goes through the narrow phase).
+    penetration at Bullet's ~10 um slop; more only costs time (every pair within the widened
+    boxes goes through the narrow phase).
     """
-    bounding_radius = math.hypot(
-        KHEPERA.body_radius, KHEPERA.body_radius, 0.5 * KHEPERA.body_height
-    )
+    r = KHEPERA.body_radius
+    bounding_radius = math.hypot(r, r, r + 0.5 * KHEPERA.body_height)
     closing = 2.0 * KHEPERA.max_speed * (1.0 + slip) * dt
     return max(0.02, 1.25 * closing / bounding_radius)
 

@@ -47,7 +47,7 @@ def plot_trajectories(path: Path | str, out: Path | str, start_s: float | None =
             f"{path}: no /world/poses in the window {start_s}-{end_s} s (recorded with --record "
             f"learning, or a window outside the bag?)")
     t0, t1 = poses.stamps[0] * 1e-9, poses.stamps[-1] * 1e-9
-    fig, ax = plt.subplots(figsize=(6.0, 6.0))
+    fig, ax = plt.subplots(figsize=(7.2, 6.0))
     ax.add_patch(Rectangle((-half, -half), 2 * half, 2 * half, fill=False, lw=2.0,
                            color="0.2"))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -73,7 +73,7 @@ def plot_trajectories(path: Path | str, out: Path | str, start_s: float | None =
     ax.set_ylabel("y (m)")
     ax.set_title(f"{run_id}: t = {t0:.1f} - {t1:.1f} s (dots: starts, circles: last poses)",
                  fontsize=9)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)

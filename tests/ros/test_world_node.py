@@ -51,21 +51,25 @@ def test_scripted_agent_drives_into_the_wall_and_stops(processes, probe) -> None
 def test_twist_turns_a_robot_in_realtime(processes, probe) -> None:
     processes.spawn("world", ["sim_server", "--robots", "1", "--clock", "realtime", *QUIET,
                               "--set", "initial_poses=[0.0, 0.0, 0.0]"])
-    poses = probe.collect(PoseArray, "/world/poses", QOS)
+    poses = probe.collect(PoseArray, "/world/poses", QOS_LIVE)
     cmd = probe.publisher(Twist, "/robot_0/cmd_vel")
     probe.spin_until(lambda: cmd.get_subscription_count() > 0 and len(poses) > 0, 60,
                      "the world")
     twist = Twist()
     twist.angular.z = 2.0
-    turned = []
-    for _ in range(40):  # 2 s of commands at 20 Hz
+    headings: list[float] = []
+
+    def turned() -> bool:  # keep commanding at ~20 Hz until the robot has turned 1.5 rad
         cmd.publish(twist)
-        n = len(poses)
-        probe.spin_until(lambda n=n: len(poses) > n, 5, "poses")
         probe.executor.spin_once(timeout_sec=0.05)
-        turned.append(_heading(poses[-1].poses[0]))
-    heading = np.unwrap(turned)
-    assert heading[-1] - heading[0] > 1.0  # turned (2 rad/s for ~2 s, counter-clockwise)
+        headings.append(_heading(poses[-1].poses[0]))
+        return np.unwrap(headings)[-1] - headings[0] > 1.5
+
+    probe.spin_until(turned, 30, "the robot to turn")
+    t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in poses])
+    theta = np.unwrap([_heading(m.poses[0]) for m in poses])
+    rates = np.diff(theta) / np.diff(t)
+    assert np.median(rates[rates > 0.1]) == pytest.approx(2.0, rel=1e-3)  # the Twist's rate
     p = poses[-1].poses[0].position
     assert math.hypot(p.x, p.y) < 1e-3  # in place
     # Silence: after command_expiry (0.5 s) the robot stops.

@@ -1,0 +1,155 @@
+"""`./swarm bag ...`: inspect, plot, export, re-score and repair a run's bag.
+
+    ./swarm bag info PATH                         what the bag holds, which run, final result
+    ./swarm bag curves PATH [PATH ...] -o curves.png   learning curves (several: mean +- std)
+    ./swarm bag trajectories PATH -o traj.png [--start S --end S]   ground-truth paths
+    ./swarm bag export PATH --csv DIR             one CSV per kind of topic
+    ./swarm bag rescore PATH                      recompute every fitness from scans + commands
+    ./swarm bag repair PATH                       recover a bag whose recorder was killed
+
+PATH is a bag directory, a run folder holding `bag/`, or the bag's .mcap file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+
+from swarmlab.bag.errors import BagError
+
+__all__ = ["add_bag_arguments", "bag_main", "main"]
+
+
+def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the bag subcommands to `parser` (the `bag` subparser of ./swarm)."""
+    parser.description = __doc__.split("\n\n")[0] if __doc__ else None
+    sub = parser.add_subparsers(dest="bag_command", required=True, metavar="BAG_COMMAND")
+    p = sub.add_parser("info", help="duration, topics, run, final performance")
+    p.add_argument("path", help="bag directory, run folder, or .mcap file")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    p = sub.add_parser("curves", help="learning curves (paper's Fig. 4/5 and 7-10) as a PNG")
+    p.add_argument("paths", nargs="+", metavar="PATH", help="one or more bags")
+    p.add_argument("-o", "--output", required=True, help="PNG file to write")
+    p.add_argument("--time", choices=["total", "simulated"], default="total",
+                   help="x axis: total evaluation time of all robots (PSO, as the paper; "
+                        "Q-learning: per robot) or simulated time (default total)")
+    p.add_argument("--smooth", type=int, default=1, metavar="N",
+                   help="moving average over N points (default 1: none)")
+    p.add_argument("--title", help="plot title")
+
+    p = sub.add_parser("trajectories", help="the arena with the robots' ground-truth paths")
+    p.add_argument("path")
+    p.add_argument("-o", "--output", required=True, help="PNG file to write")
+    p.add_argument("--start", type=float, help="window start, simulated s (default: bag start)")
+    p.add_argument("--end", type=float, help="window end, simulated s (default: bag end)")
+
+    p = sub.add_parser("export", help="one CSV per kind of topic")
+    p.add_argument("path")
+    p.add_argument("--csv", required=True, metavar="DIR", help="folder for the CSV files")
+
+    p = sub.add_parser("rescore", help="recompute every evaluation's fitness from the bag")
+    p.add_argument("path")
+    p.add_argument("--tolerance", type=float, default=1e-9,
+                   help="largest accepted |recorded - recomputed| (default 1e-9)")
+
+    p = sub.add_parser("repair", help="recover a bag whose recorder was killed")
+    p.add_argument("path")
+    p.add_argument("--force", action="store_true", help="rewrite even a readable bag")
+
+
+def _info(args: argparse.Namespace) -> int:
+    from swarmlab.bag.info import format_summary, summarise
+    from swarmlab.bag.reader import open_bag
+
+    with open_bag(args.path) as bag:
+        summary = summarise(bag)
+    if args.json:
+        print(json.dumps(dataclasses.asdict(summary), indent=2))
+    else:
+        print(format_summary(summary))
+    return 0
+
+
+def _curves(args: argparse.Namespace) -> int:
+    from swarmlab.bag.curves import plot_curves
+
+    if args.smooth < 1:
+        raise BagError(f"--smooth {args.smooth}: expected a window of at least 1")
+    curves = plot_curves(args.paths, args.output, args.time, args.smooth, args.title)
+    labels = sorted({c.label for c in curves})
+    print(f"wrote {args.output}: {len(curves)} run(s) of {', '.join(labels)}")
+    return 0
+
+
+def _trajectories(args: argparse.Namespace) -> int:
+    from swarmlab.bag.trajectories import plot_trajectories
+
+    if args.start is not None and args.end is not None and args.end < args.start:
+        raise BagError(f"--end {args.end} is before --start {args.start}")
+    drawn = plot_trajectories(args.path, args.output, args.start, args.end)
+    print(f"wrote {args.output}: {drawn['robots']} robots, {drawn['poses']} poses, "
+          f"t = {drawn['start_s']:.1f} - {drawn['end_s']:.1f} s, {drawn['reposes']} re-poses")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from swarmlab.bag.export import export_csv
+    from swarmlab.bag.reader import open_bag
+
+    with open_bag(args.path) as bag:
+        written = export_csv(bag, args.csv)
+    for path, rows in written.items():
+        print(f"{path}: {rows} rows")
+    return 0
+
+
+def _rescore(args: argparse.Namespace) -> int:
+    from swarmlab.bag.reader import open_bag
+    from swarmlab.bag.rescore import format_report, rescore
+
+    with open_bag(args.path) as bag:
+        report = rescore(bag)
+    print(format_report(report, args.tolerance))
+    return 0 if report.ok(args.tolerance) else 1
+
+
+def _repair(args: argparse.Namespace) -> int:
+    from swarmlab.bag.repair import repair_bag
+
+    report = repair_bag(args.path, force=args.force)
+    if not report.repaired:
+        print(f"{report.path}: the bag is complete and readable; nothing to repair "
+              f"(--force rewrites it anyway)")
+        return 0
+    total = sum(report.messages.values())
+    print(f"{report.path}: recovered {total} messages on {len(report.messages)} topics from "
+          f"{report.chunks} chunks; dropped a cut-off tail of {report.dropped_bytes} bytes; "
+          f"the original is kept as {report.backup}")
+    return 0
+
+
+_COMMANDS = {"info": _info, "curves": _curves, "trajectories": _trajectories,
+             "export": _export, "rescore": _rescore, "repair": _repair}
+
+
+def bag_main(args: argparse.Namespace) -> int:
+    """Run the bag subcommand in `args`; 0 on success, 1 on a failed check, 2 on an error."""
+    try:
+        return _COMMANDS[args.bag_command](args)
+    except (BagError, OSError) as exc:
+        print(f"./swarm bag {args.bag_command}: {exc}", file=sys.stderr)
+        return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m swarmlab.bag.cli ...`, the same commands without the rest of ./swarm."""
+    parser = argparse.ArgumentParser(prog="python -m swarmlab.bag.cli")
+    add_bag_arguments(parser)
+    return bag_main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

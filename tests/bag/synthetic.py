@@ -1,0 +1,111 @@
+"""A bag written without ROS: the real learner cores driven by made-up scans.
+
+Each step, robot i gets a random float32 scan, its learner answers, and the bag gets the
+scan, the command (float32, as WheelSpeeds carries it) and every finished Evaluation, all
+stamped as the nodes stamp them (step x 32 ms; an Evaluation's start/end from its steps).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot_agent.core import pso, qtable
+from robot_agent.core.pso_agent import PsoAgent
+from robot_agent.core.q_agent import QAgent
+from swarmlab.bag.definitions import lab_typestore
+from swarmlab.bag.writer import BagWriter, offered_qos
+
+PERIOD_NS = 32_000_000
+
+
+def _time(store: Any, ns: int) -> Any:
+    return store.types["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+
+
+def _header(store: Any, ns: int, frame: str = "") -> Any:
+    return store.types["std_msgs/msg/Header"](stamp=_time(store, ns), frame_id=frame)
+
+
+def make_learners(algorithm: str, robots: int, seed: int = 3) -> list[Any]:
+    rng = [np.random.default_rng([seed, i]) for i in range(robots)]
+    if algorithm == "pso":
+        params = pso.PsoParams(particles=2 * robots, iterations=2)
+        return [PsoAgent(i, robots, params, "cc", rng[i], evaluation_steps=25,
+                         final_evaluations=1) for i in range(robots)]
+    if algorithm == "pso-cd":
+        params = pso.PsoParams(particles=2 * robots, iterations=2)
+        return [PsoAgent(i, robots, params, "cd", rng[i], evaluation_steps=25,
+                         final_evaluations=1) for i in range(robots)]
+    return [QAgent("qlearn-table", qtable.QTableParams(), rng[i], episodes=4, episode_steps=25)
+            for i in range(robots)]
+
+
+def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3,
+              flush_every: int = 0, on_flush: Callable[[BagWriter, int], None] | None = None,
+              tamper: float = 0.0) -> dict[str, Any]:
+    """Write the bag; returns what went in (steps, evaluations per robot, the learners).
+
+    `flush_every` steps the bag is flushed and `on_flush(bag, step)` called (e.g. to copy
+    the file as a SIGKILL would leave it); `tamper` is added to the first Evaluation's fitness.
+    """
+    store = lab_typestore()
+    t = store.types
+    learners = make_learners(algorithm, robots, seed)
+    name = "qlearn-table" if algorithm.startswith("qlearn") else "pso"
+    control = "cd" if algorithm == "pso-cd" else "cc"
+    world = np.random.default_rng(seed + 100)
+    evaluations = [0] * robots
+    with BagWriter(path) as bag:
+        conns = {"info": bag.add_topic("/run/info", "swarm_msgs/msg/RunInfo",
+                                       [offered_qos(1, True)])}
+        for i in range(robots):
+            conns[f"scan{i}"] = bag.add_topic(f"/robot_{i}/proximity",
+                                              "swarm_msgs/msg/ProximityScan")
+            conns[f"wheels{i}"] = bag.add_topic(f"/robot_{i}/wheels",
+                                                "swarm_msgs/msg/WheelSpeeds")
+            conns[f"eval{i}"] = bag.add_topic(f"/robot_{i}/evaluation",
+                                              "swarm_msgs/msg/Evaluation")
+        config = (f"world: {{control_period: 0.032, arena_size: 1.0}}\n"
+                  f"agent: {{control: {control}, evaluation_steps: 25}}\n")
+        info = t["swarm_msgs/msg/RunInfo"](
+            header=_header(store, 0), run_id="synthetic", seed=seed, algorithm=name,
+            robots=robots, config_yaml=config, git_commit="none", versions_yaml="")
+        bag.write(conns["info"], 0, store.serialize_cdr(info, "swarm_msgs/msg/RunInfo"))
+        step = 0
+        while not all(learner.done for learner in learners):
+            ns = step * PERIOD_NS
+            for i, learner in enumerate(learners):
+                scan = world.random(9).astype(np.float32) ** 3  # mostly far, sometimes near
+                msg = t["swarm_msgs/msg/ProximityScan"](
+                    header=_header(store, ns, f"robot_{i}"), robot=i, step=step,
+                    proximity=scan)
+                bag.write(conns[f"scan{i}"], ns,
+                          store.serialize_cdr(msg, "swarm_msgs/msg/ProximityScan"))
+                out = learner.on_scan(step, scan.astype(np.float64))
+                for r in out.finished:
+                    fitness = r.fitness + (tamper if sum(evaluations) == 0 else 0.0)
+                    ev = t["swarm_msgs/msg/Evaluation"](
+                        header=_header(store, ns, f"robot_{i}"), robot=i, algorithm=name,
+                        kind=r.kind, evaluation=r.evaluation, iteration=r.iteration,
+                        particle=r.particle, fitness=fitness, f_v=r.f_v, f_i=r.f_i,
+                        steps=r.steps, start=_time(store, r.start_step * PERIOD_NS),
+                        end=_time(store, (r.end_step + 1) * PERIOD_NS),
+                        position=np.asarray(r.position, dtype=np.float64))
+                    bag.write(conns[f"eval{i}"], ns,
+                              store.serialize_cdr(ev, "swarm_msgs/msg/Evaluation"))
+                    evaluations[i] += 1
+                cmd = t["swarm_msgs/msg/WheelSpeeds"](
+                    header=_header(store, ns, f"robot_{i}"), robot=i, step=step,
+                    left=out.left, right=out.right, evaluation=out.evaluation)
+                bag.write(conns[f"wheels{i}"], ns,
+                          store.serialize_cdr(cmd, "swarm_msgs/msg/WheelSpeeds"))
+            step += 1
+            if flush_every and step % flush_every == 0:
+                bag.flush()
+                if on_flush is not None:
+                    on_flush(bag, step)
+    return {"steps": step, "evaluations": evaluations, "learners": learners}
