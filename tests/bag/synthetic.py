@@ -75,6 +75,8 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
             header=_header(store, 0), run_id="synthetic", seed=seed, algorithm=name,
             robots=robots, config_yaml=config, git_commit="none", versions_yaml="")
         bag.write(conns["info"], 0, store.serialize_cdr(info, "swarm_msgs/msg/RunInfo"))
+        if flush_every:
+            bag.flush()  # as the recorder does: the run's info is safe on disk at once
         step = 0
         while not all(learner.done for learner in learners):
             ns = step * PERIOD_NS
