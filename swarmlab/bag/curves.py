@@ -66,16 +66,16 @@ def _q_curve(bag: Bag, time_axis: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
     per_robot: dict[int, list[tuple[float, float]]] = defaultdict(list)
     for e in load_evaluations(bag):
         if e.kind == "episode":
-            x = e.end_ns * 1e-9 if time_axis == "simulated" else e.duration_s
-            per_robot[e.robot].append((x, e.fitness))
+            t = e.end_ns * 1e-9 if time_axis == "simulated" else e.duration_s
+            per_robot[e.robot].append((t, e.fitness))
     if not per_robot:
         raise MissingDataError(f"{bag.path}: no episode Evaluations to draw Q-learning curves")
     n = min(len(v) for v in per_robot.values())
-    x = np.array([[p[0] for p in v[:n]] for v in per_robot.values()])
-    if time_axis != "simulated":
-        x = np.cumsum(x, axis=1)
+    times = np.array([[p[0] for p in v[:n]] for v in per_robot.values()])
+    if time_axis != "simulated":  # learning time per robot: its episodes so far
+        times = np.cumsum(times, axis=1)
     rewards = np.array([[p[1] for p in v[:n]] for v in per_robot.values()])
-    return x.mean(axis=0), rewards.mean(axis=0), rewards.std(axis=0)
+    return times.mean(axis=0), rewards.mean(axis=0), rewards.std(axis=0)
 
 
 def learning_curve(bag: Bag, time_axis: str = "total") -> Curve:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ def _segments(x: np.ndarray, y: np.ndarray, stamps: np.ndarray) -> list[slice]:
     dt = np.diff(stamps) * 1e-9
     jump = np.hypot(np.diff(x), np.diff(y)) > 1.5 * _MAX_SPEED * dt + 0.005
     cuts = [0, *(np.flatnonzero(jump) + 1).tolist(), len(x)]
-    return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+    return [slice(a, b) for a, b in itertools.pairwise(cuts) if b > a]
 
 
 def plot_trajectories(path: Path | str, out: Path | str, start_s: float | None = None,
