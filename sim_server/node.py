@@ -61,7 +61,7 @@ class WorldServer(Node):
         self.last_command_time = np.full(n, -math.inf)
         self.misses = np.zeros(n, dtype=np.int64)
         self.expected_step: int | None = 0 if server.clock == "lockstep" else None
-        self.clock_pub = self.create_publisher(Clock, "/clock", 10)
+        self.clock_pub = self.create_publisher(Clock, "/clock", QOS)
         self.poses_pub = self.create_publisher(PoseArray, POSES, QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, STATUS, 10)
         self.scan_pubs = [self.create_publisher(ProximityScan, proximity_topic(i), QOS)

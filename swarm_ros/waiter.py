@@ -53,11 +53,16 @@ class Waiter:
         if not self.context.ok():
             raise ExternalShutdownException
         taken = 0
-        for pointer in ws.get_ready_entities("subscription"):
-            sub = self._by_pointer[pointer]
-            while (info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                sub.callback(info[0])
-                taken += 1
+        try:
+            for pointer in ws.get_ready_entities("subscription"):
+                sub = self._by_pointer[pointer]
+                while (info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                    sub.callback(info[0])
+                    taken += 1
+        except RuntimeError:
+            if not self.context.ok():  # a signal shut the context down under the take
+                raise ExternalShutdownException from None
+            raise
         return taken
 
     def close(self) -> None:

@@ -15,14 +15,16 @@ CDR payload (every recorded type but DiagnosticStatus starts with a Header or a 
 /world/status at the world time it reports. So the bag's time axis is the run's simulated
 time from 0, the same on every machine and at any real-time factor.
 
-Crash safety: SIGINT and SIGTERM close the bag (exit 0). Every `--flush-every` wall seconds
-the MCAP chunk under way is written out, so after a SIGKILL everything up to the last flush
-can be recovered with `./swarm bag repair`.
+Crash safety: SIGINT and SIGTERM close the bag (exit 0) once what is still in flight has
+arrived (quiet for 0.2 s, at most 1 s). Every `--flush-every` wall seconds the MCAP chunk
+under way is written out, so after a SIGKILL everything up to the last flush can be
+recovered with `./swarm bag repair`.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import signal
 import struct
@@ -32,8 +34,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import rclpy
 import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.task import Future
+from swarm_msgs.msg import RunInfo
 
+from swarm_ros import topics as t
+from swarm_ros.topics import LATCHED, RUN_INFO
+from swarmlab.bag.definitions import lab_typestore
 from swarmlab.bag.errors import BagError
 from swarmlab.bag.writer import BagWriter, offered_qos
 
@@ -58,8 +70,6 @@ class RecordedTopic:
 def recorded_topics(robots: int, particles: int, record: str,
                     algorithm: str = "pso") -> list[RecordedTopic]:
     """The topics of a run, in recording order (without /run/info, which the recorder writes)."""
-    from swarm_ros import topics as t  # the names live with the nodes (imports rclpy.qos)
-
     if record not in ("all", "learning"):
         raise ValueError(f"record = {record!r}: expected 'all' or 'learning'")
     out = [RecordedTopic(t.evaluation_topic(i), "swarm_msgs/msg/Evaluation")
@@ -107,23 +117,29 @@ def load_run_info(path: Path | None, robots: int, bag: Path) -> dict[str, Any]:
     return info
 
 
+def _serialise_run_info(info: dict[str, Any]) -> bytes:
+    """RunInfo as CDR with zeroed padding (rclpy leaves padding bytes uninitialised), so
+    the bag's first message is the same bytes for the same run."""
+    store = lab_typestore()
+    t = store.types
+    stamp = t["builtin_interfaces/msg/Time"](sec=0, nanosec=0)
+    msg = t["swarm_msgs/msg/RunInfo"](header=t["std_msgs/msg/Header"](stamp=stamp, frame_id=""),
+                                      **info)
+    return bytes(store.serialize_cdr(msg, "swarm_msgs/msg/RunInfo"))
+
+
 def _message_class(msgtype: str) -> Any:
     package, _, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
-class Recorder:
+class Recorder(Node):
     """Subscribes raw to every topic and writes each message into `bag` at its sim time."""
 
-    def __init__(self, node: Any, bag: BagWriter, topics: list[RecordedTopic],
-                 info: dict[str, Any], flush_every: float = 1.0) -> None:
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from rclpy.serialization import serialize_message
-        from swarm_msgs.msg import RunInfo
-
-        from swarm_ros.topics import LATCHED, RUN_INFO
-
-        self.node, self.bag, self.flush_every = node, bag, flush_every
+    def __init__(self, bag: BagWriter, topics: list[RecordedTopic], info: dict[str, Any],
+                 flush_every: float = 1.0) -> None:
+        super().__init__("recorder", start_parameter_services=False)
+        self.bag, self.flush_every = bag, flush_every
         self.latest = 0  # the latest simulated time seen (ns)
         self.counts: dict[str, int] = {}
         self.total = 0  # messages written
@@ -135,10 +151,10 @@ class Recorder:
         for topic in topics:
             self.connections[topic.name] = bag.add_topic(
                 topic.name, topic.msgtype, [offered_qos(topic.depth, topic.transient_local)])
-        bag.write(conn, 0, serialize_message(run_info))
+        bag.write(conn, 0, _serialise_run_info(info))
         self.counts[RUN_INFO] = 1
         bag.flush()
-        self.info_pub = node.create_publisher(RunInfo, RUN_INFO, LATCHED)
+        self.info_pub = self.create_publisher(RunInfo, RUN_INFO, LATCHED)
         self.info_pub.publish(run_info)
         for topic in topics:
             # A transient-local reader gets the publisher's history (depth 100) on matching;
@@ -150,19 +166,21 @@ class Recorder:
             handler = self._on_status if topic.msgtype == _STATUS else self._on_stamped
             conn = self.connections[topic.name]
             self.counts[topic.name] = 0
-            node.create_subscription(_message_class(topic.msgtype), topic.name,
-                                     lambda data, c=conn, h=handler: h(c, data), qos, raw=True)
+            self.create_subscription(_message_class(topic.msgtype), topic.name,
+                                     functools.partial(handler, conn), qos, raw=True)
+        self.create_timer(min(flush_every, 1.0), self.maybe_flush)  # also when all is quiet
 
     def _on_stamped(self, conn: Any, data: bytes) -> None:
+        if len(data) < 12:  # too short for a stamp (a foreign writer?): keep it, at "now"
+            self._write(conn, self.latest, data)
+            return
         sec, nsec = _STAMP[data[1] & 1].unpack_from(data, 4)
         stamp = max(0, sec * 1_000_000_000 + nsec)
-        self.latest = max(self.latest, stamp)
+        if stamp > self.latest:
+            self.latest = stamp
         self._write(conn, stamp, data)
 
     def _on_status(self, conn: Any, data: bytes) -> None:
-        from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.serialization import deserialize_message
-
         stamp = self.latest  # once a second: cheap enough to decode for the world's time
         status = deserialize_message(data, DiagnosticStatus)
         for kv in status.values:
@@ -212,9 +230,6 @@ def _spin(executor: Any, recorder: Recorder, stop: _Stop, drain: float = 1.0) ->
     """Spin until a stop signal, then on until nothing arrived for 0.2 s (at most `drain` s):
     the world's last step is still on its way when every process gets SIGINT at once.
     Back in Python every 0.2 s, as the C++ events executor never returns on its own."""
-    import rclpy
-    from rclpy.task import Future
-
     never: Future = Future()
     while rclpy.ok() and not stop.now:
         before = recorder.total
@@ -258,7 +273,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"recorder: {exc}", file=sys.stderr)
         return 2
 
-    import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
@@ -268,18 +282,16 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     rclpy.init(args=["python"], signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("recorder", start_parameter_services=False)
     recorder: Recorder | None = None
     try:
-        recorder = Recorder(node, bag, topics, info, args.flush_every)
-        node.create_timer(min(args.flush_every, 1.0), recorder.maybe_flush)
+        recorder = Recorder(bag, topics, info, args.flush_every)
         if args.executor == "events":
             from rclpy.experimental import EventsExecutor
 
             executor: Any = EventsExecutor()
         else:
             executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        executor.add_node(recorder)
         _spin(executor, recorder, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -287,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         bag.close()
         if recorder is not None:
             print(f"[recorder] {recorder.summary()}", file=sys.stderr, flush=True)
-        node.destroy_node()
+            recorder.destroy_node()
         rclpy.try_shutdown()
     return 0
 

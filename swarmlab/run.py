@@ -46,7 +46,8 @@ class RunSpec:
                 self.algorithm, "--seed", str(self.seed), *self.agent_args]
 
     def world_argv(self) -> list[str]:
-        extra = ["--set", "extra_subscribers=1"] if self.record else []
+        # The recorder of all topics reads the scans too: the world waits for it.
+        extra = ["--set", "extra_subscribers=1"] if self.record == "all" else []
         return ["--robots", str(self.robots), "--seed", str(self.seed), *extra,
                 *self.world_args]
 

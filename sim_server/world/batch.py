@@ -1,6 +1,6 @@
 """Many independent arenas stepped at once in vectorised numpy: the world model for sweeps.
 
-`BatchWorld` is the same model as `pybullet_world.PyBulletWorld` (same geometry, drive, slip,
+`BatchWorld` is the model of `pybullet_world.PyBulletWorld` (same geometry, drive, slip,
 sensor response and noise, same pose rule) with a leading worlds dimension on every array:
 poses (worlds, robots, 3), proximity (worlds, robots, 9), wheels (worlds, robots, 2).
 It agrees with the PyBullet world statistically (tests/world/test_agreement.py), not bit for
@@ -14,14 +14,19 @@ Model:
   clipped to [-1, 1] (non-finite -> 0) and, with `config.wheel_slip = s`, each wheel's
   realised speed multiplied by U(1 - s, 1 + s), drawn once per control step.
 - Motion: the control period is split into `config.physics_substeps` substeps; in each a free
-  robot moves along the chord of its exact unicycle arc (so free motion is exact), then
-  penetrations are removed by projection: clamp to the walls, push overlapping pairs apart
-  symmetrically along their centre line (Jacobi, iterated on the worlds that still overlap).
-  That is frictionless, perfectly inelastic contact between equal masses, as in the
-  PyBullet world: a robot driving into an obstacle slides along it.
+  robot moves along the chord of its exact unicycle arc (free motion is exact, as in the
+  PyBullet world), then penetrations are removed by projection: clamp to the walls, and move
+  overlapping pairs apart along their centre line until they touch, half each (equal masses),
+  or mass-weighted when one of them is pinned to a wall and can only slide along it. That is
+  frictionless, inelastic contact: a robot driving into an obstacle slides along it, and a
+  robot pushing a resting one moves both at half speed. Pairs are resolved together (Jacobi);
+  chains of three or more robots take a few passes (`_CONTACT_ITERATIONS`), and what is left
+  (well under a millimetre, while robots keep pushing) carries over to the next substep.
 - Sensors: nine rays per robot from the body surface (`KHEPERA.sensor_radius`) at the sensor
   angles, cast in closed form against the four walls and the other robots' circles; the
-  nearest hit's distance goes through the lookup-table response and noise of `sensor`.
+  nearest hit's distance goes through `sensor.proximity_from_distance`'s lookup-table
+  response and noise (same function, vectorised; beams ending beyond `NOISE_CUTOFF` read 0
+  without a draw, see there).
 """
 
 from __future__ import annotations

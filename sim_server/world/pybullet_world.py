@@ -1,8 +1,9 @@
 """One arena of Khepera III robots simulated with PyBullet (rigid-body contacts) and exact rays.
 
 Geometry: a square arena of side `config.arena_size` centred on the origin, bounded by four
-static box walls 0.1 m high whose inner faces are at +-half_size; robots are upright cylinders
-(radius 0.064 m, height 0.062 m, mass 0.69 kg) standing on z = 0. There is no gravity and no
+static box walls 0.1 m high whose inner faces are at +-half_size. A robot is the Khepera's
+cylinder (radius 0.064 m, height 0.062 m, standing on z = 0, mass 0.69 kg), given to Bullet as
+the cylindrical part of a vertical capsule (see `_ROBOT_GEOM`). There is no gravity and no
 floor: the robots move in the plane, and every contact is frictionless and inelastic, so a robot
 pushing against a wall or another robot slides along it (as the batch engine's projection does).
 
@@ -10,15 +11,17 @@ Motion: differential drive. Each control period (`config.control_period`) is spl
 `config.physics_substeps` physics steps; before each one every robot's base velocity is set to
 its commanded twist, so contacts only ever remove the blocked part of a command for one substep.
 The linear velocity of a substep is the chord of the exact unicycle arc over that substep, so a
-free robot follows the wheel model exactly (straight lines and arcs alike).
+free robot follows the wheel model exactly (straight lines and arcs alike). Contacts are made
+before bodies touch (speculative contacts, see `_contact_threshold_factor`), so nothing ever
+sinks into anything by more than Bullet's ~10-30 um slop.
 
 Sensors: each of the 9 IR beams is a ray in the sensor plane (z = 0.027 m) from the mounting
 point on the body surface, pointing radially out. By default the ray distances are computed in
-closed form against the very geometry Bullet simulates (four wall planes, the other robots'
-circles), which is exact to rounding and several times faster than Bullet's ray test: Bullet
-casts rays against curved convex shapes with GJK to a tolerance of about 1 mm, and misses
-obstacles that already touch the ray's origin. `ray_test="bullet"` uses one `rayTestBatch` call
-for all robots instead (kept as a cross-check of the geometry; see `ray_distances`).
+closed form against the very geometry Bullet simulates (the walls' inner planes, the other
+robots' circles), which is exact to rounding and faster than Bullet's ray test: Bullet casts
+rays against curved convex shapes with GJK, to within 0.6 mm head-on and 5 mm near grazing, and
+misses an obstacle that already covers the ray's origin. `ray_test="bullet"` uses one
+`rayTestBatch` call for all robots instead (kept as a cross-check; see `ray_distances`).
 """
 
 from __future__ import annotations
@@ -163,6 +166,9 @@ class PyBulletWorld:
                 baseCollisionShapeIndex=shape,
                 # Temporary spread-out positions; the constructor then samples real poses.
                 basePosition=[0.0, 0.0, self._z + 10.0 * i],
+                # A plain rigid body, not a Featherstone multibody: it moves exactly with the
+                # velocity it is given (a multibody base fell 2e-4 short per step) and is
+                # cheaper to step.
                 useMaximalCoordinates=True,
                 physicsClientId=cid,
             )
@@ -344,8 +350,9 @@ class PyBulletWorld:
 
         `method` defaults to the world's `ray_test`. "analytic" intersects the beams with the
         wall planes and the other robots' circles in closed form (exact to rounding);
-        "bullet" casts all beams of all robots in one `rayTestBatch` (Bullet's tolerance on the
-        curved robot bodies is about 1 mm, and it misses an obstacle touching the origin).
+        "bullet" casts all beams of all robots in one `rayTestBatch`: exact on the walls, but
+        on the curved robot bodies only to within 0.6 mm head-on and 5 mm near grazing (always
+        early: Bullet sees them fatter), and blind to an obstacle covering the origin.
         """
         method = self.ray_test if method is None else method
         if method == "analytic":

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 
 from swarmlab.bag.errors import BagError
@@ -139,6 +140,9 @@ def bag_main(args: argparse.Namespace) -> int:
     """Run the bag subcommand in `args`; 0 on success, 1 on a failed check, 2 on an error."""
     try:
         return _COMMANDS[args.bag_command](args)
+    except BrokenPipeError:  # `./swarm bag info PATH | head`: the reader left, fine
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (BagError, OSError) as exc:
         print(f"./swarm bag {args.bag_command}: {exc}", file=sys.stderr)
         return 2

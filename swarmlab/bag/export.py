@@ -1,7 +1,7 @@
 """`./swarm bag export --csv DIR`: one CSV per kind of topic, every robot in one file.
 
-Columns start with `time_s` (the message's simulated time); float32 fields are written with
-9 significant digits and float64 ones in full, so both round-trip exactly.
+Columns start with `time_s` (the message's simulated time, exact to the ns); float32 fields
+are written with 9 significant digits and float64 ones in full, so both round-trip exactly.
 """
 
 from __future__ import annotations
@@ -19,6 +19,11 @@ __all__ = ["TABLES", "export_csv"]
 Rows = Callable[[int, Any], Iterable[list[Any]]]
 
 
+def _t(ns: int) -> str:
+    """Nanoseconds as exact decimal seconds."""
+    return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
+
+
 def _f32(v: float) -> str:
     return f"{float(v):.9g}"
 
@@ -31,28 +36,28 @@ _W = [f"w{k}" for k in range(20)]
 
 
 def _scan(t: int, m: Any) -> Iterable[list[Any]]:
-    yield [t * 1e-9, m.robot, m.step, *(_f32(p) for p in m.proximity)]
+    yield [_t(t), m.robot, m.step, *(_f32(p) for p in m.proximity)]
 
 
 def _wheels(t: int, m: Any) -> Iterable[list[Any]]:
-    yield [t * 1e-9, m.robot, m.step, _f32(m.left), _f32(m.right), m.evaluation]
+    yield [_t(t), m.robot, m.step, _f32(m.left), _f32(m.right), m.evaluation]
 
 
 def _evaluation(t: int, m: Any) -> Iterable[list[Any]]:
-    yield [t * 1e-9, m.robot, m.algorithm, m.kind, m.evaluation, m.iteration, m.particle,
-           repr(m.fitness), repr(m.f_v), repr(m.f_i), m.steps, stamp_ns(m.start) * 1e-9,
-           stamp_ns(m.end) * 1e-9, *_weights(m.position)]
+    yield [_t(t), m.robot, m.algorithm, m.kind, m.evaluation, m.iteration, m.particle,
+           repr(m.fitness), repr(m.f_v), repr(m.f_i), m.steps, _t(stamp_ns(m.start)),
+           _t(stamp_ns(m.end)), *_weights(m.position)]
 
 
 def _best(t: int, m: Any) -> Iterable[list[Any]]:
-    yield [t * 1e-9, m.particle, m.iteration, repr(m.fitness), m.evaluations,
+    yield [_t(t), m.particle, m.iteration, repr(m.fitness), m.evaluations,
            *_weights(m.position)]
 
 
 def _poses(t: int, m: Any) -> Iterable[list[Any]]:
     for r, p in enumerate(m.poses):
         heading = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
-        yield [t * 1e-9, r, repr(p.position.x), repr(p.position.y), repr(heading)]
+        yield [_t(t), r, repr(p.position.x), repr(p.position.y), repr(heading)]
 
 
 def _run_info(t: int, m: Any) -> Iterable[list[Any]]:
@@ -91,7 +96,7 @@ def _export_status(bag: Bag, path: Path) -> int:
         w = csv.writer(f)
         w.writerow(["time_s", *keys])
         for t, values in rows:
-            w.writerow([t * 1e-9, *(values.get(k, "") for k in keys)])
+            w.writerow([_t(t), *(values.get(k, "") for k in keys)])
     return len(rows)
 
 

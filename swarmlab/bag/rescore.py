@@ -26,6 +26,7 @@ from swarmlab.bag.series import (
 __all__ = ["RescoreReport", "Rescored", "format_report", "rescore"]
 
 _PERIOD_NS = round(CONTROL_PERIOD * 1e9)
+_FLOAT32_EPS = float(np.finfo(np.float32).eps)
 
 
 @dataclass(frozen=True)
@@ -140,6 +141,9 @@ def format_report(report: RescoreReport, tolerance: float, worst: int = 5) -> st
         lines.append(f"  not re-scored: robot {e.robot} evaluation {e.evaluation}: {why}")
     if len(report.unscorable) > worst:
         lines.append(f"  ... and {len(report.unscorable) - worst} more not re-scored")
+    if bad and report.max_difference < _FLOAT32_EPS:
+        lines.append("  (differences below float32 resolution: the agent scored its float64 "
+                     "commands, the bag has the float32 ones WheelSpeeds carries)")
     verdict = "OK" if report.ok(tolerance) else "MISMATCH"
     lines.append(f"max abs difference: {report.max_difference:.3g} (tolerance {tolerance:g}); "
                  f"{len(report.unscorable)} not re-scored: {verdict}")

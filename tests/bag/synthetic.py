@@ -69,6 +69,9 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
                                                 "swarm_msgs/msg/WheelSpeeds")
             conns[f"eval{i}"] = bag.add_topic(f"/robot_{i}/evaluation",
                                               "swarm_msgs/msg/Evaluation")
+        for j in range(2 * robots if name == "pso" else 0):
+            conns[f"best{j}"] = bag.add_topic(f"/pso/particle_{j}/best",
+                                              "swarm_msgs/msg/ParticleBest")
         config = (f"world: {{control_period: 0.032, arena_size: 1.0}}\n"
                   f"agent: {{control: {control}, evaluation_steps: 25}}\n")
         info = t["swarm_msgs/msg/RunInfo"](
@@ -100,6 +103,13 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
                     bag.write(conns[f"eval{i}"], ns,
                               store.serialize_cdr(ev, "swarm_msgs/msg/Evaluation"))
                     evaluations[i] += 1
+                for b in out.share:
+                    best = t["swarm_msgs/msg/ParticleBest"](
+                        header=_header(store, ns), particle=b.particle, iteration=b.iteration,
+                        position=np.asarray(b.position, dtype=np.float64), fitness=b.fitness,
+                        evaluations=b.evaluations)
+                    bag.write(conns[f"best{b.particle}"], ns,
+                              store.serialize_cdr(best, "swarm_msgs/msg/ParticleBest"))
                 cmd = t["swarm_msgs/msg/WheelSpeeds"](
                     header=_header(store, ns, f"robot_{i}"), robot=i, step=step,
                     left=out.left, right=out.right, evaluation=out.evaluation)

@@ -26,16 +26,24 @@ ALL = LEARNING | {"/clock", "/world/poses", *(f"/robot_{i}/{t}" for i in range(2
                                               for t in ("proximity", "wheels"))}
 
 
-def _read(bag: Path) -> tuple[dict[str, int], list[tuple[str, int, object]],
-                               dict[str, list[bytes]]]:
+_READ: dict[Path, tuple[dict[str, int], list[tuple[str, int, object]],
+                        dict[str, list[bytes]]]] = {}
+
+
+def _read(bag: Path, cache: bool = True) -> tuple[dict[str, int], list[tuple[str, int, object]],
+                                                  dict[str, list[bytes]]]:
     """Counts, decoded messages and raw payloads per topic, with rosbags' reader alone."""
+    if cache and bag in _READ:
+        return _READ[bag]
     with AnyReader([bag]) as reader:  # definitions from the bag, no typestore of ours
         counts = {c.topic: c.msgcount for c in reader.connections}
         decoded, raw = [], defaultdict(list)
         for conn, t, data in reader.messages():
             decoded.append((conn.topic, t, reader.deserialize(data, conn.msgtype)))
             raw[conn.topic].append(bytes(data))
-    return counts, decoded, raw
+    if cache:
+        _READ[bag] = counts, decoded, dict(raw)
+    return counts, decoded, dict(raw)
 
 
 def test_processes_stop_cleanly(recorded_run: RecordedRun) -> None:
@@ -80,7 +88,10 @@ def test_counts_match_the_run(recorded_run: RecordedRun) -> None:
     total_scans = sum(len(set(m.step for m in by_topic[f"/robot_{i}/proximity"]))
                       for i in range(robots))
     assert total_scans == steps * robots
-    assert counts["/clock"] in (steps, steps + 1) and counts["/world/poses"] >= steps
+    assert counts["/world/poses"] in (steps, steps + 1)
+    # /clock is volatile with depth 10: a reader that matches late misses the first steps,
+    # one that falls 10 behind loses some (every other message carries its own sim stamp).
+    assert steps // 2 <= counts["/clock"] <= steps + 1
     assert counts["/pso/particle_0/best"] == recorded_run.iterations
 
 
@@ -116,12 +127,15 @@ def test_sigkill_leaves_a_recoverable_bag(recorded_run: RecordedRun) -> None:
         with pytest.raises(BagNotClosedError):
             resolve_bag(killed)
         assert repair_bag(killed).repaired
-    counts, decoded, raw = _read(killed)
+    counts, decoded, raw = _read(killed, cache=False)
     _, _, full = _read(recorded_run.bag)
     assert decoded[0][0] == "/run/info"
     assert 0 < counts["/robot_0/proximity"] < len(full["/robot_0/proximity"])
     for topic, payloads in raw.items():  # what was recovered is the run's beginning
-        assert payloads == full[topic][: len(payloads)], topic
+        if topic in ("/clock", "/world/status"):  # volatile: each recorder matched it when
+            assert set(payloads) <= set(full[topic]), topic  # discovery got round to it
+        else:
+            assert payloads == full[topic][: len(payloads)], topic
 
 
 def _png_size(path: Path) -> tuple[int, int]:

@@ -20,6 +20,21 @@ from tests.bag.synthetic import write_bag
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory: pytest.TempPathFactory):
+    """synthetic(algorithm, seed=3, tamper=0.0) -> (bag path, what went in); written once."""
+    made: dict[tuple[str, int, float], tuple[Path, dict]] = {}
+
+    def get(algorithm: str, seed: int = 3, tamper: float = 0.0) -> tuple[Path, dict]:
+        key = (algorithm, seed, tamper)
+        if key not in made:
+            path = tmp_path_factory.mktemp("synthetic") / "bag"
+            made[key] = path, write_bag(path, algorithm, seed=seed, tamper=tamper)
+        return made[key]
+
+    return get
+
+
 def test_definitions_hash_as_rosidl() -> None:
     """Our embedded definitions hash (RIHS01) as rosidl hashed the built messages."""
     share = ROOT / "ros2_ws" / "install" / "share" / "swarm_msgs" / "msg"
@@ -35,9 +50,9 @@ def test_definitions_hash_as_rosidl() -> None:
 
 
 @pytest.mark.parametrize("algorithm", ["pso", "qlearn-table"])
-def test_bag_round_trip_with_the_bags_own_definitions(tmp_path: Path, algorithm: str) -> None:
-    made = write_bag(tmp_path / "bag", algorithm)
-    with AnyReader([tmp_path / "bag"]) as reader:  # no typestore of ours: the bag's own
+def test_bag_round_trip_with_the_bags_own_definitions(synthetic, algorithm: str) -> None:
+    path, made = synthetic(algorithm)
+    with AnyReader([path]) as reader:  # no typestore of ours: the bag's own
         counts = {c.topic: c.msgcount for c in reader.connections}
         first = next(reader.messages())
         assert first[0].topic == "/run/info" and first[1] == 0
@@ -51,9 +66,9 @@ def test_bag_round_trip_with_the_bags_own_definitions(tmp_path: Path, algorithm:
 
 
 @pytest.mark.parametrize("algorithm", ["qlearn-table", "pso-cd"])
-def test_rescore_agrees_exactly(tmp_path: Path, algorithm: str) -> None:
-    made = write_bag(tmp_path / "bag", algorithm)
-    with open_bag(tmp_path / "bag") as bag:
+def test_rescore_agrees_exactly(synthetic, algorithm: str) -> None:
+    path, made = synthetic(algorithm)
+    with open_bag(path) as bag:
         report = rescore(bag)
     assert len(report.rescored) == sum(made["evaluations"]) and not report.unscorable
     assert report.max_difference == 0.0
@@ -62,39 +77,43 @@ def test_rescore_agrees_exactly(tmp_path: Path, algorithm: str) -> None:
 @pytest.mark.xfail(strict=True, reason="the PSO agent scores its float64 CC command but sends "
                    "(and the world applies) the float32 one; once it scores what it sends, "
                    "remove this mark")
-def test_rescore_agrees_exactly_with_continuous_speeds(tmp_path: Path) -> None:
-    write_bag(tmp_path / "bag", "pso")
-    with open_bag(tmp_path / "bag") as bag:
+def test_rescore_agrees_exactly_with_continuous_speeds(synthetic) -> None:
+    with open_bag(synthetic("pso")[0]) as bag:
         report = rescore(bag)
     assert report.max_difference == 0.0
 
 
-def test_rescore_within_float32_command_rounding(tmp_path: Path) -> None:
-    write_bag(tmp_path / "bag", "pso")
-    with open_bag(tmp_path / "bag") as bag:
+def test_rescore_within_float32_command_rounding(synthetic) -> None:
+    with open_bag(synthetic("pso")[0]) as bag:
         report = rescore(bag)
     assert not report.unscorable and report.max_difference < 1e-7
 
 
-def test_rescore_finds_a_wrong_fitness(tmp_path: Path) -> None:
-    write_bag(tmp_path / "bag", "qlearn-table", tamper=1e-6)
-    with open_bag(tmp_path / "bag") as bag:
+def test_rescore_finds_a_wrong_fitness(synthetic) -> None:
+    with open_bag(synthetic("qlearn-table", tamper=1e-6)[0]) as bag:
         report = rescore(bag)
     assert not report.ok(1e-9)
     assert report.max_difference == pytest.approx(1e-6, rel=1e-3)
 
 
-@pytest.mark.parametrize("cut", [0.35, 0.6, 0.999])
-def test_repair_recovers_what_was_flushed(tmp_path: Path, cut: float) -> None:
-    """A copy of the file after a flush is what SIGKILL leaves; cut it anywhere after that."""
+@pytest.fixture(scope="module")
+def killed_snapshot(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, bytes]:
+    """(the complete bag, messages flushed at step 100, the file as it was right then)."""
     snapshots: list[tuple[int, bytes]] = []
 
     def keep(bag, step: int) -> None:
         if step == 100:
             snapshots.append((bag.message_count, bag.file.read_bytes()))
 
-    write_bag(tmp_path / "full", "qlearn-table", flush_every=50, on_flush=keep)
-    flushed, data = snapshots[0]
+    full = tmp_path_factory.mktemp("killed") / "full"
+    write_bag(full, "qlearn-table", flush_every=50, on_flush=keep)
+    return full, *snapshots[0]
+
+
+@pytest.mark.parametrize("cut", [0.35, 0.6, 0.999])
+def test_repair_recovers_what_was_flushed(killed_snapshot, tmp_path: Path, cut: float) -> None:
+    """A copy of the file after a flush is what SIGKILL leaves; cut it anywhere after that."""
+    full_bag, flushed, data = killed_snapshot
     killed = tmp_path / "killed"
     killed.mkdir()
     (killed / "killed.mcap").write_bytes(data + b"\x06" + b"\xff" * 40)  # half a chunk after
@@ -107,7 +126,7 @@ def test_repair_recovers_what_was_flushed(tmp_path: Path, cut: float) -> None:
     assert report.dropped_bytes == 41
     with AnyReader([killed]) as reader:
         recovered = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
-    with AnyReader([tmp_path / "full"]) as reader:
+    with AnyReader([full_bag]) as reader:
         full = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
     assert set(recovered) <= set(full) and len(recovered) == flushed < len(full)
     # A cut inside the flushed part: repair keeps the complete chunks before the cut.
@@ -133,3 +152,23 @@ def test_bag_tools_need_no_ros() -> None:
 
 def test_typestore_has_our_types() -> None:
     assert "swarm_msgs/msg/Evaluation" in lab_typestore().types
+
+
+def test_q_learning_curves_info_and_export(synthetic, tmp_path: Path) -> None:
+    from swarmlab.bag.curves import learning_curve, plot_curves
+    from swarmlab.bag.export import export_csv
+    from swarmlab.bag.info import format_summary, summarise
+
+    q1, q2, p = (synthetic("qlearn-table", seed=1)[0], synthetic("qlearn-table", seed=2)[0],
+                 synthetic("pso-cd")[0])
+    with open_bag(q1) as bag:
+        curve = learning_curve(bag)
+        text = format_summary(summarise(bag))
+        written = export_csv(bag, tmp_path / "csv")
+    assert len(curve.x) == 4 and curve.x[0] == pytest.approx(25 * 0.032)  # per-robot time
+    assert np.all(np.diff(curve.x) > 0) and np.all(curve.spread >= 0)
+    assert "qlearn-table, 2 robots, seed 1" in text and "episodes 3-3" in text
+    assert written[tmp_path / "csv" / "evaluations.csv"] == 8
+    png = tmp_path / "curves.png"
+    curves = plot_curves([q1, q2, p], png, smooth=2)
+    assert len(curves) == 3 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

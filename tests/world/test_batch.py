@@ -69,7 +69,9 @@ def wall_distance(x: float, y: float, heading: float, angle: float) -> float:
     return min(ts)
 
 
-def circle_distance(x: float, y: float, heading: float, angle: float, cx: float, cy: float) -> float:
+def circle_distance(
+    x: float, y: float, heading: float, angle: float, cx: float, cy: float
+) -> float:
     """Hand formula: from the mounting point along one beam to a robot's circle (inf: miss)."""
     a = heading + angle
     ux, uy = math.cos(a), math.sin(a)
@@ -291,7 +293,8 @@ def test_arc_is_the_exact_unicycle_arc(period: float, substeps: int) -> None:
     v = (vl + vr) / 2 * MAX_SPEED
     w = (vr - vl) * MAX_SPEED / KHEPERA.wheel_separation
     t = 3 * period
-    want = (v / w * math.sin(w * t), v / w * (1 - math.cos(w * t)), math.remainder(w * t, 2 * math.pi))
+    heading = math.remainder(w * t, 2 * math.pi)
+    want = (v / w * math.sin(w * t), v / w * (1 - math.cos(w * t)), heading)
     np.testing.assert_allclose(world.poses()[0, 0], want, atol=1e-12)
 
 

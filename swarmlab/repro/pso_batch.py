@@ -1,0 +1,249 @@
+"""Noise-resistant PSO runs batched on the batch engine: many runs, their evaluations at once.
+
+A run is exactly `pso.run` (the core's protocol: iteration 0 evaluates the initial positions,
+every iteration one candidate round then `reevaluations` re-evaluation rounds of the personal
+bests, moves from the previous iteration's bests), with an ``evaluate`` that plays every
+evaluation of a round of every run in parallel arenas of one `BatchWorld`:
+
+- 1 robot: arena (run, p) holds the robot evaluating particle p (worlds = runs x P).
+- N robots (distributed PSO): robot r owns the block `pso.particle_block(r, N, P)` and in
+  round j evaluates its block's j-th particle, together with the other robots' j-th particles
+  in the same arena, as the agents of `pso_agent` do; arena (run, j) is round j
+  (worlds = runs x ceil(P / N)). A robot whose block has no j-th particle stands still.
+- 1 learning robot + k avoiding robots (the control experiment of Fig. 6): the single-robot
+  layout, with k more robots in every arena running a fixed, previously optimised
+  controller (`AVOIDER`); only the learner's fitness counts.
+
+Every evaluation is, as in `pso_agent`, a settling step (every robot of the arena gets a
+fresh random pose, zero speed) and `evaluation_steps` scored steps; the fitness is Eq. 1-3
+over the scans and the commands answering them (`FitnessAccumulator`).
+
+Why parallel arenas give the paper's sequential algorithm (Fig. 2):
+- Synchronous PSO: every move of iteration t uses only the personal bests as they stood at
+  the end of iteration t - 1 (the core snapshots them before moving), and a particle's own
+  best changes only through its own evaluations. So no evaluation of an iteration can
+  influence another of the same iteration, and their order (sequential on one robot, or in
+  rounds on N robots) does not change the swarm: evaluating them all at once is the same
+  computation.
+- No memory in an arena: every evaluation starts by randomising the pose of every robot in
+  the arena (the paper: "at the beginning of each evaluation, the robots' pose is
+  randomized"), so what an arena did before (the previous evaluation in sequence, or nothing
+  in a fresh parallel arena) leaves no trace in the next evaluation: the only thing carried
+  over is the world's random stream, which is a different but equally distributed draw.
+- Other robots: in a distributed N-robot run the robots that share the arena during round j
+  are the other robots evaluating their own j-th particles (candidates in the candidate slot,
+  their personal bests in the re-evaluation slot), exactly as in the distributed algorithm,
+  where all robots run their round j at the same time. The parallel arena (run, j) holds
+  precisely those robots with precisely those controllers.
+- Final performance: every robot tests the swarm's best 40 times (one after the other, in
+  the same arena with the other robots doing the same); each of those 40 slots starts from
+  fresh poses, so 40 parallel arenas per run with all robots running the best are the same
+  experiment. Every robot's final evaluation counts (4 x 40 per 4-robot run).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_agent.core import pso
+from robot_agent.core.controller import WEIGHTS, Control, braitenberg
+from robot_agent.core.fitness import FitnessAccumulator
+from sim_server.world.batch import BatchWorld
+from sim_server.world.config import WorldConfig
+
+__all__ = [
+    "AVOIDER",
+    "EVALUATION_STEPS",
+    "FINAL_EVALUATIONS",
+    "Progress",
+    "PsoBatchResult",
+    "evaluate_arenas",
+    "pso_steps",
+    "round_layout",
+    "run_pso_batch",
+]
+
+Progress = Callable[[int], None]  # told the number of control steps just stepped
+
+EVALUATION_STEPS = 625  # 20 s of 32 ms control periods
+FINAL_EVALUATIONS = 40
+
+# The avoiders of the 1-learning + 3-avoiding control experiment (Fig. 6): "a previously
+# optimised controller". This is the swarm best of one single-robot CC PSO run with the
+# paper's parameters on the batch engine (`run_pso_batch(WorldConfig(robots=1), "cc", runs=1,
+# rng generator(2024, "repro.avoider"), world seeds 2024 / 2025), rounded to 0.1: its final
+# performance was 0.86 alone (40 evaluations; 0.86 over 200 more), and 0.73 per robot with 4
+# robots in the arena all running it (200 arenas). A fixed controller keeps the row
+# independent of the other rows (it can run alone, in any order, and gives the same numbers).
+# Layout as Eq. 4: left bias, 9 left sensor weights, right bias, 9 right sensor weights.
+AVOIDER = np.array([
+    48.0, 9.3, 5.1, 31.4, 31.4, 8.4, 21.3, 29.2, -53.0, 40.8,
+    1.0, 13.6, -9.0, -12.1, -67.9, 31.5, -34.7, -41.5, 44.6, 51.0,
+])
+AVOIDER.flags.writeable = False
+
+
+def round_layout(particles: int, learners: int) -> np.ndarray:
+    """(rounds, learners) int array: the particle robot r evaluates in round j, -1 if none.
+
+    Robot r's particles are its `pso.particle_block` in order, one per round, as in
+    `pso_agent`; rounds = ceil(particles / learners).
+    """
+    rounds = math.ceil(particles / learners)
+    layout = np.full((rounds, learners), -1, dtype=np.int64)
+    for r in range(learners):
+        for j, p in enumerate(pso.particle_block(r, learners, particles)):
+            layout[j, r] = p
+    return layout
+
+
+def evaluate_arenas(
+    world: BatchWorld,
+    weights: np.ndarray,
+    control: Control,
+    active: np.ndarray | None = None,
+    steps: int = EVALUATION_STEPS,
+    progress: Progress | None = None,
+) -> np.ndarray:
+    """One evaluation in every arena of `world` at once: fitness (worlds, robots), Eq. 1-3.
+
+    ``weights`` (worlds, robots, 20) are the robots' Braitenberg controllers, ``active``
+    (worlds, robots) bool which robots drive (the others stand still: an idle slot). The
+    evaluation is the agents' one: a settling step (every robot re-posed at random, zero
+    speed), then `steps` scored steps, each answering the scan with the controller's command.
+    """
+    shape = (world.worlds, world.robots)
+    if weights.shape != (*shape, WEIGHTS):
+        raise ValueError(f"weights {weights.shape}: expected {(*shape, WEIGHTS)}")
+    idle = None if active is None or bool(np.all(active)) else ~np.asarray(active, dtype=bool)
+    world.randomise_poses()
+    world.step(np.zeros((*shape, 2)))  # the settling step: not scored
+    if progress is not None:
+        progress(1)
+    fitness = FitnessAccumulator(shape)
+    proximity = np.empty((*shape, 9))
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    chunk = 0
+    for _ in range(steps):
+        world.proximity(out=proximity)
+        wheels = braitenberg(w, proximity, control)
+        if idle is not None:
+            wheels[idle] = 0.0
+        fitness.add(proximity, wheels)
+        world.step(wheels)
+        chunk += 1
+        if progress is not None and chunk == 25:
+            progress(chunk)
+            chunk = 0
+    if progress is not None and chunk:
+        progress(chunk)
+    return fitness.result()[0]
+
+
+@dataclass
+class PsoBatchResult:
+    """What a batch of PSO runs gives (runs = leading dimension of every per-run array)."""
+
+    final: np.ndarray  # (runs,) final performance: mean of every final evaluation of the run
+    final_evaluations: np.ndarray  # (runs, final evaluations x learners)
+    history: np.ndarray  # (iterations, runs) swarm-best fitness after each iteration
+    best_position: np.ndarray  # (runs, 20) the swarm best that was tested
+    evaluation_time: np.ndarray  # (iterations,) s of evaluation time summed over robots
+    wall_clock_time: np.ndarray  # (iterations,) s of evaluation time per robot (Eq. 8)
+    evaluations: np.ndarray  # (runs,) evaluations scored (all robots), learning + final
+    robot_steps: int  # control steps x robots stepped by the engine (cost)
+
+
+def run_pso_batch(
+    config: WorldConfig,
+    control: Control,
+    runs: int,
+    rng: np.random.Generator,
+    world_seed: int,
+    final_seed: int,
+    *,
+    params: pso.PsoParams | None = None,
+    learners: int | None = None,
+    avoider: np.ndarray | None = None,
+    evaluation_steps: int = EVALUATION_STEPS,
+    final_evaluations: int = FINAL_EVALUATIONS,
+    progress: Progress | None = None,
+) -> PsoBatchResult:
+    """`runs` independent PSO runs of `control` controllers in arenas of `config.robots` robots.
+
+    ``learners`` robots per arena learn (default: all of them, the distributed algorithm);
+    the other ``config.robots - learners`` run ``avoider`` (default `AVOIDER`) and are not
+    scored. ``rng`` drives the PSO core (one generator for the whole batch, as `pso.run`
+    with ``batch_shape=(runs,)``); ``world_seed`` and ``final_seed`` seed the learning and
+    the final-evaluation engines.
+    """
+    params = params or pso.PsoParams()
+    robots = config.robots
+    learners = robots if learners is None else learners
+    if not 1 <= learners <= robots:
+        raise ValueError(f"learners = {learners}: expected 1..{robots}")
+    if learners < robots and learners != 1:
+        raise ValueError("avoiding robots go with one learner (the control experiment)")
+    others = np.asarray(AVOIDER if avoider is None else avoider, dtype=np.float64)
+    layout = round_layout(params.particles, learners)
+    rounds = layout.shape[0]
+    slot_active = layout >= 0  # (rounds, learners)
+    active = np.ones((rounds, robots), dtype=bool)
+    active[:, :learners] = slot_active
+    active_w = np.broadcast_to(active, (runs, rounds, robots)).reshape(runs * rounds, robots)
+    world = BatchWorld(config, runs * rounds, world_seed)
+    counted = np.zeros(runs, dtype=np.int64)
+    robot_steps = 0
+
+    def evaluate(positions: np.ndarray) -> np.ndarray:
+        """Fitness (runs, P) of positions (runs, P, D): one round-set in parallel arenas."""
+        nonlocal robot_steps
+        weights = np.empty((runs, rounds, robots, WEIGHTS))
+        weights[:, :, :learners] = positions[:, np.maximum(layout, 0)]
+        weights[:, :, learners:] = others
+        f = evaluate_arenas(world, weights.reshape(runs * rounds, robots, WEIGHTS), control,
+                            active_w, evaluation_steps, progress)
+        f = f.reshape(runs, rounds, robots)[:, :, :learners]
+        out = np.full((runs, params.particles), np.nan)
+        out[:, layout[slot_active]] = f[:, slot_active]
+        counted[:] += int(slot_active.sum())
+        robot_steps += world.worlds * robots * (evaluation_steps + 1)
+        return out
+
+    state, history = pso.run(rng, params, evaluate, (runs,))
+    best, _ = pso.swarm_best(state)
+
+    # Final performance: every learner tests the swarm best `final_evaluations` times, in
+    # parallel arenas (see the module docstring), with the avoiders (if any) around it.
+    finals = BatchWorld(config, runs * final_evaluations, final_seed)
+    weights = np.empty((runs, final_evaluations, robots, WEIGHTS))
+    weights[:, :, :learners] = best[:, None, None, :]
+    weights[:, :, learners:] = others
+    f = evaluate_arenas(finals, weights.reshape(-1, robots, WEIGHTS), control, None,
+                        evaluation_steps, progress)
+    f = f.reshape(runs, final_evaluations, robots)[:, :, :learners]
+    final_evals = f.reshape(runs, final_evaluations * learners)
+    counted += final_evaluations * learners
+    robot_steps += finals.worlds * robots * (evaluation_steps + 1)
+    t_e = evaluation_steps * config.control_period
+    per_iteration = params.reevaluations + 1
+    iterations = np.arange(1, params.iterations + 1)
+    return PsoBatchResult(
+        final=final_evals.mean(axis=1),
+        final_evaluations=final_evals,
+        history=history,
+        best_position=best,
+        evaluation_time=t_e * params.particles * per_iteration * iterations,
+        wall_clock_time=t_e * rounds * per_iteration * iterations,
+        evaluations=counted,
+        robot_steps=robot_steps,
+    )
+
+
+def pso_steps(params: pso.PsoParams, evaluation_steps: int = EVALUATION_STEPS) -> int:
+    """Sequential control steps of a batch (learning + final), for progress bars."""
+    return (params.iterations * (params.reevaluations + 1) + 1) * (evaluation_steps + 1)

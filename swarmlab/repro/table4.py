@@ -1,0 +1,611 @@
+"""`./swarm repro table4`: the ten rows of the paper's Table IV, their tests and figures.
+
+Rows (keys), in the paper's order, plus the control experiment of Fig. 6:
+
+    pso-dd-1 pso-cd-1 pso-cc-1 pso-dd-4 pso-cd-4 pso-cc-4   PSO, controller, robots
+    qtable-1 qnet-1 qtable-4 qnet-4                         Q-learning, robots
+    pso-cc-1+3                                              1 CC learner + 3 avoiders
+
+How a row's final performance (one value per run, the samples of the box plots and of the
+Mann-Whitney tests) is computed:
+- PSO: the mean of the final evaluations of the swarm best (40 per learning robot; with 4
+  robots every robot's 40 count); 100 runs per row.
+- Q-learning: per robot, the mean reward of the final window of episodes (table: the last
+  200 of 1000; network: episodes 1000-1500 of 1500; `swarmlab.bag.info.final_window`, the
+  same rule as the run monitor's, also for shorter runs); a run's value is the mean over its
+  robots. 20 runs (table) and 100 runs (network) per row. The table also gives the std of
+  the single episodes' rewards pooled over the window, runs and robots (the spread the
+  paper's Figs. 7-10 show).
+
+Seeds: every row's generators come from ``--seed``: ``generator(seed, "repro.learner",
+row)`` drives the learning core (the PSO swarm of all runs, or the Q-learners' softmax
+draws and network initialisations), ``"repro.world"`` and ``"repro.final-world"`` (with the
+row's index) seed the batch engines. Runs of a row are batched, so they share these streams:
+the same seed, runs per row and settings give the same table, whatever other rows are
+selected and whatever ``--jobs``.
+
+Results: one ``rows/<key>.npz`` per row in the output folder (written as soon as the row is
+done; ``--resume`` keeps those made with the same settings), then ``table4.md``,
+``table4.csv`` and the figures, regenerated after every row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import functools
+import io
+import json
+import math
+import multiprocessing as mp
+import queue
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from robot_agent.core import pso, qnet, qtable
+from robot_agent.core.controller import Control
+from sim_server.world.config import WorldConfig
+from swarm_common.rng import generator
+from swarmlab.bag.info import final_window
+from swarmlab.repro.pso_batch import (
+    EVALUATION_STEPS,
+    FINAL_EVALUATIONS,
+    pso_steps,
+    run_pso_batch,
+)
+from swarmlab.repro.q_batch import q_steps, run_q_batch
+from swarmlab.repro.stats import COMPARISONS, compare, summarise
+
+__all__ = [
+    "ROWS",
+    "Row",
+    "RowResult",
+    "Settings",
+    "add_table4_arguments",
+    "load_row",
+    "row_samples",
+    "run_row",
+    "table4_main",
+    "write_report",
+]
+
+Algorithm = Literal["pso", "qtable", "qnet"]
+
+
+@dataclass(frozen=True)
+class Row:
+    key: str
+    algorithm: Algorithm
+    control: Control | None  # PSO's controller discretisation
+    robots: int  # robots in the arena
+    learners: int  # of which learning
+    runs: int  # the paper's runs per row
+    sensors: str
+    speeds: str
+    paper_mean: float | None
+    paper_std: float | None
+
+    @property
+    def index(self) -> int:
+        """The row's place in `ROWS`: its seed index (fixed, whatever rows are selected)."""
+        return next(i for i, r in enumerate(ROWS) if r.key == self.key)
+
+    @property
+    def label(self) -> str:
+        if self.algorithm == "pso":
+            who = f"{self.robots} rob" if self.learners == self.robots else \
+                f"{self.learners} learning + {self.robots - self.learners} avoiding"
+            return f"PSO {self.control.upper() if self.control else ''}, {who}"
+        name = "table-Q" if self.algorithm == "qtable" else "network-Q"
+        return f"{name}, {self.robots} rob"
+
+
+ROWS: tuple[Row, ...] = (
+    Row("pso-dd-1", "pso", "dd", 1, 1, 100, "discrete", "discrete", 0.72, 0.04),
+    Row("pso-cd-1", "pso", "cd", 1, 1, 100, "continuous", "discrete", 0.81, 0.02),
+    Row("pso-cc-1", "pso", "cc", 1, 1, 100, "continuous", "continuous", 0.82, 0.02),
+    Row("pso-dd-4", "pso", "dd", 4, 4, 100, "discrete", "discrete", 0.65, 0.03),
+    Row("pso-cd-4", "pso", "cd", 4, 4, 100, "continuous", "discrete", 0.72, 0.03),
+    Row("pso-cc-4", "pso", "cc", 4, 4, 100, "continuous", "continuous", 0.73, 0.03),
+    Row("qtable-1", "qtable", None, 1, 1, 20, "discrete", "discrete", 0.72, 0.15),
+    Row("qnet-1", "qnet", None, 1, 1, 100, "continuous", "discrete", 0.73, 0.25),
+    Row("qtable-4", "qtable", None, 4, 4, 20, "discrete", "discrete", 0.55, 0.17),
+    Row("qnet-4", "qnet", None, 4, 4, 100, "continuous", "discrete", 0.72, 0.22),
+    # Fig. 6's control experiment (not a row of Table IV; the paper gives no mean).
+    Row("pso-cc-1+3", "pso", "cc", 4, 1, 100, "continuous", "continuous", None, None),
+)
+ROW_BY_KEY = {r.key: r for r in ROWS}
+EPISODES = {"qtable": 1000, "qnet": 1500}
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What a row's numbers depend on besides its key."""
+
+    seed: int = 1
+    runs: int | None = None  # None: the paper's runs per row
+    row_runs: tuple[tuple[str, int], ...] = ()  # per-row overrides (key, runs) of `runs`
+    scale: float = 1.0  # PSO iterations and Q episodes (and the network's learning episodes)
+    evaluation_steps: int = EVALUATION_STEPS
+    final_evaluations: int = FINAL_EVALUATIONS
+
+    def runs_of(self, row: Row) -> int:
+        override = dict(self.row_runs).get(row.key)
+        if override is not None:
+            return override
+        return row.runs if self.runs is None else self.runs
+
+    def pso_params(self) -> pso.PsoParams:
+        return pso.PsoParams(iterations=max(1, round(30 * self.scale)))
+
+    def episodes(self, row: Row) -> int:
+        return max(1, round(EPISODES[row.algorithm] * self.scale))
+
+    def qnet_params(self) -> qnet.QNetParams:
+        return qnet.QNetParams(learning_episodes=max(1, round(1000 * self.scale)))
+
+    def row_meta(self, row: Row) -> dict[str, Any]:
+        """The settings that make a row's numbers (for --resume)."""
+        return {"key": row.key, "seed": self.seed, "runs": self.runs_of(row),
+                "scale": self.scale, "evaluation_steps": self.evaluation_steps,
+                "final_evaluations": self.final_evaluations}
+
+    def sequential_steps(self, row: Row) -> int:
+        if row.algorithm == "pso":
+            return pso_steps(self.pso_params(), self.evaluation_steps)
+        return q_steps(self.episodes(row), self.evaluation_steps)
+
+
+@dataclass
+class RowResult:
+    row: Row
+    arrays: dict[str, np.ndarray]
+    meta: dict[str, Any]
+
+
+def _seed(seed: int, purpose: str, row: Row) -> int:
+    return int(generator(seed, purpose, row.index).integers(2**62))
+
+
+def run_row(row: Row, settings: Settings,
+            progress: Callable[[int], None] | None = None) -> RowResult:
+    """Run every run of one row (batched) and return its records."""
+    runs = settings.runs_of(row)
+    rng = generator(settings.seed, "repro.learner", row.index)
+    config = WorldConfig(robots=row.robots)
+    start = time.perf_counter()
+    arrays: dict[str, np.ndarray]
+    if row.algorithm == "pso":
+        assert row.control is not None
+        res = run_pso_batch(
+            config, row.control, runs, rng, _seed(settings.seed, "repro.world", row),
+            _seed(settings.seed, "repro.final-world", row), params=settings.pso_params(),
+            learners=row.learners, evaluation_steps=settings.evaluation_steps,
+            final_evaluations=settings.final_evaluations, progress=progress)
+        arrays = {"final": res.final, "final_evaluations": res.final_evaluations,
+                  "history": res.history, "best_position": res.best_position,
+                  "evaluation_time": res.evaluation_time,
+                  "wall_clock_time": res.wall_clock_time, "evaluations": res.evaluations}
+        robot_steps = res.robot_steps
+    else:
+        episodes = settings.episodes(row)
+        params: qtable.QTableParams | qnet.QNetParams = (
+            qtable.QTableParams() if row.algorithm == "qtable" else settings.qnet_params())
+        qres = run_q_batch(row.algorithm, config, runs, episodes, rng,
+                           _seed(settings.seed, "repro.world", row), params=params,
+                           episode_steps=settings.evaluation_steps, progress=progress)
+        first, end = final_window("qlearn-table" if row.algorithm == "qtable" else "qlearn-nn",
+                                  episodes)
+        per_robot = qres.reward[:, :, first:end].mean(axis=2)
+        arrays = {"final": per_robot.mean(axis=1), "final_per_robot": per_robot,
+                  "reward": qres.reward, "f_v": qres.f_v, "f_i": qres.f_i,
+                  "episode_time": qres.episode_time, "window": np.array([first, end])}
+        robot_steps = qres.robot_steps
+    meta = settings.row_meta(row)
+    meta.update(wall_s=time.perf_counter() - start, robot_steps=int(robot_steps))
+    return RowResult(row, arrays, meta)
+
+
+def save_row(result: RowResult, folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{result.row.key}.npz"
+    tmp = path.with_suffix(".tmp.npz")
+    arrays: dict[str, Any] = {"meta": np.array(json.dumps(result.meta)), **result.arrays}
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def load_row(path: Path) -> RowResult | None:
+    try:
+        with np.load(path) as data:
+            meta = json.loads(str(data["meta"]))
+            arrays = {k: data[k] for k in data.files if k != "meta"}
+    except (OSError, ValueError, KeyError):
+        return None
+    row = ROW_BY_KEY.get(meta.get("key", ""))
+    return None if row is None else RowResult(row, arrays, meta)
+
+
+def row_samples(results: dict[str, RowResult]) -> dict[str, np.ndarray]:
+    """Per-run final performance of every row: the samples of the tests and box plots."""
+    return {k: r.arrays["final"] for k, r in results.items()}
+
+
+# ----------------------------------------------------------------------------- report
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _fmt_p(p: float | None) -> str:
+    if p is None or not math.isfinite(p):
+        return "—"
+    return f"{p:.2g}" if p >= 1e-3 else f"{p:.1e}"
+
+
+def table_rows(results: dict[str, RowResult]) -> list[dict[str, Any]]:
+    out = []
+    for row in ROWS:
+        res = results.get(row.key)
+        if res is None:
+            continue
+        s = summarise(res.arrays["final"])
+        std_ep = math.nan
+        if row.algorithm != "pso":
+            first, end = (int(x) for x in res.arrays["window"])
+            std_ep = float(np.std(res.arrays["reward"][:, :, first:end]))
+        diff = s.mean - row.paper_mean if row.paper_mean is not None else math.nan
+        out.append({
+            "key": row.key, "algorithm": "PSO" if row.algorithm == "pso" else
+            ("Q-learning (table)" if row.algorithm == "qtable" else "Q-learning (network)"),
+            "sensors": row.sensors, "speeds": row.speeds, "robots": row.robots,
+            "learners": row.learners, "runs": res.meta["runs"], "n": s.n, "mean": s.mean,
+            "std": s.std, "median": s.median,
+            "paper_mean": row.paper_mean if row.paper_mean is not None else math.nan,
+            "paper_std": row.paper_std if row.paper_std is not None else math.nan,
+            "diff": diff, "std_episodes": std_ep, "wall_s": res.meta["wall_s"],
+            "robot_steps": res.meta["robot_steps"]})
+    return out
+
+
+def write_report(results: dict[str, RowResult], out: Path, settings: Settings,
+                 command: str, wall_s: float | None = None, figures: bool = True) -> str:
+    """table4.md, table4.csv (and the figures) from the rows in `results`; returns the md."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = table_rows(results)
+    fields = ["key", "algorithm", "sensors", "speeds", "robots", "learners", "runs", "n",
+              "mean", "std", "median", "paper_mean", "paper_std", "diff", "std_episodes",
+              "wall_s", "robot_steps"]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    (out / "table4.csv").write_text(buf.getvalue())
+
+    tests = compare(row_samples(results))
+    lines = [
+        "# Table IV, reproduced on the batch engine",
+        "",
+        f"Command: `{command}`  ",
+        f"Seed {settings.seed}; runs per row: "
+        + ("the paper's (100 PSO, 20 table-Q, 100 network-Q)" if settings.runs is None
+           else str(settings.runs))
+        + "".join(f", {k} {n}" for k, n in settings.row_runs)
+        + f"; scale {settings.scale:g} (PSO iterations "
+        f"{settings.pso_params().iterations}, episodes {EPISODES['qtable']}/"
+        f"{EPISODES['qnet']} x scale); evaluations of {settings.evaluation_steps} steps "
+        f"(+1 settling step), {settings.final_evaluations} final evaluations.  ",
+        f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}"
+        + (f"; wall time {wall_s:.0f} s" if wall_s is not None else "") + ".",
+        "",
+        "Final performance per run (PSO: mean of the final evaluations of the swarm best; "
+        "Q: mean reward of the final window of episodes, averaged over the run's robots); "
+        "mean and std (ddof 0) over runs. `std ep.`: std of single episodes' rewards in the "
+        "final window, pooled over runs and robots.",
+        "",
+        "| row | algorithm | sensors | speeds | N_rob | runs | mean | std | paper mean | "
+        "paper std | diff | std ep. |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        robots = str(r["robots"]) if r["learners"] == r["robots"] else \
+            f"{r['learners']}+{r['robots'] - r['learners']}"
+        lines.append(
+            f"| {r['key']} | {r['algorithm']} | {r['sensors']} | {r['speeds']} | {robots} | "
+            f"{r['runs']} | {_fmt(r['mean'])} | {_fmt(r['std'])} | {_fmt(r['paper_mean'], 2)} "
+            f"| {_fmt(r['paper_std'], 2)} | {_fmt(r['diff'], 3)} | {_fmt(r['std_episodes'])} |")
+    lines += ["", "## Mann-Whitney U tests (two-sided, per-run final performance)", "",
+              "| comparison | rows | medians | p (ours) | p (paper) | paper |",
+              "|---|---|---|---|---|---|"]
+    samples = row_samples(results)
+    for c, p in tests:
+        med = f"{np.median(samples[c.a]):.3f} / {np.median(samples[c.b]):.3f}"
+        lines.append(f"| {c.name} | {c.a} vs {c.b} | {med} | {_fmt_p(p)} | "
+                     f"{_fmt_p(c.paper_p)} | {c.paper_says} |")
+    missing = [c.name for c in COMPARISONS if c.a not in samples or c.b not in samples]
+    if missing:
+        lines += ["", "Not computed (rows not run): " + "; ".join(missing) + "."]
+    lines += ["", "## Cost", "", "| row | wall s | robot-steps | robot-steps/s |",
+              "|---|---|---|---|"]
+    for r in rows:
+        rate = r["robot_steps"] / r["wall_s"] if r["wall_s"] > 0 else math.nan
+        lines.append(f"| {r['key']} | {r['wall_s']:.0f} | {r['robot_steps']:.3g} | "
+                     f"{rate:.3g} |")
+    if figures:
+        from swarmlab.repro.figures import write_figures
+
+        names = write_figures(results, out)
+        lines += ["", "## Figures", ""] + [f"- [{n}]({n})" for n in names]
+    text = "\n".join(lines) + "\n"
+    (out / "table4.md").write_text(text)
+    return text
+
+
+def print_summary(results: dict[str, RowResult], stream: Any = sys.stdout) -> None:
+    rows = table_rows(results)
+    print(f"{'row':<12} {'runs':>4} {'mean':>6} {'std':>6} {'paper':>6} {'diff':>7} "
+          f"{'wall s':>7}", file=stream)
+    for r in rows:
+        print(f"{r['key']:<12} {r['runs']:>4} {r['mean']:6.3f} {r['std']:6.3f} "
+              f"{_fmt(r['paper_mean'], 2):>6} {_fmt(r['diff']):>7} {r['wall_s']:7.0f}",
+              file=stream)
+    for c, p in compare(row_samples(results)):
+        print(f"Mann-Whitney {c.name}: p = {_fmt_p(p)} (paper {_fmt_p(c.paper_p)}, "
+              f"{c.paper_says})", file=stream)
+
+
+# ----------------------------------------------------------------------------- progress
+
+# Rough cost model for the progress bar's ETA: seconds per sequential step of a row,
+# a fixed part plus a part per robot of the batch (measured on this machine, 2026-12).
+def _cost_per_step(row: Row, settings: Settings) -> float:
+    runs = settings.runs_of(row)
+    if row.algorithm == "pso":
+        worlds = runs * math.ceil(20 / row.learners)
+        return 4e-4 + 1.2e-6 * worlds * row.robots
+    fixed = 1.2e-3 if row.algorithm == "qnet" else 6e-4
+    return fixed + (4e-6 if row.algorithm == "qnet" else 2e-6) * runs * row.robots
+
+
+class ProgressBar:
+    """One line: rows done, per-row and weighted overall progress, elapsed time and ETA."""
+
+    def __init__(self, rows: list[Row], settings: Settings, stream: Any = sys.stderr,
+                 period: float = 30.0) -> None:
+        self.rows = rows
+        self.total = {r.key: settings.sequential_steps(r) for r in rows}
+        self.weight = {r.key: self.total[r.key] * _cost_per_step(r, settings) for r in rows}
+        self.done = dict.fromkeys(self.total, 0)
+        self.finished: set[str] = set()
+        self.stream, self.period = stream, period
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.start = time.perf_counter()
+        self._last = -math.inf
+
+    def advance(self, key: str, steps: int) -> None:
+        self.done[key] = min(self.total[key], self.done[key] + steps)
+        self.show()
+
+    def finish(self, key: str) -> None:
+        self.done[key] = self.total[key]
+        self.finished.add(key)
+        self.show(force=True)
+
+    def fraction(self) -> float:
+        total = sum(self.weight.values())
+        return sum(self.weight[k] * self.done[k] / max(self.total[k], 1)
+                   for k in self.total) / max(total, 1e-12)
+
+    def show(self, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not force and now - self._last < (0.5 if self.tty else self.period):
+            return
+        self._last = now
+        f = self.fraction()
+        elapsed = now - self.start
+        eta = elapsed * (1 - f) / f if f > 1e-6 else math.nan
+        bar = "#" * int(30 * f) + "." * (30 - int(30 * f))
+        running = [f"{k} {100 * self.done[k] / max(self.total[k], 1):.0f}%"
+                   for k in self.total if k not in self.finished and self.done[k] > 0]
+        line = (f"[{bar}] {100 * f:5.1f}%  rows {len(self.finished)}/{len(self.total)}  "
+                f"{'  '.join(running)}  elapsed {_hms(elapsed)}  eta {_hms(eta)}")
+        if self.tty:
+            print("\r" + line[:160].ljust(160), end="", file=self.stream, flush=True)
+        else:
+            print(line, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=self.stream)
+
+
+def _hms(s: float) -> str:
+    if not math.isfinite(s):
+        return "--:--"
+    s = int(s)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else \
+        f"{s // 60}:{s % 60:02d}"
+
+
+# ----------------------------------------------------------------------------- running
+
+def _job(key: str, settings: Settings, q: Any) -> RowResult:
+    """A row in a worker process; progress goes to the parent through `q`."""
+    pending = 0
+
+    def progress(n: int) -> None:
+        nonlocal pending
+        pending += n
+        if pending >= 500:
+            q.put((key, pending))
+            pending = 0
+
+    result = run_row(ROW_BY_KEY[key], settings, progress)
+    return result
+
+
+def run_rows(rows: list[Row], settings: Settings, jobs: int = 1,
+             on_done: Callable[[RowResult], None] | None = None,
+             bar: ProgressBar | None = None) -> dict[str, RowResult]:
+    """Run `rows` (in `jobs` processes, longest first) and return their results."""
+    results: dict[str, RowResult] = {}
+    order = sorted(rows, key=lambda r: -(bar.weight[r.key] if bar else 0.0))
+    if jobs <= 1 or len(rows) <= 1:
+        for row in order:
+            progress: Callable[[int], None] | None = None
+            if bar is not None:
+                progress = functools.partial(bar.advance, row.key)
+            res = run_row(row, settings, progress)
+            results[row.key] = res
+            if bar:
+                bar.finish(row.key)
+            if on_done:
+                on_done(res)
+        return results
+    ctx = mp.get_context("spawn")
+    with ctx.Manager() as manager:
+        q = manager.Queue()
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            futures: dict[Future[RowResult], str] = {
+                pool.submit(_job, row.key, settings, q): row.key for row in order}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+                while True:
+                    try:
+                        key, n = q.get_nowait()
+                    except queue.Empty:
+                        break
+                    if bar:
+                        bar.advance(key, n)
+                for fut in done:
+                    res = fut.result()
+                    results[res.row.key] = res
+                    if bar:
+                        bar.finish(res.row.key)
+                    if on_done:
+                        on_done(res)
+    return results
+
+
+def add_table4_arguments(p: argparse.ArgumentParser) -> None:
+    keys = [r.key for r in ROWS]
+    p.add_argument("--runs", nargs="+", default=None, metavar="N|KEY=N",
+                   help="runs per row: N for every row and/or KEY=N for one row (default: "
+                   "the paper's: 100 PSO, 20 table-Q, 100 network-Q)")
+    p.add_argument("--rows", nargs="+", choices=keys, default=None, metavar="KEY",
+                   help=f"rows to run (default all): {' '.join(keys)}")
+    p.add_argument("--seed", type=int, default=1, help="seed of every generator (default 1)")
+    p.add_argument("--out", default="runs/table4", help="output folder (default runs/table4)")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="scale PSO iterations and Q episodes, for quick looks (default 1)")
+    p.add_argument("--evaluation-steps", type=int, default=EVALUATION_STEPS,
+                   help="scored control steps per evaluation / episode (default 625 = 20 s)")
+    p.add_argument("--final-evaluations", type=int, default=FINAL_EVALUATIONS,
+                   help="final evaluations of PSO's swarm best (default 40)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="rows run in parallel processes (default 1)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep rows already in OUT/rows made with the same settings")
+    p.add_argument("--report-only", action="store_true",
+                   help="only rewrite table4.md/csv and the figures from OUT/rows")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def _parse_runs(items: list[str] | None) -> tuple[int | None, tuple[tuple[str, int], ...]]:
+    runs: int | None = None
+    per_row: dict[str, int] = {}
+    for item in items or []:
+        key, _, value = item.rpartition("=")
+        try:
+            n = int(value)
+        except ValueError:
+            raise SystemExit(f"--runs {item!r}: expected N or KEY=N") from None
+        if n < 1:
+            raise SystemExit(f"--runs {item!r}: runs must be >= 1")
+        if not key:
+            runs = n
+        elif key in ROW_BY_KEY:
+            per_row[key] = n
+        else:
+            raise SystemExit(f"--runs {item!r}: unknown row {key!r}")
+    return runs, tuple(sorted(per_row.items()))
+
+
+def _load_matching(rows: list[Row], folder: Path, settings: Settings,
+                   any_settings: bool = False) -> dict[str, RowResult]:
+    """Rows already in `folder` made with `settings` (or any settings)."""
+    found: dict[str, RowResult] = {}
+    for row in rows:
+        res = load_row(folder / f"{row.key}.npz")
+        if res is not None and (any_settings or all(
+                res.meta.get(k) == v for k, v in settings.row_meta(row).items())):
+            found[row.key] = res
+    return found
+
+
+def table4_main(args: argparse.Namespace) -> int:
+    runs, row_runs = _parse_runs(args.runs)
+    if not 0 < args.scale <= 10:
+        raise SystemExit("--scale must be in (0, 10]")
+    if args.evaluation_steps < 1 or args.final_evaluations < 1 or args.jobs < 1:
+        raise SystemExit("--evaluation-steps, --final-evaluations and --jobs must be >= 1")
+    settings = Settings(seed=args.seed, runs=runs, row_runs=row_runs, scale=args.scale,
+                        evaluation_steps=args.evaluation_steps,
+                        final_evaluations=args.final_evaluations)
+    out = Path(args.out)
+    folder = out / "rows"
+    selected = [ROW_BY_KEY[k] for k in (args.rows or [r.key for r in ROWS])]
+    command = "./swarm repro table4 " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["repro"]
+                                                  else sys.argv[1:])
+    figures = not args.no_figures
+    results: dict[str, RowResult] = {}
+    if args.report_only or args.resume:
+        results = _load_matching(selected, folder, settings, any_settings=args.report_only)
+    if args.report_only:
+        if not results:
+            print(f"no row results in {folder}", file=sys.stderr)
+            return 1
+        print_summary(results)
+        write_report(results, out, settings, command, figures=figures)
+        print(f"wrote {out / 'table4.md'}")
+        return 0
+    todo = [r for r in selected if r.key not in results]
+    start = time.perf_counter()
+    print(f"[repro] {len(todo)} rows to run ({', '.join(r.key for r in todo) or 'none'}), "
+          f"{len(results)} kept; settings {json.dumps(asdict(settings))}; out {out}",
+          file=sys.stderr, flush=True)
+    bar = ProgressBar(todo, settings) if todo else None
+
+    def on_done(res: RowResult) -> None:
+        save_row(res, folder)
+        results[res.row.key] = res
+        lead = "\n" if bar and bar.tty else ""
+        mean = float(np.mean(res.arrays["final"]))
+        print(f"{lead}[repro] {res.row.key}: mean {mean:.3f} over {res.meta['runs']} runs in "
+              f"{res.meta['wall_s']:.0f} s", file=sys.stderr, flush=True)
+        write_report(results, out, settings, command, time.perf_counter() - start,
+                     figures=False)
+
+    if todo:
+        run_rows(todo, settings, args.jobs, on_done, bar)
+        assert bar is not None
+        bar.close()
+    # Rows finished meanwhile by another invocation into the same folder, same settings.
+    others = [r for r in ROWS if r.key not in results]
+    results.update(_load_matching(others, folder, settings))
+    results = {r.key: results[r.key] for r in ROWS if r.key in results}
+    print_summary(results)
+    write_report(results, out, settings, command, time.perf_counter() - start,
+                 figures=figures)
+    print(f"wrote {out / 'table4.md'}, {out / 'table4.csv'}")
+    return 0

@@ -1,0 +1,77 @@
+"""The batched Q-learning runner: the agents' schedule, per-episode records, learning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robot_agent.core import qnet, qtable
+from robot_agent.core.q_agent import QAgent
+from sim_server.world.batch import BatchWorld
+from sim_server.world.config import WorldConfig
+from swarm_common.rng import generator
+from swarmlab.repro.q_batch import q_steps, run_q_batch
+
+
+def _agent_rewards(algorithm: str, params: object, episodes: int, steps: int,
+                   seed: int) -> list[float]:
+    """One QAgent driven on a one-arena BatchWorld, as the ROS world node drives it."""
+    world = BatchWorld(WorldConfig(robots=1), 1, seed)
+    agent = QAgent(algorithm, params, generator(seed, "test.learner"), episodes,  # type: ignore[arg-type]
+                   episode_steps=steps)
+    episode, rewards, step = 0, [], 0
+    while not agent.done:
+        out = agent.on_scan(step, world.proximity()[0, 0])
+        rewards += [r.fitness for r in out.finished]
+        if agent.done:
+            break
+        if out.evaluation != episode:  # a new episode id: the world re-poses first
+            episode = out.evaluation
+            world.randomise_poses()
+        world.step(np.array([[[out.left, out.right]]]))
+        step += 1
+    return rewards
+
+
+@pytest.mark.parametrize(("learner", "algorithm"), [("qtable", "qlearn-table"),
+                                                    ("qnet", "qlearn-nn")])
+def test_batch_of_one_equals_the_agent(learner: str, algorithm: str) -> None:
+    # Same generators, same world calls: the batched runner is the agent's schedule exactly.
+    params = qtable.QTableParams() if learner == "qtable" else qnet.QNetParams(
+        learning_episodes=2)
+    episodes, steps, seed = 3, 40, 5
+    res = run_q_batch(learner, WorldConfig(robots=1), 1, episodes,  # type: ignore[arg-type]
+                      generator(seed, "test.learner"), seed, params=params,
+                      episode_steps=steps)
+    expected = _agent_rewards(algorithm, params, episodes, steps, seed)
+    assert len(expected) == episodes
+    np.testing.assert_allclose(res.reward[0, 0], expected, rtol=0, atol=1e-12)
+
+
+def test_shapes_records_and_determinism() -> None:
+    counted: list[int] = []
+    cfg = WorldConfig(robots=4)
+    a = run_q_batch("qtable", cfg, 3, 4, generator(1, "t"), 9, episode_steps=30,
+                    progress=counted.append)
+    b = run_q_batch("qtable", cfg, 3, 4, generator(1, "t"), 9, episode_steps=30)
+    assert a.reward.shape == a.f_v.shape == a.f_i.shape == (3, 4, 4)  # runs, robots, episodes
+    np.testing.assert_array_equal(a.reward, b.reward)
+    assert np.all((a.reward >= 0) & (a.reward <= 1))
+    # The reward is the speed term times (1 - i_max) step by step, so its mean is at most the
+    # mean speed term, and f_i is a mean of proximities.
+    assert np.all(a.reward <= a.f_v + 1e-12) and np.all((a.f_i >= 0) & (a.f_i <= 1))
+    np.testing.assert_allclose(a.episode_time, 30 * 0.032 * np.arange(1, 5))
+    assert sum(counted) == q_steps(4, 30)
+    c = run_q_batch("qtable", cfg, 3, 4, generator(2, "t"), 9, episode_steps=30)
+    assert not np.array_equal(a.reward, c.reward)
+
+
+def test_table_learner_learns() -> None:
+    # 1 robot, 10 runs, 60 episodes of 100 steps (T falls from 20 to 20 / 1.0008^6000 = 0.16):
+    # the near-uniform random start (~0.33) rises to ~0.68 (seeds 3, 11, 12 measured); the
+    # paper's runs reach ~0.7.
+    res = run_q_batch("qtable", WorldConfig(robots=1), 10, 60, generator(3, "t"), 4,
+                      episode_steps=100)
+    curve = res.reward[:, 0].mean(axis=0)
+    assert curve[:5].mean() < 0.45
+    assert curve[-10:].mean() > curve[:5].mean() + 0.2

@@ -1,0 +1,110 @@
+"""`./swarm repro table4` end to end on a tiny budget, and the statistics helper."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarmlab.repro import add_repro_arguments, repro_main
+from swarmlab.repro.stats import COMPARISONS, compare, mann_whitney, summarise
+from swarmlab.repro.table4 import ROWS, Settings, load_row
+
+TINY = ["--runs", "2", "qtable-1=3", "--scale", "0.005", "--evaluation-steps", "8",
+        "--final-evaluations", "2", "--seed", "3", "--no-figures"]
+
+
+def _run(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser()
+    add_repro_arguments(parser)
+    return repro_main(parser.parse_args(["table4", *argv]))
+
+
+def _csv(path: Path) -> dict[str, dict[str, str]]:
+    with path.open() as f:
+        return {r["key"]: r for r in csv.DictReader(f)}
+
+
+def test_stats_helper() -> None:
+    rng = np.random.default_rng(0)
+    low, high = rng.uniform(0.60, 0.70, 100), rng.uniform(0.75, 0.85, 100)
+    # Complete separation of 100 vs 100 samples: the order of the paper's CC vs DD p-values.
+    p = mann_whitney(high, low)
+    assert 1e-35 < p < 1e-33
+    assert mann_whitney(rng.normal(size=200), rng.normal(size=200)) > 1e-3
+    assert np.isnan(mann_whitney(np.array([]), low))
+    s = summarise(np.array([1.0, 2.0, 3.0, np.nan]))
+    assert (s.mean, s.n, s.median) == (2.0, 3, 2.0)
+    assert s.std == pytest.approx(np.std([1.0, 2.0, 3.0]))
+    got = compare({"pso-cc-1": high, "pso-dd-1": low, "pso-cd-1": high})
+    assert [c.b for c, _ in got] == ["pso-cd-1", "pso-dd-1"]
+    assert all(c.a in {r.key for r in ROWS} and c.b in {r.key for r in ROWS}
+               for c in COMPARISONS)
+
+
+def test_settings_scale_and_runs() -> None:
+    s = Settings(runs=5, row_runs=(("qnet-4", 7),), scale=0.1)
+    rows = {r.key: r for r in ROWS}
+    assert s.runs_of(rows["qnet-4"]) == 7 and s.runs_of(rows["pso-cc-1"]) == 5
+    assert Settings().runs_of(rows["qtable-1"]) == 20 and Settings().runs_of(rows["qnet-1"]) == 100
+    assert s.pso_params().iterations == 3 and s.episodes(rows["qnet-1"]) == 150
+    assert s.qnet_params().learning_episodes == 100
+    assert [r.index for r in ROWS] == list(range(len(ROWS)))
+
+
+def test_table4_end_to_end(tmp_path: Path) -> None:
+    out = tmp_path / "t4"
+    rows = ["pso-cc-1", "pso-dd-1", "qtable-1", "qnet-4"]
+    assert _run([*TINY, "--rows", *rows, "--out", str(out)]) == 0
+    table = _csv(out / "table4.csv")
+    assert list(table) == ["pso-dd-1", "pso-cc-1", "qtable-1", "qnet-4"]  # the paper's order
+    assert table["qtable-1"]["runs"] == "3" and table["pso-cc-1"]["n"] == "2"
+    for key, r in table.items():
+        assert 0.0 <= float(r["mean"]) <= 1.0
+        assert float(r["diff"]) == pytest.approx(float(r["mean"]) - float(r["paper_mean"]),
+                                                 abs=1e-5), key
+    assert float(table["pso-cc-1"]["paper_mean"]) == 0.82
+    md = (out / "table4.md").read_text()
+    assert "| pso-cc-1 |" in md and "CC vs DD, 1 robot" in md and "2.7e-34" in md
+    assert "CC vs CD, 1 robot" in md.split("Not computed")[1]  # pso-cd-1 was not run
+    res = load_row(out / "rows" / "qnet-4.npz")
+    assert res is not None
+    assert res.arrays["reward"].shape == (2, 4, 8)  # runs, robots, episodes (1500 x 0.005)
+    assert list(res.arrays["window"]) == [5, 8]  # the last third, as final_window
+    np.testing.assert_allclose(res.arrays["final"],
+                               res.arrays["reward"][:, :, 5:].mean(axis=(1, 2)))
+
+    # Same seed, same table (a second folder); --resume reuses the rows it finds.
+    again = tmp_path / "again"
+    assert _run([*TINY, "--rows", "pso-cc-1", "qtable-1", "--out", str(again)]) == 0
+    for key in ("pso-cc-1", "qtable-1"):
+        assert _csv(again / "table4.csv")[key]["mean"] == table[key]["mean"]
+    stamp = (out / "rows" / "pso-cc-1.npz").stat().st_mtime_ns
+    assert _run([*TINY, "--rows", *rows, "--out", str(out), "--resume"]) == 0
+    assert (out / "rows" / "pso-cc-1.npz").stat().st_mtime_ns == stamp
+
+
+def test_figures_are_valid_pngs(tmp_path: Path) -> None:
+    out = tmp_path / "fig"
+    rows = ["pso-cc-1", "pso-cc-4", "pso-cc-1+3", "qtable-4"]
+    argv = [a for a in TINY if a != "--no-figures"]
+    assert _run([*argv, "--rows", *rows, "--out", str(out)]) == 0
+    import matplotlib.image
+
+    names = sorted(p.name for p in out.glob("*.png"))
+    assert names == ["fig3_pso_final.png", "fig4_pso_1robot.png", "fig5_pso_4robots.png",
+                     "fig6_pso_cc_learning_robots.png", "fig8_qtable_4robots.png"]
+    for name in names:
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+        image = matplotlib.image.imread(out / name)
+        assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    md = (out / "table4.md").read_text()
+    assert "fig6_pso_cc_learning_robots.png" in md and "1 learning + 3 avoiding" in md
+    # --report-only rewrites the report from the rows on disk.
+    (out / "table4.md").unlink()
+    assert _run([*argv, "--out", str(out), "--report-only"]) == 0
+    assert (out / "table4.md").exists()
