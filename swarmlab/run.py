@@ -212,6 +212,10 @@ def run_from_args(args: argparse.Namespace) -> int:
         print(f"./swarm run: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out).resolve() if args.out else default_out(spec)
+    if out.exists() and any(out.iterdir()):
+        print(f"./swarm run: the run folder {out} exists and is not empty; pass another "
+              f"--out or remove it", file=sys.stderr)
+        return 2
     try:
         result = execute(spec, out, progress=not args.quiet, config=config)
     except RunFailed as exc:
@@ -221,12 +225,16 @@ def run_from_args(args: argparse.Namespace) -> int:
     return 0
 
 
+def default_demo_out() -> Path:
+    return toolchain.ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S")
+
+
 def demo(args: argparse.Namespace) -> int:
     """A short recorded 4-robot PSO run: 8 particles, 4 iterations, 10 final tests."""
     ns = argparse.Namespace(
         algorithm="pso", robots=4, control="cc", seed=7, iterations=4, particles=8,
         episodes=None, final_evaluations=10, evaluation_steps=None, world_set=[],
-        agent_set=[], out=args.out or str(toolchain.ROOT / "runs" / "demo"), record="all",
+        agent_set=[], out=args.out or str(default_demo_out()), record="all",
         no_record=False, quiet=False)
     steps = 4 * 2 * 2 * 626 + 10 * 626
     print(f"demo: distributed PSO, 4 robots, 8 particles x 4 iterations + 10 final tests "

@@ -63,7 +63,17 @@ def quantise(speeds: np.ndarray, levels: int) -> np.ndarray:
     step = 2.0 / (levels - 1)
     v = np.asarray(speeds, dtype=np.float64)
     # ceil(x - 0.5) is round-half-down on |v|, hence ties towards zero for both signs.
-    return np.sign(v) * np.ceil(np.abs(v) / step - 0.5) * step
+    if v.ndim == 0:
+        return np.sign(v) * np.ceil(np.abs(v) / step - 0.5) * step
+    # The same operations in the same order, in place in two fresh arrays.
+    mag = np.abs(v)
+    np.divide(mag, step, out=mag)
+    np.subtract(mag, 0.5, out=mag)
+    np.ceil(mag, out=mag)
+    out = np.sign(v)
+    np.multiply(out, mag, out=out)
+    np.multiply(out, step, out=out)
+    return out
 
 
 def braitenberg(
@@ -89,6 +99,8 @@ def braitenberg(
         p = binarise(p)
     w = w.reshape(*w.shape[:-1], 2, PROXIMITY_SENSORS + 1)  # (..., wheel, bias + sensors)
     speeds = w[..., 0] + np.matmul(w[..., 1:], p[..., :, None])[..., 0]
-    np.clip(speeds, -1.0, 1.0, out=speeds)
+    # np.clip's result, without its Python wrapper (NaN stays NaN in both).
+    np.maximum(speeds, -1.0, out=speeds)
+    np.minimum(speeds, 1.0, out=speeds)
     levels = _SPEED_LEVELS[control]
     return speeds if levels is None else quantise(speeds, levels)

@@ -32,7 +32,8 @@ class FitnessAccumulator:
 
     ``batch_shape`` is the leading shape of the scans and commands that `add` takes, e.g.
     ``()`` for one agent, ``(runs, robots)`` for the batch engine. `add` allocates nothing
-    (in-place sums through a scratch buffer), so it can sit on the 32 ms hot path.
+    (in-place sums through a scratch buffer; for one agent without a mask, float sums written
+    back into the 0-d arrays), so it can sit on the 32 ms hot path.
     """
 
     __slots__ = ("_scratch", "batch_shape", "proximity_sum", "speed_sum", "steps")
@@ -59,6 +60,14 @@ class FitnessAccumulator:
                 f"proximity {p.shape} and wheels {w.shape}: expected "
                 f"{(*self.batch_shape, 9)} and {(*self.batch_shape, 2)}"
             )
+        if mask is None and not self.batch_shape:
+            # One agent: the same sums in float arithmetic (bit-identical to the ufuncs
+            # below), stored back into the 0-d arrays.
+            left, right = w.tolist()
+            self.speed_sum[()] = float(self.speed_sum) + abs(left + right) * 0.5
+            self.proximity_sum[()] = float(self.proximity_sum) + float(np.maximum.reduce(p))
+            self.steps[()] = int(self.steps) + 1
+            return
         s = self._scratch
         where = True if mask is None else mask
         np.add(w[..., 0], w[..., 1], out=s)

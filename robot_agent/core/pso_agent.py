@@ -198,8 +198,9 @@ class PsoAgent:
         if task.kind == "idle":
             left, right = self._zero
         else:
-            left, right = braitenberg(self._weights(task), proximity, self.control).tolist()
-            self.fitness.add(proximity, np.array((left, right)))
+            wheels = braitenberg(self._weights(task), proximity, self.control)
+            left, right = wheels.tolist()
+            self.fitness.add(proximity, wheels)
         self.step_in_task += 1
         out = StepOutput(left, right, self.evaluation)
         if self.step_in_task >= self.evaluation_steps:

@@ -12,19 +12,48 @@ import numpy as np
 
 __all__ = ["sample_softmax", "softmax"]
 
-_TINY = np.finfo(np.float64).tiny
+_TINY = float(np.finfo(np.float64).tiny)
+
+
+def _scalar(x: np.ndarray | float) -> float | None:
+    """``x`` as a float if it is a Python float or int (or np.float64) or a 0-d array, else None."""
+    if isinstance(x, (float, int)) or (isinstance(x, np.ndarray) and x.ndim == 0):
+        return float(x)
+    return None
+
+
+def float_maximum(a: float, b: float) -> float:
+    """``np.maximum(a, b)`` of two floats, bit for bit, without a ufunc call when they differ.
+
+    Ties (e.g. -0.0 and 0.0, whose result depends on NumPy's loop) and NaN go to NumPy.
+    """
+    if a > b:
+        return a
+    if a < b:
+        return b
+    return float(np.maximum(a, b))
 
 
 def _weights(values: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
     """Unnormalised softmax weights exp((Q - max Q) / T) in (0, 1], a fresh (..., A) array."""
     q = np.asarray(values, dtype=np.float64)
-    t = np.maximum(np.asarray(temperature, dtype=np.float64), _TINY)[..., None]
-    z = q - q.max(axis=-1, keepdims=True)
-    # A tiny T sends (Q - max)/T to -inf: exp gives 0, which is the intended limit.
-    with np.errstate(over="ignore", under="ignore"):
-        np.divide(z, t, out=z)
-        np.exp(z, out=z)
+    t_scalar = _scalar(temperature) if q.ndim == 1 else None
+    if t_scalar is not None:  # one row, one temperature: no broadcasting needed
+        t: np.ndarray | float = float_maximum(t_scalar, _TINY)
+        z = q - np.maximum.reduce(q)
+    else:
+        t = np.maximum(np.asarray(temperature, dtype=np.float64), _TINY)[..., None]
+        z = q - q.max(axis=-1, keepdims=True)
+    _scaled_exp(z, t)
     return z
+
+
+@np.errstate(over="ignore", under="ignore")  # cheaper per call than a `with` block
+def _scaled_exp(z: np.ndarray, t: np.ndarray | float) -> None:
+    """z <- exp(z / t) in place. A tiny T sends (Q - max)/T to -inf: exp gives 0, which is the
+    intended limit."""
+    np.divide(z, t, out=z)
+    np.exp(z, out=z)
 
 
 def softmax(values: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
@@ -46,6 +75,9 @@ def sample_softmax(
     """
     cum = _weights(values, temperature)
     np.cumsum(cum, axis=-1, out=cum)
+    if cum.ndim == 1:  # one row: the same draw and count on scalars
+        u_scalar = rng.random() * float(cum[-1])
+        return np.intp(min(np.count_nonzero(cum <= u_scalar), cum.shape[-1] - 1))
     u = rng.random(cum.shape[:-1])
     u *= cum[..., -1]
     # The first action whose cumulative weight exceeds u = the number of those that do not.

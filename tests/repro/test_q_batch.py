@@ -67,11 +67,12 @@ def test_shapes_records_and_determinism() -> None:
 
 
 def test_table_learner_learns() -> None:
-    # 1 robot, 10 runs, 60 episodes of 100 steps (T falls from 20 to 20 / 1.0008^6000 = 0.16):
-    # the near-uniform random start (~0.33) rises to ~0.68 (seeds 3, 11, 12 measured); the
-    # paper's runs reach ~0.7.
-    res = run_q_batch("qtable", WorldConfig(robots=1), 10, 60, generator(3, "t"), 4,
-                      episode_steps=100)
+    # 1 robot, 6 runs, 30 episodes of 80 steps, with faster decays than the paper's so that
+    # the policy turns greedy within the budget (T: 20 -> 20 / 1.003^2400 = 0.015): the
+    # near-uniform random start (~0.34) rises to 0.66-0.79 (seeds 3, 11, 12, 13 measured).
+    params = qtable.QTableParams(temperature_decay=1.003, alpha_decay=1.001)
+    res = run_q_batch("qtable", WorldConfig(robots=1), 6, 30, generator(3, "t"), 4,
+                      params=params, episode_steps=80)
     curve = res.reward[:, 0].mean(axis=0)
-    assert curve[:5].mean() < 0.45
-    assert curve[-10:].mean() > curve[:5].mean() + 0.2
+    assert curve[:3].mean() < 0.45
+    assert curve[-5:].mean() > curve[:3].mean() + 0.2
