@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out or tempfile.mkdtemp(prefix="paper-run-"))
     agent_args = ["--control", args.control] if args.algorithm == "pso" else []
     print(f"{key}: paper mean {PAPER.get(key, float('nan')):.2f}; runs in {out}")
-    print(f"{'seed':>5} {'final':>7} {'std':>6} {'wall s':>7} {'sim s':>7} {'RTF':>5} {'misses':>6}")
+    print(f"{'seed':>5} {'final':>7} {'std':>6} {'wall s':>7} {'sim s':>7} {'RTF':>5} "
+          f"{'misses':>6}")
     finals = []
     for seed in args.seeds:
         spec = RunSpec(args.algorithm, args.robots, seed, agent_args=agent_args,

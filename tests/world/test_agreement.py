@@ -150,25 +150,29 @@ def test_free_motion_agrees_and_a_push_moves_both_alike() -> None:
 # ----------------------------------------------------------------------------- fitness
 
 
-def compare(weights: np.ndarray, evaluations: int, seed: int) -> tuple[float, float, float]:
-    """(mean difference, Mann-Whitney p, KS p) of arena-mean fitness, PyBullet vs batch
-    (the batch side with 10x the evaluations, so that its own sampling error is small)."""
+def compare(
+    weights: np.ndarray, evaluations: int, seed: int
+) -> tuple[float, float, float, float]:
+    """(mean difference, Mann-Whitney p, KS p, batch mean) of arena-mean fitness, PyBullet vs
+    batch (the batch side with 10x the evaluations, so that its own sampling error is small)."""
     pb = pybullet_fitness(weights, evaluations, seed).mean(axis=1)
     bt = batch_fitness(weights, 10 * evaluations, seed).mean(axis=1)
     mw = stats.mannwhitneyu(pb, bt).pvalue
     ks = stats.ks_2samp(pb, bt).pvalue
-    return float(pb.mean() - bt.mean()), float(mw), float(ks)
+    return float(pb.mean() - bt.mean()), float(mw), float(ks), float(bt.mean())
 
 
 @pytest.mark.parametrize(("weights", "level"), [(GOOD, 0.7), (POOR, 0.27)], ids=["good", "poor"])
 def test_fitness_agrees_quick(weights: np.ndarray, level: float) -> None:
-    diff, mw, _ = compare(weights, 20, seed=21)
+    # Seeded, so deterministic; measured: good -0.017 (p 0.36), poor -0.001 (p 0.66).
+    diff, mw, _, mean = compare(weights, 20, seed=21)
     assert abs(diff) < 0.05 and mw > 0.01, (diff, mw)
-    assert batch_fitness(weights, 200, seed=22).mean() == pytest.approx(level, abs=0.05)
+    assert mean == pytest.approx(level, abs=0.05)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("weights", [GOOD, POOR], ids=["good", "poor"])
 def test_fitness_agrees_at_200_evaluations(weights: np.ndarray) -> None:
-    diff, mw, ks = compare(weights, 200, seed=31)
+    # Measured: good -0.003 (MW p 0.94, KS p 0.77), poor +0.002 (0.38, 0.80); ~2 min each.
+    diff, mw, ks, _ = compare(weights, 200, seed=31)
     assert abs(diff) < 0.02 and mw > 0.05 and ks > 0.05, (diff, mw, ks)
