@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(1)
     scans = rng.uniform(0.0, 1.0, (args.steps, 9)) ** 4  # mostly far, sometimes near
     params = pso.PsoParams(iterations=1000)
-    rows = [
+    rows: list[tuple[str, PsoAgent | QAgent]] = [
         ("pso cc", PsoAgent(0, 4, params, "cc", generator(1, "bench", 0))),
         ("pso dd", PsoAgent(0, 4, params, "dd", generator(1, "bench", 1))),
         ("qlearn-table", QAgent("qlearn-table", qtable.QTableParams(), generator(1, "bench", 2),

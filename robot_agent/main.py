@@ -84,8 +84,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from robot_agent.node import AgentNode
 
-    # A shell starts background jobs with SIGINT ignored; Ctrl-C / SIGINT must stop us.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # A shell starts background jobs with SIGINT ignored, and rclpy then leaves it ignored.
+    # Un-ignore it with a no-op: rclpy's handler shuts the context down and the loops end
+    # cleanly (a KeyboardInterrupt raised inside rclpy's C++ calls would not be clean).
+    signal.signal(signal.SIGINT, lambda *_: None)
     rclpy.init(args=["python", *ros_args])
     node = AgentNode(agent_cfg, learner)
     log = node.get_logger()

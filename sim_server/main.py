@@ -90,8 +90,10 @@ def main(argv: list[str] | None = None) -> int:
     from sim_server.node import WorldServer
     from sim_server.world.pybullet_world import PyBulletWorld
 
-    # A shell starts background jobs with SIGINT ignored; Ctrl-C / SIGINT must stop us.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # A shell starts background jobs with SIGINT ignored, and rclpy then leaves it ignored.
+    # Un-ignore it with a no-op: rclpy's handler shuts the context down and the loops end
+    # cleanly (a KeyboardInterrupt raised inside rclpy's C++ calls would not be clean).
+    signal.signal(signal.SIGINT, lambda *_: None)
     rclpy.init(args=["python", *ros_args])
     try:
         world_cfg, server_cfg = _apply_ros_parameters(world_cfg, server_cfg)

@@ -88,23 +88,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait", type=float, default=2.0, help="seconds of discovery (default 2)")
     p.set_defaults(handler=_cmd_topics)
 
-    try:
-        from swarmlab.bag.cli import add_bag_arguments
-    except ImportError:  # the bag tools are optional until their issue lands
-        add_bag_arguments = None
-    if add_bag_arguments is not None:
-        p = sub.add_parser("bag", help="inspect, plot, export, re-score or repair a run's bag")
-        add_bag_arguments(p)
-        p.set_defaults(handler=_cmd_bag)
+    from swarmlab.bag.cli import add_bag_arguments
+    from swarmlab.repro import add_repro_arguments
 
-    try:
-        from swarmlab.repro import add_repro_arguments
-    except ImportError:
-        add_repro_arguments = None
-    if add_repro_arguments is not None:
-        p = sub.add_parser("repro", help="reproduce the paper's Table IV on the batch engine")
-        add_repro_arguments(p)
-        p.set_defaults(handler=_cmd_repro)
+    p = sub.add_parser("bag", help="inspect, plot, export, re-score or repair a run's bag")
+    add_bag_arguments(p)
+    p.set_defaults(handler=_cmd_bag)
+
+    p = sub.add_parser("repro", help="reproduce the paper's Table IV on the batch engine")
+    add_repro_arguments(p)
+    p.set_defaults(handler=_cmd_repro)
 
     p = sub.add_parser("bench", help="run a benchmark from benchmarks/ (e.g. lockstep)")
     p.add_argument("name", help="benchmark module under benchmarks/")
@@ -114,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["test"]:  # everything after `test` is pytest's, flags included
+        return _cmd_test(argparse.Namespace(pytest_args=argv[1:]))
+    if argv[:1] == ["bench"] and len(argv) > 1 and not argv[1].startswith("-"):
+        return _cmd_bench(argparse.Namespace(name=argv[1], bench_args=argv[2:]))
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Handler = args.handler

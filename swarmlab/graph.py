@@ -15,8 +15,7 @@ __all__ = ["list_topics", "topics_on_domain"]
 def topics_on_domain(domain: int | None, wait: float) -> list[tuple[str, list[str], int, int]]:
     """(topic, types, publishers, subscribers) seen on `domain` after `wait` s of discovery."""
     context = Context()
-    kwargs = {} if domain is None else {"domain_id": domain}
-    rclpy.init(context=context, **kwargs)
+    rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node("swarm_topics", context=context)
     try:
         deadline = time.monotonic() + wait
