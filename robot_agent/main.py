@@ -106,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
                     break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while a call was under way: a clean stop.
     finally:
         node.waiter.close()
         node.destroy_node()

@@ -123,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     except TimeoutError as exc:
         node.get_logger().error(str(exc))
         code = 3
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while a call was under way: a clean stop.
     finally:
         with contextlib.suppress(Exception):  # the context may be going down under us
             node.publish_status(force=True)

@@ -96,7 +96,10 @@ def test_malformed_commands_are_counted_and_the_world_keeps_stepping(processes, 
         "future_step": WheelSpeeds(robot=0, step=10**9, left=0.0, right=0.0),
         "stale_step": WheelSpeeds(robot=0, step=0, left=0.0, right=0.0),
     }
-    for _ in range(5):
+    probe.spin_until(lambda: bad.get_subscription_count() > 0, 30, "the world to hear us")
+    reasons = [*rejects, "malformed"]
+
+    def all_counted() -> bool:  # send every kind of bad command until each one is counted
         step = scans[-1].step
         for reason, msg in rejects.items():
             if reason in ("not_finite", "out_of_range", "unknown_robot"):
@@ -104,9 +107,10 @@ def test_malformed_commands_are_counted_and_the_world_keeps_stepping(processes, 
             bad.publish(msg)
         bad.publish(good[:-6])  # truncated
         bad.publish(good + b"\0" * 8)  # too long
-        probe.spin_until(lambda s=step: scans[-1].step > s + 20, 30, "more steps")
-    probe.spin_until(lambda: all(f"rejected_{r}" in _status(status) for r in
-                                 [*rejects, "malformed"]), 30, "the counters")
+        probe.spin_until(lambda: scans[-1].step > step + 5, 30, "more steps")
+        return all(f"rejected_{r}" in _status(status) for r in reasons)
+
+    probe.spin_until(all_counted, 60, "every rejection to be counted")
     counters = _status(status)
     for reason in [*rejects, "malformed"]:
         assert int(counters[f"rejected_{reason}"]) >= 1, reason
