@@ -16,6 +16,7 @@ Every function broadcasts over arbitrary leading ("run", "robot") dimensions.
 
 from __future__ import annotations
 
+import math
 from typing import Literal, get_args
 
 import numpy as np
@@ -65,6 +66,10 @@ def quantise(speeds: np.ndarray, levels: int) -> np.ndarray:
     # ceil(x - 0.5) is round-half-down on |v|, hence ties towards zero for both signs.
     if v.ndim == 0:
         return np.sign(v) * np.ceil(np.abs(v) / step - 0.5) * step
+    if v.shape == (2,):  # one wheel pair: the same operations on floats, if all are finite
+        pair = _quantise_floats(v.tolist(), step)
+        if pair is not None:
+            return np.array(pair)
     # The same operations in the same order, in place in two fresh arrays.
     mag = np.abs(v)
     np.divide(mag, step, out=mag)
@@ -73,6 +78,23 @@ def quantise(speeds: np.ndarray, levels: int) -> np.ndarray:
     out = np.sign(v)
     np.multiply(out, mag, out=out)
     np.multiply(out, step, out=out)
+    return out
+
+
+def _quantise_floats(speeds: list[float], step: float) -> list[float] | None:
+    """`quantise` of a few floats, bit for bit, or None where that needs NumPy (some v or
+    |v| / step not finite). np.sign gives -1, 0 or 1 (0 for -0.0), np.ceil keeps the sign
+    of a zero result (np.ceil(-0.3) is -0.0)."""
+    out = []
+    for v in speeds:
+        m = abs(v) / step - 0.5
+        if not -math.inf < m < math.inf:
+            return None
+        c = float(math.ceil(m))
+        if c == 0.0:
+            c = math.copysign(0.0, m)
+        sign = 1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0
+        out.append(sign * c * step)
     return out
 
 
@@ -99,8 +121,17 @@ def braitenberg(
         p = binarise(p)
     w = w.reshape(*w.shape[:-1], 2, PROXIMITY_SENSORS + 1)  # (..., wheel, bias + sensors)
     speeds = w[..., 0] + np.matmul(w[..., 1:], p[..., :, None])[..., 0]
+    levels = _SPEED_LEVELS[control]
+    if speeds.shape == (2,):  # one controller: clip (and quantise) two floats, bit for bit
+        # np.maximum(v, -1) then np.minimum(v, 1), as below; NaN stays NaN.
+        pair = [-1.0 if v < -1.0 else 1.0 if v > 1.0 else v for v in speeds.tolist()]
+        if levels is not None:
+            quantised = _quantise_floats(pair, 2.0 / (levels - 1))
+            if quantised is None:
+                return quantise(np.array(pair), levels)
+            pair = quantised
+        return np.array(pair)
     # np.clip's result, without its Python wrapper (NaN stays NaN in both).
     np.maximum(speeds, -1.0, out=speeds)
     np.minimum(speeds, 1.0, out=speeds)
-    levels = _SPEED_LEVELS[control]
     return speeds if levels is None else quantise(speeds, levels)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from robot_agent.core.softmax import float_max
+
 __all__ = ["FitnessAccumulator", "step_fitness"]
 
 
@@ -65,7 +67,7 @@ class FitnessAccumulator:
             # below), stored back into the 0-d arrays.
             left, right = w.tolist()
             self.speed_sum[()] = float(self.speed_sum) + abs(left + right) * 0.5
-            self.proximity_sum[()] = float(self.proximity_sum) + float(np.maximum.reduce(p))
+            self.proximity_sum[()] = float(self.proximity_sum) + float_max(p)
             self.steps[()] = int(self.steps) + 1
             return
         s = self._scratch

@@ -198,7 +198,9 @@ class PsoAgent:
         if task.kind == "idle":
             left, right = self._zero
         else:
+            # Score the command as it is sent and applied: WheelSpeeds carries float32.
             wheels = braitenberg(self._weights(task), proximity, self.control)
+            wheels = wheels.astype(np.float32).astype(np.float64)
             left, right = wheels.tolist()
             self.fitness.add(proximity, wheels)
         self.step_in_task += 1

@@ -18,6 +18,7 @@ import numpy as np
 
 from robot_agent.core import qnet, qtable
 from robot_agent.core.pso_agent import EvaluationResult, StepOutput
+from robot_agent.core.softmax import float_max
 
 __all__ = ["QAgent"]
 
@@ -58,12 +59,13 @@ class QAgent:
 
     def _observe(self, proximity: np.ndarray) -> Any:
         if self.algorithm == "qlearn-table":
-            return int(qtable.encode_state(proximity))
+            assert isinstance(self.params, qtable.QTableParams)
+            return int(qtable.encode_state(proximity, self.params.threshold))
         return proximity
 
     def _learn(self, proximity: np.ndarray, observed: Any) -> None:
         """Reward and Eq. 9 update of the previous action, now that its consequence is seen."""
-        i_max = float(proximity.max())
+        i_max = float_max(proximity) if proximity.ndim == 1 else float(proximity.max())
         reward = self.prev_speed * (1.0 - i_max)
         if self.algorithm == "qlearn-table":
             assert isinstance(self.params, qtable.QTableParams)
@@ -73,7 +75,11 @@ class QAgent:
             assert isinstance(self.params, qnet.QNetParams)
             qnet.update(self.net, self.params, self.prev_state, self.prev_action, reward,
                         observed)
-        self.sums += (reward, self.prev_speed, i_max)
+        sums = self.sums  # sums += (reward, speed, i_max), in float arithmetic
+        total_reward, total_speed, total_i_max = sums.tolist()
+        sums[0] = total_reward + reward
+        sums[1] = total_speed + self.prev_speed
+        sums[2] = total_i_max + i_max
         self.count += 1
 
     def _act(self, observed: Any) -> int:

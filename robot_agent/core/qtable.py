@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_agent.core.controller import PROXIMITY_SENSORS, SENSOR_THRESHOLD
-from robot_agent.core.softmax import sample_softmax
+from robot_agent.core.softmax import float_max, float_maximum, sample_softmax
 from swarm_common.config import ConfigError, check_range
 
 __all__ = [
@@ -41,6 +41,8 @@ __all__ = [
 
 STATES = 2**PROXIMITY_SENSORS
 _BITS = 1 << np.arange(PROXIMITY_SENSORS, dtype=np.int64)
+_BIT_VALUES = tuple(int(b) for b in _BITS)
+_STATE_SCALARS = tuple(np.int64(k) for k in range(STATES))  # encode_state's 0-d results
 
 
 def check_levels(owner: str, levels: tuple[float, ...]) -> None:
@@ -112,6 +114,13 @@ def encode_state(proximity: np.ndarray, threshold: float = SENSOR_THRESHOLD) -> 
     p = np.asarray(proximity)
     if p.shape[-1:] != (PROXIMITY_SENSORS,):
         raise ValueError(f"proximity has shape {p.shape}: expected (..., {PROXIMITY_SENSORS})")
+    if p.ndim == 1 and p.dtype == np.float64 and isinstance(threshold, float):
+        # One scan: the same comparisons on floats, the same sum of bits.
+        code = 0
+        for bit, value in zip(_BIT_VALUES, p.tolist(), strict=True):
+            if value >= threshold:
+                code += bit
+        return _STATE_SCALARS[code]  # type: ignore[return-value]  # np.int64, as before
     return (p >= threshold) @ _BITS
 
 
@@ -135,8 +144,16 @@ def _row_offsets(batch_shape: tuple[int, ...], row_size: int) -> np.ndarray:
     return offsets
 
 
+def is_index(x: object) -> bool:
+    """Whether x is one integer index (a Python or NumPy integer, not a bool or an array)."""
+    return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+
 def _rows(q: np.ndarray, s: np.ndarray | int) -> np.ndarray:
-    """The action values (..., A) of state(s) s (...) in table q (..., S, A)."""
+    """The action values (..., A) of state(s) s (...) in table q (..., S, A) (read only: for
+    one table and an integer state, a view of its row)."""
+    if q.ndim == 2 and is_index(s):
+        return q[s]
     return np.take_along_axis(q, np.asarray(s)[..., None, None], axis=-2)[..., 0, :]
 
 
@@ -165,15 +182,29 @@ def update(
     q = state.q
     if not q.flags.c_contiguous:
         raise ValueError("QTableState.q must be C-contiguous (in-place flat update)")
+    alpha, temperature, steps = state.alpha, state.temperature, state.steps
+    if (q.ndim == 2 and alpha.ndim == 0 and temperature.ndim == 0 and steps.ndim == 0
+            and is_index(s) and is_index(a) and is_index(s_next)
+            and isinstance(r, (float, int))):
+        # One learner, scalar arguments: the same arithmetic on floats (bit-identical).
+        flat = q.reshape(-1)
+        index = s * q.shape[-1] + a
+        bootstrap = float_max(q[s_next])
+        al = float(alpha)
+        flat[index] = (1.0 - al) * float(flat[index]) + al * (r + params.gamma * bootstrap)
+        alpha[()] = float_maximum(al / params.alpha_decay, params.alpha_min)
+        temperature[()] = float_maximum(float(temperature) / params.temperature_decay,
+                                        params.temperature_min)
+        steps[()] = int(steps) + 1
+        return
     batch_shape = q.shape[:-2]
     n_states, n_actions = q.shape[-2:]
     flat = q.reshape(-1)  # a view, so the update below lands in state.q
     index = _row_offsets(batch_shape, n_states * n_actions) + np.asarray(s) * n_actions + a
     bootstrap = _rows(q, s_next).max(axis=-1)
-    alpha = state.alpha
     flat[index] = (1.0 - alpha) * flat[index] + alpha * (r + params.gamma * bootstrap)
     np.divide(alpha, params.alpha_decay, out=alpha)
     np.maximum(alpha, params.alpha_min, out=alpha)
-    np.divide(state.temperature, params.temperature_decay, out=state.temperature)
-    np.maximum(state.temperature, params.temperature_min, out=state.temperature)
-    state.steps += 1
+    np.divide(temperature, params.temperature_decay, out=temperature)
+    np.maximum(temperature, params.temperature_min, out=temperature)
+    steps += 1

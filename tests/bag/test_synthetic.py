@@ -74,9 +74,6 @@ def test_rescore_agrees_exactly(synthetic, algorithm: str) -> None:
     assert report.max_difference == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="the PSO agent scores its float64 CC command but sends "
-                   "(and the world applies) the float32 one; once it scores what it sends, "
-                   "remove this mark")
 def test_rescore_agrees_exactly_with_continuous_speeds(synthetic) -> None:
     with open_bag(synthetic("pso")[0]) as bag:
         report = rescore(bag)
