@@ -8,8 +8,9 @@ for the learning rounds and the final evaluations; Q: episodes x 626) times the 
 step of its whole batch. This measures that per-step cost on the row's real batch shape
 (worlds x robots at the given runs per row, the controller or the learner included), over
 `--steps` control steps of each phase, and multiplies out. Printed per row: ms per step
-(wall and process CPU), the extrapolated row time (wall), and the whole table's time on one
-process and on `--jobs` processes (longest-first scheduling; rows are independent).
+(wall and process CPU), the extrapolated row time (wall, and by CPU: what an unloaded
+machine would take), and the whole table's time on one process and on `--jobs` processes
+(longest-first scheduling; rows are independent).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def measure_row(row: Row, runs: int, steps: int) -> dict[str, float]:
         rounds = round_layout(params.particles, row.learners).shape[0]
         phases = {"learn": runs * rounds, "final": runs * settings.final_evaluations}
         out: dict[str, float] = {}
-        total = 0.0
+        total = total_cpu = 0.0
         for name, worlds in phases.items():
             world = BatchWorld(config, worlds, 1)
             rng = np.random.default_rng(0)
@@ -59,7 +60,8 @@ def measure_row(row: Row, runs: int, steps: int) -> dict[str, float]:
             evaluations = params.iterations * (params.reevaluations + 1) if name == "learn" \
                 else 1
             total += wall / (steps + 1) * evaluations * (settings.evaluation_steps + 1)
-        out["row_s"] = total
+            total_cpu += cpu / (steps + 1) * evaluations * (settings.evaluation_steps + 1)
+        out["row_s"], out["row_cpu_s"] = total, total_cpu
         return out
     episodes = max(1, math.ceil(steps / (settings.evaluation_steps + 1)))
     wall, cpu = _timed(run_q_batch, row.algorithm, config, runs, episodes,
@@ -67,7 +69,7 @@ def measure_row(row: Row, runs: int, steps: int) -> dict[str, float]:
     per = episodes * (steps + 1) + 1
     full = settings.episodes(row) * (settings.evaluation_steps + 1) + 1
     return {"learn_wall_ms": 1e3 * wall / per, "learn_cpu_ms": 1e3 * cpu / per,
-            "row_s": wall / per * full}
+            "row_s": wall / per * full, "row_cpu_s": cpu / per * full}
 
 
 def _schedule(times: list[float], jobs: int) -> float:
@@ -88,18 +90,21 @@ def main() -> None:
     args = ap.parse_args()
     rows = [ROW_BY_KEY[k] for k in args.rows] if args.rows else list(ROWS)
     print(f"{'row':<12} {'runs':>4} {'ms/step wall':>13} {'ms/step cpu':>12} "
-          f"{'final ms/step':>14} {'row (min)':>10}")
-    times = []
+          f"{'final ms/step':>14} {'row (min)':>10} {'row cpu (min)':>14}")
+    times, cpu_times = [], []
     for row in rows:
         runs = row.runs if args.runs is None else args.runs
         m = measure_row(row, runs, args.steps)
         times.append(m["row_s"])
+        cpu_times.append(m["row_cpu_s"])
         final = f"{m['final_wall_ms']:.2f}" if "final_wall_ms" in m else "-"
         print(f"{row.key:<12} {runs:>4} {m['learn_wall_ms']:>13.2f} {m['learn_cpu_ms']:>12.2f} "
-              f"{final:>14} {m['row_s'] / 60:>10.1f}", flush=True)
+              f"{final:>14} {m['row_s'] / 60:>10.1f} {m['row_cpu_s'] / 60:>14.1f}", flush=True)
     print(f"table: {sum(times) / 60:.1f} min on 1 process, "
           f"{_schedule(times, args.jobs) / 60:.1f} min on {args.jobs} (longest row "
           f"{max(times) / 60:.1f} min)")
+    print(f"by process CPU (what a free machine would take): {sum(cpu_times) / 60:.1f} min on 1 "
+          f"process, {_schedule(cpu_times, args.jobs) / 60:.1f} min on {args.jobs}")
 
 
 if __name__ == "__main__":

@@ -18,20 +18,10 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from swarm_msgs.msg import Evaluation, ParticleBest
 
+from robot_agent.core.q_agent import final_window
 from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic
 
-__all__ = ["Monitor", "Progress", "final_window"]
-
-
-def final_window(algorithm: str, episodes: int) -> tuple[int, int]:
-    """Episodes [first, end) whose mean reward is the paper's final performance.
-
-    The table learner: the last 200 of 1000 episodes; the network: episodes 1000-1500 of 1500.
-    Shorter runs keep the same fractions (the last fifth, the last third).
-    """
-    share = 200 / 1000 if algorithm == "qlearn-table" else 500 / 1500
-    first = episodes - max(1, round(episodes * share))
-    return max(0, first), episodes
+__all__ = ["Monitor", "Progress"]
 
 
 class Monitor:

@@ -20,10 +20,21 @@ from robot_agent.core import qnet, qtable
 from robot_agent.core.pso_agent import EvaluationResult, StepOutput
 from robot_agent.core.softmax import float_max
 
-__all__ = ["QAgent"]
+__all__ = ["QAgent", "final_window"]
 
 Algorithm = Literal["qlearn-table", "qlearn-nn"]
 _EMPTY = np.zeros(0)
+
+
+def final_window(algorithm: str, episodes: int) -> tuple[int, int]:
+    """Episodes [first, end) whose mean reward is the paper's final performance.
+
+    The table learner: the last 200 of 1000 episodes; the network: episodes 1000-1500 of
+    1500. Shorter runs keep the same fractions (the last fifth, the last third).
+    """
+    share = 200 / 1000 if algorithm == "qlearn-table" else 500 / 1500
+    first = episodes - max(1, round(episodes * share))
+    return max(0, first), episodes
 
 
 class QAgent:

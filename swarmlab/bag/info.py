@@ -8,18 +8,11 @@ from typing import Any
 
 import numpy as np
 
+from robot_agent.core.q_agent import final_window
 from swarmlab.bag.reader import Bag
 from swarmlab.bag.series import load_evaluations
 
-__all__ = ["BagSummary", "final_performance", "final_window", "format_summary", "summarise"]
-
-
-def final_window(algorithm: str, episodes: int) -> tuple[int, int]:
-    """Episodes [first, end) whose mean reward is the final performance (as `./swarm run`):
-    the table learner's last fifth (200 of 1000), the network's last third (1000-1500)."""
-    share = 200 / 1000 if algorithm == "qlearn-table" else 500 / 1500
-    first = episodes - max(1, round(episodes * share))
-    return max(0, first), episodes
+__all__ = ["BagSummary", "final_performance", "format_summary", "summarise"]
 
 
 def final_performance(evaluations: list[Any], algorithm: str) -> dict[str, Any] | None:

@@ -11,7 +11,7 @@ Mann-Whitney tests) is computed:
 - PSO: the mean of the final evaluations of the swarm best (40 per learning robot; with 4
   robots every robot's 40 count); 100 runs per row.
 - Q-learning: per robot, the mean reward of the final window of episodes (table: the last
-  200 of 1000; network: episodes 1000-1500 of 1500; `swarmlab.bag.info.final_window`, the
+  200 of 1000; network: episodes 1000-1500 of 1500; `robot_agent.core.q_agent.final_window`, the
   same rule as the run monitor's, also for shorter runs); a run's value is the mean over its
   robots. 20 runs (table) and 100 runs (network) per row. The table also gives the std of
   the single episodes' rewards pooled over the window, runs and robots (the spread the
@@ -51,9 +51,9 @@ import numpy as np
 
 from robot_agent.core import pso, qnet, qtable
 from robot_agent.core.controller import Control
+from robot_agent.core.q_agent import final_window
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
-from swarmlab.bag.info import final_window
 from swarmlab.repro.pso_batch import (
     EVALUATION_STEPS,
     FINAL_EVALUATIONS,
@@ -565,8 +565,10 @@ def table4_main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     folder = out / "rows"
     selected = [ROW_BY_KEY[k] for k in (args.rows or [r.key for r in ROWS])]
-    command = "./swarm repro table4 " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["repro"]
-                                                  else sys.argv[1:])
+    argv = sys.argv[1:]
+    if argv[:2] == ["repro", "table4"]:
+        argv = argv[2:]
+    command = " ".join(["./swarm repro table4", *argv])
     figures = not args.no_figures
     results: dict[str, RowResult] = {}
     if args.report_only or args.resume:

@@ -108,3 +108,24 @@ def test_figures_are_valid_pngs(tmp_path: Path) -> None:
     (out / "table4.md").unlink()
     assert _run([*argv, "--out", str(out), "--report-only"]) == 0
     assert (out / "table4.md").exists()
+
+
+def test_no_ros_needed() -> None:
+    # The reproduction is pure numpy: it imports and runs with the ROS packages unimportable.
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "for name in ('rclpy', 'swarm_msgs', 'swarm_ros', 'std_msgs'):\n"
+            "    sys.modules[name] = None\n"
+            "import swarmlab.repro.table4, swarmlab.repro.figures, benchmarks.repro_rows\n"
+            "from swarmlab.repro.q_batch import run_q_batch\n"
+            "from sim_server.world.config import WorldConfig\n"
+            "from swarm_common.rng import generator\n"
+            "run_q_batch('qnet', WorldConfig(robots=1), 1, 1, generator(0, 't'), 0,"
+            " episode_steps=3)\n"
+            "print('ok')\n")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr
