@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -241,10 +240,3 @@ def demo(args: argparse.Namespace) -> int:
           f"({steps} lockstep steps = {steps * 0.032:.0f} s simulated); recorded to {ns.out}",
           flush=True)
     return run_from_args(ns)
-
-
-def expected_sim_time(config: dict[str, Any]) -> float:
-    """Simulated seconds the run takes (every evaluation plus its settling step)."""
-    steps = config["agent"]["evaluation_steps"] + 1
-    rounds = max(config["expected_evaluations"])
-    return rounds * steps * config["world"]["control_period"] if rounds else math.nan
