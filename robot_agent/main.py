@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from typing import Any
 
 from robot_agent.settings import ALGORITHMS, AgentConfig, learner_params_class, node_name
 from swarm_common.config import ConfigError
-from swarm_common.params import build_settings, load_parameters_file, parse_overrides
+from swarm_common.params import (
+    build_settings,
+    load_parameters_file,
+    parse_overrides,
+    split_ros_args,
+)
 
 __all__ = ["build_learner", "main", "parse_settings"]
 
@@ -67,11 +71,7 @@ def build_learner(agent: AgentConfig, params: Any) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args: list[str] = []
-    if "--ros-args" in argv:
-        i = argv.index("--ros-args")
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     try:
         agent_cfg, params = parse_settings(argv)
         learner = build_learner(agent_cfg, params)
@@ -83,12 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from robot_agent.node import AgentNode
+    from swarm_ros.process import init_node_process
 
-    # A shell starts background jobs with SIGINT ignored, and rclpy then leaves it ignored.
-    # Un-ignore it with a no-op: rclpy's handler shuts the context down and the loops end
-    # cleanly (a KeyboardInterrupt raised inside rclpy's C++ calls would not be clean).
-    signal.signal(signal.SIGINT, lambda *_: None)
-    rclpy.init(args=["python", *ros_args])
+    init_node_process(ros_args)
     node = AgentNode(agent_cfg, learner)
     log = node.get_logger()
     log.info(f"robot {agent_cfg.robot}/{agent_cfg.robots}: {agent_cfg.algorithm}, "

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import signal
 import sys
 from typing import Any
 
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError, to_mapping
-from swarm_common.params import build_settings, load_parameters_file, parse_overrides
+from swarm_common.params import (
+    build_settings,
+    load_parameters_file,
+    parse_overrides,
+    split_ros_args,
+)
 
 __all__ = ["main", "parse_settings"]
 
@@ -69,11 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import rclpy
 
-    ros_args: list[str] = []
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--ros-args" in argv:
-        i = argv.index("--ros-args")
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     try:
         world_cfg, server_cfg, args = parse_settings(argv)
     except ConfigError as exc:
@@ -89,12 +89,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from sim_server.node import WorldServer
     from sim_server.world.pybullet_world import PyBulletWorld
+    from swarm_ros.process import init_node_process
 
-    # A shell starts background jobs with SIGINT ignored, and rclpy then leaves it ignored.
-    # Un-ignore it with a no-op: rclpy's handler shuts the context down and the loops end
-    # cleanly (a KeyboardInterrupt raised inside rclpy's C++ calls would not be clean).
-    signal.signal(signal.SIGINT, lambda *_: None)
-    rclpy.init(args=["python", *ros_args])
+    init_node_process(ros_args)
     try:
         world_cfg, server_cfg = _apply_ros_parameters(world_cfg, server_cfg)
     except ConfigError as exc:

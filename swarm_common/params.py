@@ -16,7 +16,10 @@ import yaml
 
 from swarm_common.config import ConfigError, from_mapping
 
-__all__ = ["build_settings", "load_parameters_file", "parse_overrides", "to_parameters_yaml"]
+__all__ = [
+    "build_settings", "load_parameters_file", "parse_overrides", "split_ros_args",
+    "to_parameters_yaml",
+]
 
 
 def load_parameters_file(path: str | Path, node_name: str) -> dict[str, Any]:
@@ -81,3 +84,12 @@ def to_parameters_yaml(node_name: str, *configs: Any) -> str:
             v = getattr(c, f.name)
             params[f.name] = list(v) if isinstance(v, tuple) else v
     return yaml.safe_dump({node_name: {"ros__parameters": params}}, sort_keys=False)
+
+
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(our arguments, ROS's `--ros-args ...` tail) of a node's command line."""
+    args = list(argv)
+    if "--ros-args" not in args:
+        return args, []
+    i = args.index("--ros-args")
+    return args[:i], args[i:]
