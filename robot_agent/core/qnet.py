@@ -25,16 +25,16 @@ Arrays have arbitrary leading ("run") dimensions: weights (..., 18, 9) etc.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from robot_agent.core import qnet_kernel
 from robot_agent.core.controller import PROXIMITY_SENSORS
 from robot_agent.core.qtable import action_wheels as _table_action_wheels
-from robot_agent.core.qtable import check_levels, is_index
-from robot_agent.core.softmax import float_max, float_maximum, sample_softmax
+from robot_agent.core.qtable import check_levels
+from robot_agent.core.softmax import sample_softmax
 from swarm_common.config import check_range
 
 __all__ = [
@@ -149,63 +149,58 @@ def init(
     )
 
 
-@functools.lru_cache(maxsize=16)
-def _halves_and_ones(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Read-only (n,) arrays of 0.5 and of 1.0: for one vector, an array operand is cheaper
-    than a Python scalar one (same elementwise arithmetic, hence the same numbers)."""
-    half, one = np.full(n, 0.5), np.ones(n)
-    half.flags.writeable = one.flags.writeable = False
-    return half, one
-
-
-def _sigmoid(z: np.ndarray, inplace: bool = False) -> np.ndarray:
-    """0.5 (1 + tanh(z / 2)), a fresh array (or ``z`` itself, overwritten, if ``inplace``).
-
-    The tanh form never overflows, unlike 1 / (1 + exp(-z)) for large negative z.
-    """
-    if not isinstance(z, np.ndarray) or z.ndim == 0:  # a scalar
-        return 0.5 * (1.0 + np.tanh(0.5 * z))  # type: ignore[no-any-return]
-    if z.ndim == 1:
-        half, one = _halves_and_ones(z.shape[0])
-        s = np.multiply(z, half, z if inplace else None)
-        np.tanh(s, s)
-        np.add(s, one, s)
-        np.multiply(s, half, s)
-        return s
-    s = np.multiply(z, 0.5, out=z) if inplace else np.multiply(z, 0.5)
-    np.tanh(s, out=s)
-    np.add(s, 1.0, out=s)
-    np.multiply(s, 0.5, out=s)
-    return s
-
-
-def _one_minus(h: np.ndarray) -> np.ndarray:
-    """1 - h, a fresh array."""
-    return np.subtract(_halves_and_ones(h.shape[0])[1], h) if h.ndim == 1 else 1.0 - h
-
-
-def _sigmoid_float(z: float) -> float:
-    """`_sigmoid` of a float (NumPy's tanh, so the same bits as the array form)."""
-    return 0.5 * (1.0 + float(np.tanh(0.5 * z)))
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    """0.5 (1 + tanh(z / 2)): never overflows, unlike 1 / (1 + exp(-z)) for large negative z."""
+    return 0.5 * (1.0 + np.tanh(0.5 * z))  # type: ignore[no-any-return]
 
 
 def forward(state: QNetState, proximity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(hidden (..., H), output (..., A)) activations for proximity (..., 9).
+    """(hidden (..., H), output (..., A)) activations for proximity (..., 9), in NumPy.
 
-    The outputs are the scaled values y = (1 - gamma) Q in (0, 1); see `q_values`.
+    The outputs are the scaled values y = (1 - gamma) Q in (0, 1); see `q_values`. This and
+    `loss`, `gradients`, `q_target` are the reference definitions; `act` and `update` run
+    the same arithmetic compiled (`qnet_kernel`), per learner in scalars.
     """
     x = np.asarray(proximity, dtype=np.float64)
     if x.shape[-1:] != (PROXIMITY_SENSORS,):
         raise ValueError(f"proximity has shape {x.shape}: expected (..., {PROXIMITY_SENSORS})")
-    hidden = _sigmoid(np.matmul(state.hidden_weights, x[..., None])[..., 0] + state.hidden_bias,
-                      inplace=True)
+    hidden = _sigmoid(np.matmul(state.hidden_weights, x[..., None])[..., 0] + state.hidden_bias)
     output = _sigmoid(np.matmul(state.output_weights, hidden[..., None])[..., 0]
-                      + state.output_bias, inplace=True)
+                      + state.output_bias)
     return hidden, output
 
 
+def _flat(state: QNetState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(L, ...) views of the weights and biases of the L learners (so updates land in state)."""
+    n = state.alpha.size
+    arrays = (state.hidden_weights, state.hidden_bias, state.output_weights, state.output_bias)
+    views = []
+    for array in arrays:
+        if not (array.flags.c_contiguous and array.dtype == np.float64):
+            raise ValueError("QNetState weights must be C-contiguous float64 (in-place update)")
+        views.append(array.reshape(n, *array.shape[state.alpha.ndim:]))
+    w1, b1, w2, b2 = views
+    return w1, b1, w2, b2
+
+
+def _per_learner(values: Any, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """``values`` of the batch shape (or one value for all) as a contiguous (L,) array."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=dtype), shape)).ravel()
+
+
+def _inputs(proximity: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """Proximities (batch shape, 9) as a contiguous (L, 9) array."""
+    x = np.ascontiguousarray(proximity, dtype=np.float64)
+    if x.shape != (*shape, PROXIMITY_SENSORS):
+        raise ValueError(f"proximity has shape {x.shape}: expected {(*shape, PROXIMITY_SENSORS)}")
+    return x.reshape(-1, PROXIMITY_SENSORS)
+
+
 def q_values(state: QNetState, params: QNetParams, proximity: np.ndarray) -> np.ndarray:
-    """Q (..., A) of every action in the state seen as proximity (..., 9), in [0, 1/(1-gamma)]."""
+    """Q (..., A) of every action in the state seen as proximity (..., 9), in [0, 1/(1-gamma)].
+
+    NumPy, broadcasting proximity against the learners; `act` computes the same compiled.
+    """
     q = forward(state, proximity)[1]
     np.divide(q, 1.0 - params.gamma, out=q)
     return q
@@ -249,8 +244,13 @@ def gradients(
 def act(
     rng: np.random.Generator, state: QNetState, params: QNetParams, proximity: np.ndarray
 ) -> np.ndarray:
-    """Softmax action(s) (...) for proximity (..., 9); one uniform draw per run; no state change."""
-    return sample_softmax(rng, q_values(state, params, proximity), state.temperature)
+    """Softmax action(s) (...) for proximity (..., 9) of the batch shape (`q_values`, Eq. 10);
+    one uniform draw per run; no state change."""
+    shape = state.alpha.shape
+    q = np.empty((*shape, params.actions))
+    qnet_kernel.q_values(*_flat(state), _inputs(proximity, shape), 1.0 - params.gamma,
+                         q.reshape(-1, params.actions))
+    return sample_softmax(rng, q, state.temperature)
 
 
 def action_wheels(
@@ -258,20 +258,6 @@ def action_wheels(
 ) -> np.ndarray:
     """Wheel speeds (..., 2) of action(s): (levels[a // n], levels[a % n]), n = len(levels)."""
     return _table_action_wheels(action, levels)
-
-
-def _target(state: QNetState, params: QNetParams, y_a: Any, reward: np.ndarray | float,
-            proximity_next: np.ndarray, single: bool = False) -> Any:
-    """The target of `q_target` from y_a (...); floats in, a float out if ``single`` (one
-    learner, see `_backprop`)."""
-    g = params.gamma
-    output = forward(state, proximity_next)[1]
-    if single:  # the same arithmetic on floats
-        al = float(state.alpha)
-        return (1.0 - al) * y_a + al * ((1.0 - g) * float(reward) + g * float_max(output))
-    bootstrap = output.max(axis=-1)
-    alpha = state.alpha
-    return (1.0 - alpha) * y_a + alpha * ((1.0 - g) * np.asarray(reward) + g * bootstrap)
 
 
 def q_target(
@@ -284,9 +270,11 @@ def q_target(
 ) -> np.ndarray:
     """The scaled Q-learning target (...) of the chosen output, Eq. 9 in units of y:
     (1 - alpha) y(s, a) + alpha ((1 - gamma) r + gamma max_a' y(s', a'))."""
+    g, alpha = params.gamma, state.alpha
     y = forward(state, proximity)[1]
     y_a = np.take_along_axis(y, np.asarray(action)[..., None], axis=-1)[..., 0]
-    return _target(state, params, y_a, reward, proximity_next)
+    bootstrap = forward(state, proximity_next)[1].max(axis=-1)
+    return (1.0 - alpha) * y_a + alpha * ((1.0 - g) * np.asarray(reward) + g * bootstrap)
 
 
 def update(
@@ -301,98 +289,23 @@ def update(
 
     The target of the chosen action (`q_target`) is fixed, then ``backprop_repeats`` plain
     gradient steps of size ``learning_rate`` on `loss` follow, with the same input and target
-    each time (as in the paper): the result equals applying `gradients` that many times.
-    Runs whose alpha is 0 get a target equal to their output, hence zero error and unchanged
-    weights.
+    each time (as in the paper): the result equals applying `gradients` that many times
+    (`qnet_kernel.learn`, in closed form). Runs whose alpha is 0 do not learn (their target
+    would equal their output: zero error).
     """
     alpha, temperature, steps = state.alpha, state.temperature, state.steps
-    if alpha.ndim == 0 and temperature.ndim == 0 and steps.ndim == 0:
-        # One learner: the same schedules on floats (bit-identical), stored back in place.
-        if float(alpha) > 0.0:
-            _backprop(state, params, proximity, action, reward, proximity_next)
-            alpha[()] = float(alpha) / params.alpha_decay
-        temperature[()] = float_maximum(float(temperature) / params.temperature_decay,
-                                        params.temperature_min)
-        steps[()] = int(steps) + 1
-        return
-    if np.any(alpha > 0.0):  # skip the arithmetic only when no run is still learning
-        _backprop(state, params, proximity, action, reward, proximity_next)
-        np.divide(alpha, params.alpha_decay, out=alpha)
+    shape = alpha.shape
+    action_array = _per_learner(action, shape, np.int64)
+    if action_array.size and (action_array.min() < 0 or action_array.max() >= params.actions):
+        raise ValueError(f"action out of range [0, {params.actions}): {action!r}")
+    qnet_kernel.learn(*_flat(state), alpha.reshape(-1), _inputs(proximity, shape), action_array,
+                      _per_learner(reward, shape, np.float64), _inputs(proximity_next, shape),
+                      params.gamma, params.learning_rate, params.backprop_repeats)
+    learning = alpha > 0.0
+    np.divide(alpha, params.alpha_decay, out=alpha, where=learning)
     np.divide(temperature, params.temperature_decay, out=temperature)
     np.maximum(temperature, params.temperature_min, out=temperature)
     steps += 1
-
-
-def _backprop(
-    state: QNetState,
-    params: QNetParams,
-    proximity: np.ndarray,
-    action: np.ndarray | int,
-    reward: np.ndarray | float,
-    proximity_next: np.ndarray,
-) -> None:
-    """The repeated gradient steps of `update`, in closed form for speed.
-
-    With one input x and only output a in error, a step changes the output layer in row a
-    only, and the hidden layer by the rank-1 -lr delta_h x^T (bias -lr delta_h), which moves
-    the hidden pre-activation W1 x + b1 by exactly -lr delta_h (|x|^2 + 1). So the repeats
-    run on (..., H) vectors, and the (..., H, 9) hidden weights get one summed rank-1 update
-    at the end: about 10x faster batched than k full backward passes, same arithmetic.
-
-    One learner with a scalar action and reward (an agent) takes the same steps with plain
-    indexing instead of the gathers and scatters, and float scalars for the (...)-shaped
-    quantities (y_a, b_a, the target, the output error): the same numbers, fewer calls.
-    """
-    x = np.asarray(proximity, dtype=np.float64)
-    x_next = np.asarray(proximity_next, dtype=np.float64)
-    single = (x.ndim == 1 and x_next.ndim == 1 and state.hidden_weights.ndim == 2
-              and is_index(action) and isinstance(reward, (float, int)))
-    lr = params.learning_rate
-    z_hidden = np.matmul(state.hidden_weights, x[..., None])[..., 0] + state.hidden_bias
-    hidden = _sigmoid(z_hidden)
-    # (...)-shaped arrays, or floats for one learner:
-    b_a: Any
-    y_a: Any
-    x_norm: Any
-    x_norm_sum = np.add.reduce(x * x, axis=-1) + 1.0  # np.sum(x * x, axis=-1) + 1
-    if single:
-        w_a = state.output_weights[action].copy()
-        b_a = float(state.output_bias[action])
-        y_a = _sigmoid_float(float(np.add.reduce(w_a * hidden, axis=-1)) + b_a)
-        x_norm = float(x_norm_sum)
-    else:
-        a = np.asarray(action)[..., None]
-        w_a = np.take_along_axis(state.output_weights, a[..., None], axis=-2)[..., 0, :]  # copy
-        b_a = np.take_along_axis(state.output_bias, a, axis=-1)[..., 0]
-        y_a = _sigmoid(np.add.reduce(w_a * hidden, axis=-1) + b_a)
-        x_norm = x_norm_sum[..., None]
-    target = _target(state, params, y_a, reward, x_next, single)
-    delta_hidden_sum = np.zeros(hidden.shape)  # np.zeros_like(hidden), cheaper
-    repeats = params.backprop_repeats
-    for k in range(repeats):
-        delta_out = (y_a - target) * y_a * (1.0 - y_a)
-        delta_col = delta_out if single else delta_out[..., None]
-        delta_hidden = delta_col * w_a * hidden * _one_minus(hidden)  # old w_a
-        w_a -= lr * delta_col * hidden
-        b_a = b_a - lr * delta_out
-        delta_hidden_sum += delta_hidden
-        z_hidden -= lr * x_norm * delta_hidden
-        if k + 1 == repeats:
-            break  # the activations after the last step are not needed
-        hidden = _sigmoid(z_hidden)
-        if single:
-            y_a = _sigmoid_float(float(np.add.reduce(w_a * hidden, axis=-1)) + b_a)
-        else:
-            y_a = _sigmoid(np.add.reduce(w_a * hidden, axis=-1) + b_a)
-    delta_hidden_sum *= lr
-    state.hidden_weights -= delta_hidden_sum[..., :, None] * x[..., None, :]
-    state.hidden_bias -= delta_hidden_sum
-    if single:
-        state.output_weights[action] = w_a
-        state.output_bias[action] = b_a
-    else:
-        np.put_along_axis(state.output_weights, a[..., None], w_a[..., None, :], axis=-2)
-        np.put_along_axis(state.output_bias, a, b_a[..., None], axis=-1)
 
 
 def end_episode(state: QNetState, params: QNetParams, mask: np.ndarray | None = None) -> None:

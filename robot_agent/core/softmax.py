@@ -8,14 +8,14 @@ choosing uniformly among exactly tied maxima.
 
 from __future__ import annotations
 
-import bisect
+import math
 
+import numba
 import numpy as np
 
 __all__ = ["sample_softmax", "softmax"]
 
 _TINY = float(np.finfo(np.float64).tiny)
-_ACTION_SCALARS = tuple(np.intp(k) for k in range(256))  # sample_softmax's 0-d results
 
 
 def _scalar(x: np.ndarray | float) -> float | None:
@@ -81,32 +81,47 @@ def softmax(values: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
     return w
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _sample_rows(values: np.ndarray, temperature: np.ndarray, u: np.ndarray,
+                 out: np.ndarray) -> None:
+    """out[i] <- the action of row i of values (L, A) drawn with its softmax weights at
+    temperature[i], by inverse CDF with the uniform u[i]: the first action whose cumulative
+    weight exceeds u[i] times the total (the last action if rounding puts it at the top)."""
+    actions = values.shape[1]
+    cum = np.empty(actions)
+    for i in range(values.shape[0]):
+        row = values[i]
+        top = row[0]
+        for a in range(1, actions):
+            top = max(top, row[a])
+        t = max(temperature[i], _TINY)
+        total = 0.0
+        for a in range(actions):
+            total += math.exp((row[a] - top) / t)  # in (0, 1]: no overflow at any T
+            cum[a] = total
+        threshold = u[i] * total
+        count = 0
+        for a in range(actions):
+            if cum[a] <= threshold:
+                count += 1
+        out[i] = min(count, actions - 1)
+
+
 def sample_softmax(
     rng: np.random.Generator, values: np.ndarray, temperature: np.ndarray | float
 ) -> np.ndarray:
-    """One action index (...) per leading index, drawn with the softmax probabilities.
+    """One action index (...) per leading index of values (..., A), drawn with the softmax
+    probabilities at temperature (...) (or one for all).
 
-    Inverse-CDF sampling: exactly one uniform draw per leading index (``rng.random(shape)``;
-    for one row ``rng.random()``, the same draw), so a batch consumes its generator in one
-    call, and an action of probability 0 is never chosen. (If rounding puts the draw at the
-    very top of the cumulative sum, which happens with probability about 1e-16, the last
-    action is returned.)
+    Inverse-CDF sampling with exactly one uniform draw per leading index, ``rng.random(
+    shape)`` (for one row the same draw as ``rng.random()``), so a batch consumes its
+    generator in one call; an action of probability 0 is never chosen. Compiled
+    (`_sample_rows`): one robot and thousands of batched learners run the same code.
     """
-    cum = _weights(values, temperature)
-    np.add.accumulate(cum, axis=-1, out=cum)  # np.cumsum
-    if cum.ndim == 1:  # one row: the same draw (a float) and the same count
-        cum_list = cum.tolist()
-        u_scalar = rng.random() * cum_list[-1]
-        if u_scalar == u_scalar:  # no NaN: cum is non-decreasing, so a bisection counts
-            count = bisect.bisect_right(cum_list, u_scalar)
-        else:
-            count = int(np.count_nonzero(cum <= u_scalar))
-        action_index = min(count, len(cum_list) - 1)
-        if action_index < len(_ACTION_SCALARS):
-            return _ACTION_SCALARS[action_index]  # type: ignore[return-value]  # np.intp
-        return np.intp(action_index)  # type: ignore[return-value]  # a 0-d result, as before
-    u = rng.random(cum.shape[:-1])
-    u *= cum[..., -1]
-    # The first action whose cumulative weight exceeds u = the number of those that do not.
-    action = np.count_nonzero(cum <= u[..., None], axis=-1)
-    return np.minimum(action, cum.shape[-1] - 1)
+    q = np.ascontiguousarray(values, dtype=np.float64)
+    shape = q.shape[:-1]
+    u = np.asarray(rng.random(shape), dtype=np.float64).reshape(-1)
+    t = np.ascontiguousarray(np.broadcast_to(np.asarray(temperature, dtype=np.float64), shape))
+    out = np.empty(shape, dtype=np.intp)
+    _sample_rows(q.reshape(-1, q.shape[-1]), t.reshape(-1), u, out.reshape(-1))
+    return out[()] if out.ndim == 0 else out  # type: ignore[no-any-return]

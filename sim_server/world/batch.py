@@ -1,4 +1,4 @@
-"""Many independent arenas stepped at once in vectorised numpy: the world model for sweeps.
+"""Many independent arenas stepped at once: the world model for sweeps.
 
 `BatchWorld` is the model of `pybullet_world.PyBulletWorld` (same geometry, drive, slip,
 sensor response and noise, same pose rule) with a leading worlds dimension on every array:
@@ -27,6 +27,9 @@ Model:
   nearest hit's distance goes through `sensor.proximity_from_distance`'s lookup-table
   response and noise (same function, vectorised; beams ending beyond `NOISE_CUTOFF` read 0
   without a draw, see there).
+
+The state and the random draws live here, in NumPy arrays; motion, contacts and the rays
+are compiled loops over worlds (`batch_kernels`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import math
 import numpy as np
 
 from sim_server.world import sensor
+from sim_server.world.batch_kernels import advance, beam_distances
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
 from swarm_common.rng import generator
@@ -55,9 +59,6 @@ _CONTACT_ITERATIONS = 4
 # not worth a pass; a pass resolves a lone pair exactly, while chains of three robots converge
 # geometrically (about halving per pass), and what is left over carries to the next substep.
 _CONTACT_TOLERANCE = 1e-6
-# Elements (worlds * robots * 9) handled per proximity chunk: small enough that the chunk's
-# scratch arrays stay in the L2 cache, large enough that numpy's per-call overhead is small.
-_CHUNK_ELEMENTS = 32768
 
 # ----------------------------------------------------------------------------- sensor tables
 # The lookup table's distances are all multiples of 4.5 mm and its raw values are integers, so
@@ -89,35 +90,6 @@ _PROX_AT = np.clip(
     1.0,
 )
 _PROX = np.ascontiguousarray(np.stack([_PROX_AT, np.append(np.diff(_PROX_AT), 0.0)], axis=1))
-
-
-# Taylor coefficients in h^2 of sin(h) / h and cos(h), to h^8 and h^10: the truncation error is
-# below 1e-19 for |h| <= 0.125.
-_SINC_SERIES = tuple((-1.0) ** i / math.factorial(2 * i + 1) for i in range(5))
-_COS_SERIES = tuple((-1.0) ** i / math.factorial(2 * i) for i in range(6))
-
-
-def _horner(h2: np.ndarray, coefficients: tuple[float, ...], out: np.ndarray) -> np.ndarray:
-    """sum_i coefficients[i] * h2**i into `out` (not aliasing h2)."""
-    out.fill(coefficients[-1])
-    for a in coefficients[-2::-1]:
-        out *= h2
-        out += a
-    return out
-
-
-def _rotate(
-    c: np.ndarray, s: np.ndarray, cr: np.ndarray, sr: np.ndarray,
-    out_c: np.ndarray, out_s: np.ndarray, tmp: np.ndarray, tmp2: np.ndarray,
-) -> None:
-    """(out_c, out_s) = (c, s) rotated by the angle whose (cos, sin) is (cr, sr); the outputs
-    may be c and s themselves."""
-    np.multiply(s, sr, out=tmp)
-    np.multiply(c, sr, out=tmp2)
-    np.multiply(c, cr, out=out_c)
-    out_c -= tmp
-    np.multiply(s, cr, out=out_s)
-    out_s += tmp2
 
 
 def noisy_proximity(
@@ -214,45 +186,17 @@ class BatchWorld:
         self._reading = np.empty((w, n, m))  # cached proximity of the current state
         self._reading_valid = False
 
-        # Robot pairs (i < j) and the signed incidence matrix that turns positions into pair
-        # differences (x @ inc = x_i - x_j) and pair moves back into robot moves.
-        ii, jj = np.triu_indices(n, 1)
-        self._pairs = ii.size
-        inc = np.zeros((n, ii.size))
-        inc[ii, np.arange(ii.size)] = 1.0
-        inc[jj, np.arange(ii.size)] = -1.0
-        self._inc = inc
-        self._inc_t = np.ascontiguousarray(inc.T)
-        self._inc_i = np.maximum(inc, 0.0)  # robot i of each pair
-        self._inc_j = np.maximum(-inc, 0.0)  # robot j of each pair
-        self._inc_it = np.ascontiguousarray(self._inc_i.T)
-        self._inc_jt = np.ascontiguousarray(self._inc_j.T)
-
         # Scratch for step().
         self._wheels = np.empty((w, n, 2))
         self._slip = np.empty((w, n, 2))
-        self._scratch = np.empty((11, w, n))
-        p = max(ii.size, 1)
-        self._pair_scratch = np.empty((3, w, p))
 
-        # Scratch for proximity(), per chunk of worlds, sensor-major (9, chunk, robots): with
-        # the sensor axis outermost every broadcast of a per-robot value runs over long
-        # contiguous inner loops (numpy's per-loop overhead dominates on loops of 9).
-        self._chunk = max(1, min(w, _CHUNK_ELEMENTS // (n * m)))
-        size = self._chunk * n * m
-        self._buf = np.empty((7, size))
+        # Scratch for proximity(): beam distances, and the noise model's buffers.
+        size = w * n * m
+        self._dist = np.empty((w, n, m))
+        self._buf = np.empty((5, size))
         self._rows = np.empty((size, 4))
         self._pq = np.empty((size, 2))
         self._ibuf = np.empty(size, dtype=np.intp)
-        # Beam direction from the heading's (cos, sin): x = cos a c - sin a s, y = sin a c +
-        # cos a s; and the beam's unit vector in the robot frame (forward, left).
-        self._rot_x = np.stack([self._cos_a, -self._sin_a], axis=1)
-        self._rot_y = np.stack([self._sin_a, self._cos_a], axis=1)
-        self._beam_frame = np.stack([self._cos_a, self._sin_a], axis=1)
-        self._rel = np.empty((2, self._chunk, n))
-        self._frame = np.empty((2, self._chunk * n))
-        self._e = np.empty(self._chunk * n)
-        self._views: dict[int, tuple[np.ndarray, ...]] = {}
 
         self._sample_poses(np.ones((w, n), dtype=bool))
 
@@ -326,12 +270,8 @@ class BatchWorld:
         """Distance (m) along each IR beam from its mounting point to the first obstacle,
         float64 (worlds, robots, 9); inf when nothing is within `sensor.MAX_RANGE`, 0 when an
         obstacle already covers the mounting point (touching or penetrating)."""
-        out = np.empty((self.worlds, self.robots, self._cos_a.size))
-        for lo in range(0, self.worlds, self._chunk):
-            hi = min(lo + self._chunk, self.worlds)
-            views = self._chunk_views(hi - lo)
-            self._ray_chunk(lo, hi, views)
-            out[lo:hi] = np.moveaxis(views[0], 0, -1)
+        self._beams()
+        out = self._dist.copy()
         out[out > sensor.MAX_RANGE] = np.inf
         return out
 
@@ -375,258 +315,46 @@ class BatchWorld:
             f *= 2.0 * slip
             f += 1.0 - slip
             wh *= f
-        vl = wh[..., 0]
-        vr = wh[..., 1]
-        chord, turn, half, ch, sh, cw, sw, cm, sm, tmp, tmp2 = self._scratch
-        ms = KHEPERA.max_speed
-        dt = self._dt
-        k = self.config.physics_substeps
-        # Per substep: turn w dt, and the chord of that arc, v dt sinc(w dt / 2), travelled
-        # along the substep's mid heading (exact for free motion, as in the PyBullet world).
-        np.subtract(vr, vl, out=turn)
-        turn *= ms / KHEPERA.wheel_separation * dt
-        np.add(vl, vr, out=chord)
-        chord *= 0.5 * ms * dt
-        np.multiply(turn, 0.5, out=half)
-        if max(np.maximum.reduce(half, axis=None), -np.minimum.reduce(half, axis=None)) <= 0.125:
-            # Small half-turns (the paper's set-up: <= 0.04 rad): Taylor series, exact to
-            # rounding for |h| <= 0.125 and ~10x cheaper than np.sin / np.cos.
-            np.multiply(half, half, out=tmp)
-            _horner(tmp, _SINC_SERIES, sh)  # sin(h) / h
-            chord *= sh
-            sh *= half
-            _horner(tmp, _COS_SERIES, ch)
-        else:
-            np.sin(half, out=sh)
-            np.cos(half, out=ch)
-            np.divide(half, math.pi, out=tmp)
-            chord *= np.sinc(tmp)
-        # Rotation by the full turn of a substep: double angle of the half turn.
-        np.multiply(ch, ch, out=cw)
-        np.multiply(sh, sh, out=tmp)
-        cw -= tmp
-        np.multiply(sh, ch, out=sw)
-        sw *= 2.0
-        c, s = self._c, self._s
-        _rotate(c, s, ch, sh, cm, sm, tmp, tmp2)  # mid heading of the first substep
-        x, y = self._x, self._y
-        for sub in range(k):
-            np.multiply(chord, cm, out=tmp)
-            x += tmp
-            np.multiply(chord, sm, out=tmp)
-            y += tmp
-            self._resolve_contacts()
-            if sub + 1 < k:
-                _rotate(cm, sm, cw, sw, cm, sm, tmp, tmp2)
-        _rotate(cm, sm, ch, sh, c, s, tmp, tmp2)  # end heading
-        # Keep (c, s) on the unit circle: one Newton step of 1 / |(c, s)| (rounding drift).
-        np.multiply(c, c, out=tmp)
-        np.multiply(s, s, out=cm)
-        tmp += cm
-        tmp *= -0.5
-        tmp += 1.5
-        c *= tmp
-        s *= tmp
-        th = self._th
-        turn *= k
-        th += turn
-        if max(np.maximum.reduce(th, axis=None), -np.minimum.reduce(th, axis=None)) < 3 * math.pi:
-            np.subtract(th, 2.0 * math.pi, out=th, where=th > math.pi)
-            np.add(th, 2.0 * math.pi, out=th, where=th <= -math.pi)
-        else:
-            _wrap(th)
+        advance(self._x, self._y, self._th, self._c, self._s, wh, KHEPERA.max_speed,
+                KHEPERA.wheel_separation, self._dt, self.config.physics_substeps, self._radius,
+                self._limit, _CONTACT_TOLERANCE, _CONTACT_ITERATIONS)
         self._step_count += 1
         self._reading_valid = False
 
     def close(self) -> None:
         """Nothing to release (numpy arrays only); present for `interface.World`."""
 
-    # ----------------------------------------------------------------------------- motion
-
-    def _resolve_contacts(self) -> None:
-        """Project every robot out of the walls and out of the other robots of its world."""
-        xy, lim = self._pose[:2], self._limit
-        np.minimum(xy, lim, out=xy)
-        np.maximum(xy, -lim, out=xy)
-        if self._pairs == 0:
-            return
-        diff, d2 = self._pair_scratch[:2], self._pair_scratch[2]
-        np.matmul(xy, self._inc, out=diff)  # (2, worlds, pairs): x_i - x_j, y_i - y_j
-        np.multiply(diff, diff, out=diff)
-        np.add(diff[0], diff[1], out=d2)
-        touch = (2.0 * self._radius - _CONTACT_TOLERANCE) ** 2
-        # Reductions along the short pairs axis cost ~40-80 ns per world in numpy: work on
-        # the flat array instead. Contacts are rare, so only the worlds with one go on.
-        if np.minimum.reduce(d2, axis=None) >= touch:
-            return
-        rows = _unique_sorted(np.flatnonzero(d2.reshape(-1) < touch) // self._pairs)
-        sub = np.take(xy, rows, axis=1)  # (2, rows, robots); np.take beats fancy indexing
-        active = self._push_apart(sub)
-        for _ in range(_CONTACT_ITERATIONS - 1):
-            if active.size == 0:
-                break
-            part = np.take(sub, active, axis=1)
-            still = self._push_apart(part)
-            sub[:, active] = part
-            active = active[still]
-        xy[:, rows] = sub
-
-    def _push_apart(self, xy: np.ndarray) -> np.ndarray:
-        """One Jacobi projection pass over the worlds of `xy` (2, rows, robots), in place:
-        the two robots of every overlapping pair move apart along their centre line until they
-        touch, half each, or mass-weighted when one of them can only slide along a wall; then
-        clamp to the walls. Returns the (sorted) rows that still overlap by more than
-        `_CONTACT_TOLERANCE` after the pass."""
-        r, lim = self._radius, self._limit
-        diff = xy @ self._inc  # (2, rows, pairs)
-        d2 = diff[0] * diff[0]
-        d2 += diff[1] * diff[1]
-        np.maximum(d2, 1e-24, out=d2)  # coincident centres: no direction, no push (no NaN)
-        d = np.sqrt(d2)
-        # Robot i's half share moves it by k * (x_i - x_j, y_i - y_j): k = r / |d| - 1/2.
-        k = np.divide(r, d, out=d)
-        k -= 0.5
-        np.maximum(k, 0.0, out=k)
-        diff *= k
-        walled = np.abs(xy) >= lim
-        if not walled.any():
-            xy += diff @ self._inc_t
-        else:
-            # Mass-weighted projection with walls: a robot touching a wall moves only along
-            # it (an overlap always pushes it into the wall: nobody fits between it and the
-            # wall). Robot i moves lam * M_i n, robot j moves -lam * M_j n, M = diag(free x,
-            # free y), lam = overlap / (n M_i n + n M_j n): the least (equal-mass) motion that
-            # makes the pair touch, as a frictionless impulse with the wall's reaction would.
-            # (Splitting per axis instead, x shares to the free robot, halves how far a robot
-            # pinned to a wall slides along it, and pinned robots get stuck in corners.)
-            free = 1.0 - walled
-            free_i = free @ self._inc_i  # (2, rows, pairs): mobility of robot i of each pair
-            free_j = free @ self._inc_j
-            nn = diff * diff  # k^2 d^2 n^2, per axis
-            denom = np.add(free_i, free_j) * nn
-            den = denom[0] + denom[1]  # k^2 d^2 (n M_i n + n M_j n)
-            # Free pair: den = 2 k^2 d^2 and robot i moves k d n; in general, scale that by
-            # 2 k^2 d^2 / den.
-            scale = np.multiply(k, k)
-            scale *= d2
-            scale *= 2.0
-            np.divide(scale, den, out=scale, where=den > 0.0)
-            scale[den <= 0.0] = 0.0
-            diff *= scale
-            xy += (diff * free_i) @ self._inc_it
-            xy -= (diff * free_j) @ self._inc_jt
-            np.minimum(xy, lim, out=xy)
-            np.maximum(xy, -lim, out=xy)
-        # Overlap left.
-        np.matmul(xy, self._inc, out=diff)
-        diff *= diff
-        np.add(diff[0], diff[1], out=d)
-        touch = (2.0 * r - _CONTACT_TOLERANCE) ** 2
-        return _unique_sorted(np.flatnonzero(d.reshape(-1) < touch) // self._pairs)
-
     # ----------------------------------------------------------------------------- sensing
 
-    def _chunk_views(self, b: int) -> tuple[np.ndarray, ...]:
-        views = self._views.get(b)
-        if views is None:
-            n = b * self.robots * self._cos_a.size
-            shape = (self._cos_a.size, b, self.robots)
-            floats = tuple(buf[:n].reshape(shape) for buf in self._buf)
-            views = (*floats, self._ibuf[:n].reshape(shape))
-            self._views[b] = views
-        return views
-
-    def _ray_chunk(self, lo: int, hi: int, views: tuple[np.ndarray, ...]) -> None:
-        """Beam distances of worlds lo:hi into views[0], shaped (9, hi - lo, robots): from
-        the mounting point, >= 0, not yet limited to MAX_RANGE."""
-        m = self._cos_a.size
-        b, n = hi - lo, (hi - lo) * self.robots
-        t, dx, dy, p, q = (v.reshape(m, n) for v in views[:5])
-        x = self._x[lo:hi]
-        y = self._y[lo:hi]
-        cs = self._cs[:, lo:hi].reshape(2, n)
-        xf = x.reshape(n)
-        yf = y.reshape(n)
-        # Beam directions: (cos, sin) of heading + sensor angle = a (9, 2) rotation of the
-        # heading's (cos, sin); a BLAS product is ~5x cheaper than the broadcast arithmetic.
-        np.matmul(self._rot_x, cs, out=dx)
-        np.matmul(self._rot_y, cs, out=dy)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            # Walls, measured from the centre: a beam leaves the convex arena through the wall
-            # its direction points to; a zero direction component divides to +inf.
-            h = self.config.half_size
-            np.copysign(h, dx, out=t)
-            t -= xf
-            t /= dx
-            np.copysign(h, dy, out=q)
-            q -= yf
-            q /= dy
-            np.minimum(t, q, out=t)
-            # Other robots, robot i against robot (i + k) mod robots for k = 1 .. robots - 1
-            # (never itself). With q = c_j - c_i in i's frame (forward, left) and the beam's
-            # unit direction u in that frame, p = q . u is a (9, 2) product; the beam line
-            # meets circle j at p -+ sqrt(p^2 - (|q|^2 - r^2)) from the centre. Clamping p at 0
-            # drops circles behind the robot (their discriminant turns negative; sqrt gives
-            # NaN, which fmin ignores). A mounting point inside circle j (overlap) gives an
-            # entry below the mounting radius and reads 0 below.
-            if self.robots > 1:
-                r2 = self._radius * self._radius
-                xx = np.concatenate((x, x), axis=1)
-                yy = np.concatenate((y, y), axis=1)
-                c, s = cs[0].reshape(b, -1), cs[1].reshape(b, -1)
-                rel, frame, e = self._rel[:, :b], self._frame[:, :n], self._e[:n]
-                qx, qy = rel[0], rel[1]
-                for k in range(1, self.robots):
-                    np.subtract(xx[:, k : k + self.robots], x, out=qx)
-                    np.subtract(yy[:, k : k + self.robots], y, out=qy)
-                    fwd = frame[0].reshape(b, -1)
-                    left = frame[1].reshape(b, -1)
-                    np.multiply(qx, c, out=fwd)
-                    fwd += qy * s
-                    np.multiply(qy, c, out=left)
-                    left -= qx * s
-                    np.multiply(qx, qx, out=e.reshape(b, -1))
-                    e += (qy * qy).reshape(n)
-                    e -= r2
-                    np.matmul(self._beam_frame, frame, out=p)
-                    np.maximum(p, 0.0, out=p)
-                    np.multiply(p, p, out=q)
-                    q -= e
-                    np.sqrt(q, out=q)
-                    p -= q
-                    np.fmin(t, p, out=t)
-        t -= KHEPERA.sensor_radius
-        np.maximum(t, 0.0, out=t)
+    def _beams(self) -> None:
+        """Beam distances of the current state into self._dist (`batch_kernels`)."""
+        beam_distances(self._x, self._y, self._c, self._s, self._cos_a, self._sin_a,
+                       self.config.half_size, self._radius, KHEPERA.sensor_radius, self._dist)
 
     def _read(self) -> None:
         """Fill the cached reading for the current state."""
-        noise = self.config.sensor_noise
-        rng = self._sensor_rng
-        for lo in range(0, self.worlds, self._chunk):
-            hi = min(lo + self._chunk, self.worlds)
-            views = self._chunk_views(hi - lo)
-            self._ray_chunk(lo, hi, views)
-            t, o = views[0], views[5]
-            if noise:
-                # Only beams that end within NOISE_CUTOFF can read non-zero: draw noise for
-                # those alone (about 40% of beams with 4 robots) and read 0 elsewhere.
-                flat = t.reshape(-1)
-                near = np.flatnonzero(flat < NOISE_CUTOFF)
-                m = near.size
-                o.fill(0.0)
-                if m:
-                    d, z, val, u, v = (self._buf[i, :m] for i in (1, 2, 3, 4, 6))
-                    np.take(flat, near, out=d)
-                    rng.standard_normal(out=z)
-                    scratch = (u, v, self._rows[:m], self._pq[:m], self._ibuf[:m])
-                    noisy_proximity(d, z, val, scratch=scratch)
-                    np.put(o.reshape(-1), near, val)
-            else:
-                # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).
-                np.divide(t, sensor.PROXIMITY_RANGE, out=o)
-                np.subtract(1.0, o, out=o)
-                np.clip(o, 0.0, 1.0, out=o)
-            np.copyto(self._reading[lo:hi], np.moveaxis(o, 0, -1))
+        self._beams()
+        t, o = self._dist, self._reading
+        if self.config.sensor_noise:
+            # Only beams that end within NOISE_CUTOFF can read non-zero: draw noise for those
+            # alone (about 40% of beams with 4 robots), in (world, robot, beam) order, and
+            # read 0 elsewhere.
+            flat = t.reshape(-1)
+            near = np.flatnonzero(flat < NOISE_CUTOFF)
+            m = near.size
+            o.fill(0.0)
+            if m:
+                d, z, val, u, v = (buf[:m] for buf in self._buf)
+                np.take(flat, near, out=d)
+                self._sensor_rng.standard_normal(out=z)
+                scratch = (u, v, self._rows[:m], self._pq[:m], self._ibuf[:m])
+                noisy_proximity(d, z, val, scratch=scratch)
+                np.put(o.reshape(-1), near, val)
+        else:
+            # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).
+            np.divide(t, sensor.PROXIMITY_RANGE, out=o)
+            np.subtract(1.0, o, out=o)
+            np.clip(o, 0.0, 1.0, out=o)
         self._reading_valid = True
 
     # ----------------------------------------------------------------------------- poses
@@ -668,16 +396,6 @@ class BatchWorld:
         self._c[rows, cols] = np.cos(heading)
         self._s[rows, cols] = np.sin(heading)
         self._reading_valid = False
-
-
-def _unique_sorted(a: np.ndarray) -> np.ndarray:
-    """The distinct values of the sorted integer array `a` (np.unique hashes; this is cheap)."""
-    if a.size < 2:
-        return a
-    keep = np.empty(a.size, dtype=bool)
-    keep[0] = True
-    np.not_equal(a[1:], a[:-1], out=keep[1:])
-    return a[keep]
 
 
 def _wrap(angle: np.ndarray) -> None:
