@@ -91,6 +91,8 @@ def main() -> None:
     rows = [ROW_BY_KEY[k] for k in args.rows] if args.rows else list(ROWS)
     print(f"{'row':<12} {'runs':>4} {'ms/step wall':>13} {'ms/step cpu':>12} "
           f"{'final ms/step':>14} {'row (min)':>10} {'row cpu (min)':>14}")
+    for row in rows:  # compile the kernels (or load them from numba's cache) before timing
+        measure_row(row, 1, 2)
     times, cpu_times = [], []
     for row in rows:
         runs = row.runs if args.runs is None else args.runs

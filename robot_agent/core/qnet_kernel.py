@@ -25,7 +25,6 @@ import numpy as np
 __all__ = ["learn", "q_values"]
 
 
-
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _sigmoid(z: float) -> float:
     """1 / (1 + exp(-z)) (4x cheaper than the tanh form here; exp(-z) = inf for z < -709
@@ -34,23 +33,24 @@ def _sigmoid(z: float) -> float:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _hidden(w1: np.ndarray, b1: np.ndarray, x: np.ndarray, z: np.ndarray,
+def _hidden(w1: np.ndarray, b1: np.ndarray, i: int, x: np.ndarray, z: np.ndarray,
             h: np.ndarray) -> None:
-    """Pre-activations z = W1 x + b1 and activations h of one learner's hidden layer."""
-    for j in range(w1.shape[0]):
-        acc = b1[j]
-        for s in range(x.shape[0]):
-            acc += w1[j, s] * x[s]
+    """Pre-activations z = W1 x + b1 and activations h of learner i's hidden layer.
+    (Learners are indexed, not sliced: a slice is an array view, with reference counting.)"""
+    for j in range(w1.shape[1]):
+        acc = b1[i, j]
+        for s in range(x.shape[1]):
+            acc += w1[i, j, s] * x[i, s]
         z[j] = acc
         h[j] = _sigmoid(acc)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _output(w2: np.ndarray, b2: np.ndarray, h: np.ndarray, o: int) -> float:
-    """Output o of one learner's network (the scaled value y in (0, 1))."""
-    acc = b2[o]
+def _output(w2: np.ndarray, b2: np.ndarray, i: int, h: np.ndarray, o: int) -> float:
+    """Output o of learner i's network (the scaled value y in (0, 1))."""
+    acc = b2[i, o]
     for j in range(h.shape[0]):
-        acc += w2[o, j] * h[j]
+        acc += w2[i, o, j] * h[j]
     return _sigmoid(acc)
 
 
@@ -62,9 +62,9 @@ def q_values(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, x: 
     z = np.empty(hidden)
     h = np.empty(hidden)
     for i in range(w1.shape[0]):
-        _hidden(w1[i], b1[i], x[i], z, h)
+        _hidden(w1, b1, i, x, z, h)
         for o in range(w2.shape[1]):
-            out[i, o] = _output(w2[i], b2[i], h, o) / divisor
+            out[i, o] = _output(w2, b2, i, h, o) / divisor
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -90,18 +90,17 @@ def learn(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, alpha:
         al = alpha[i]
         if not al > 0.0:
             continue  # not learning (any more): the target is the output, no change
-        xi = x[i]
         x_norm = 1.0
-        for s in range(xi.shape[0]):
-            x_norm += xi[s] * xi[s]
+        for s in range(x.shape[1]):
+            x_norm += x[i, s] * x[i, s]
         z_step = lr * x_norm  # a step's move of the hidden pre-activations per unit delta_h
-        _hidden(w1[i], b1[i], xi, z, h)
+        _hidden(w1, b1, i, x, z, h)
         a = action[i]
         for j in range(hidden):
             w[j] = w2[i, a, j]
         b = b2[i, a]
-        y = _output(w2[i], b2[i], h, a)
-        _hidden(w1[i], b1[i], x_next[i], z_next, h_next)
+        y = _output(w2, b2, i, h, a)
+        _hidden(w1, b1, i, x_next, z_next, h_next)
         top = -np.inf  # the sigmoid is monotonic: max of the outputs = sigmoid of the max
         for o in range(w2.shape[1]):
             acc = b2[i, o]
@@ -129,8 +128,8 @@ def learn(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, alpha:
             y = _sigmoid(acc)
         for j in range(hidden):
             d = lr * delta_sum[j]
-            for s in range(xi.shape[0]):
-                w1[i, j, s] -= d * xi[s]
+            for s in range(x.shape[1]):
+                w1[i, j, s] -= d * x[i, s]
             b1[i, j] -= d
             w2[i, a, j] = w[j]
         b2[i, a] = b

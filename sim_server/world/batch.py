@@ -38,8 +38,8 @@ import math
 
 import numpy as np
 
+from sim_server.world import batch_kernels as kernels
 from sim_server.world import sensor
-from sim_server.world.batch_kernels import advance, beam_distances
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
 from swarm_common.rng import generator
@@ -74,7 +74,6 @@ _GRID = np.arange(_N_CELLS + 1) * _CELL
 _RAW_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 1])
 _STD_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 2])
 # Per 4.5 mm cell: raw value and relative std at the cell's start, and their rises over it.
-# One table, one gather per beam (np.take of a row is ~5x cheaper than four scalar takes).
 _RAW_STD = np.ascontiguousarray(
     np.stack([_RAW_AT[:-1], np.diff(_RAW_AT), _STD_AT[:-1], np.diff(_STD_AT)], axis=1)
 )
@@ -93,54 +92,22 @@ _PROX = np.ascontiguousarray(np.stack([_PROX_AT, np.append(np.diff(_PROX_AT), 0.
 
 
 def noisy_proximity(
-    distance: np.ndarray,
-    z: np.ndarray,
-    out: np.ndarray | None = None,
-    *,
-    scratch: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    distance: np.ndarray, z: np.ndarray, out: np.ndarray | None = None
 ) -> np.ndarray:
     """`sensor.proximity_from_distance(distance, rng)` for given standard normals `z`.
 
     `distance` (m, >= 0, inf allowed) and `z` are 1-d of the same length n; the result
     equals sensor's to rounding when `z` holds the draws its `rng.standard_normal` would make.
-    `out` and `scratch` (contiguous float64 arrays shaped (n,), (n,), (n, 4), (n, 2) and an
-    intp array (n,)) avoid allocation; `distance` and `z` are left unchanged.
+    Written to `out` (contiguous float64 (n,)) if given.
     """
-    d = np.asarray(distance, dtype=np.float64)
-    n = d.shape[0]
-    if scratch is None:
-        u, v = np.empty(n), np.empty(n)
-        rows, pq, idx = np.empty((n, 4)), np.empty((n, 2)), np.empty(n, np.intp)
-    else:
-        u, v, rows, pq, idx = scratch
+    d = np.ascontiguousarray(distance, dtype=np.float64)
+    noise = np.ascontiguousarray(z, dtype=np.float64)
+    if d.ndim != 1 or noise.shape != d.shape:
+        raise ValueError(f"distance {d.shape} and z {noise.shape}: expected equal 1-d shapes")
     if out is None:
-        out = np.empty(n)
-    raw = out  # the output doubles as scratch
-    # Distance -> (raw, relative std), linear inside each 4.5 mm cell. (Floors stay float:
-    # mixed float - int arithmetic goes through numpy's slow casting loops.)
-    np.minimum(d, sensor.MAX_RANGE, out=u)
-    u *= 1.0 / _CELL
-    np.floor(u, out=v)
-    np.minimum(v, _N_CELLS - 1, out=v)
-    u -= v  # position inside the cell, [0, 1]
-    np.copyto(idx, v, casting="unsafe")
-    np.take(_RAW_STD, idx, axis=0, out=rows)
-    np.multiply(rows[:, 1], u, out=raw)
-    raw += rows[:, 0]
-    np.multiply(rows[:, 3], u, out=v)
-    v += rows[:, 2]
-    # Noisy raw value, as sensor.raw_from_distance: raw * (1 + std * z).
-    v *= z
-    v += 1.0
-    raw *= v
-    # Raw -> proximity through the inverse of the noise-free table, linear in unit cells.
-    np.clip(raw, 0.0, float(_RAW_TOP), out=raw)
-    np.floor(raw, out=u)
-    raw -= u
-    np.copyto(idx, u, casting="unsafe")
-    np.take(_PROX, idx, axis=0, out=pq)
-    np.multiply(pq[:, 1], raw, out=out)
-    out += pq[:, 0]
+        out = np.empty(d.shape[0])
+    kernels.noisy_proximity(d, noise, _RAW_STD, _PROX, sensor.MAX_RANGE, _CELL,
+                            float(_RAW_TOP), out)
     return out
 
 
@@ -193,10 +160,7 @@ class BatchWorld:
         # Scratch for proximity(): beam distances, and the noise model's buffers.
         size = w * n * m
         self._dist = np.empty((w, n, m))
-        self._buf = np.empty((5, size))
-        self._rows = np.empty((size, 4))
-        self._pq = np.empty((size, 2))
-        self._ibuf = np.empty(size, dtype=np.intp)
+        self._buf = np.empty((3, size))
 
         self._sample_poses(np.ones((w, n), dtype=bool))
 
@@ -315,7 +279,7 @@ class BatchWorld:
             f *= 2.0 * slip
             f += 1.0 - slip
             wh *= f
-        advance(self._x, self._y, self._th, self._c, self._s, wh, KHEPERA.max_speed,
+        kernels.advance(self._x, self._y, self._th, self._c, self._s, wh, KHEPERA.max_speed,
                 KHEPERA.wheel_separation, self._dt, self.config.physics_substeps, self._radius,
                 self._limit, _CONTACT_TOLERANCE, _CONTACT_ITERATIONS)
         self._step_count += 1
@@ -328,7 +292,7 @@ class BatchWorld:
 
     def _beams(self) -> None:
         """Beam distances of the current state into self._dist (`batch_kernels`)."""
-        beam_distances(self._x, self._y, self._c, self._s, self._cos_a, self._sin_a,
+        kernels.beam_distances(self._x, self._y, self._c, self._s, self._cos_a, self._sin_a,
                        self.config.half_size, self._radius, KHEPERA.sensor_radius, self._dist)
 
     def _read(self) -> None:
@@ -344,11 +308,10 @@ class BatchWorld:
             m = near.size
             o.fill(0.0)
             if m:
-                d, z, val, u, v = (buf[:m] for buf in self._buf)
+                d, z, val = (buf[:m] for buf in self._buf)
                 np.take(flat, near, out=d)
                 self._sensor_rng.standard_normal(out=z)
-                scratch = (u, v, self._rows[:m], self._pq[:m], self._ibuf[:m])
-                noisy_proximity(d, z, val, scratch=scratch)
+                noisy_proximity(d, z, val)
                 np.put(o.reshape(-1), near, val)
         else:
             # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).
