@@ -153,7 +153,9 @@ class BatchWorld:
         self._reading = np.empty((w, n, m))  # cached proximity of the current state
         self._reading_valid = False
 
-        # Scratch for step().
+        # Realised wheel speeds of the last step (the state of `config.wheel_acceleration`),
+        # and scratch for step().
+        self._speed = np.zeros((w, n, 2))
         self._wheels = np.empty((w, n, 2))
         self._slip = np.empty((w, n, 2))
 
@@ -195,6 +197,7 @@ class BatchWorld:
         self._x[...] = p[..., 0]
         self._y[...] = p[..., 1]
         self._th[...] = p[..., 2]
+        self._speed.fill(0.0)  # placed at rest
         _wrap(self._th)
         np.cos(self._th, out=self._c)
         np.sin(self._th, out=self._s)
@@ -260,7 +263,9 @@ class BatchWorld:
 
         Speeds are clipped to [-1, 1] and non-finite ones count as 0; with
         `config.wheel_slip = s > 0` each wheel's realised speed is multiplied by an independent
-        U(1 - s, 1 + s) factor, drawn once per control step.
+        U(1 - s, 1 + s) factor, drawn once per control step. With `config.wheel_acceleration`
+        > 0 the realised speed then moves from the last step's towards that target by at most
+        `config.speed_change_limit` (robots are placed at rest).
         """
         cmd = np.asarray(wheels, dtype=np.float64)
         if cmd.shape != (self.worlds, self.robots, 2):
@@ -279,6 +284,13 @@ class BatchWorld:
             f *= 2.0 * slip
             f += 1.0 - slip
             wh *= f
+        limit = self.config.speed_change_limit
+        if limit < math.inf:  # torque-limited motors: the speed moves towards the command
+            change = self._slip
+            np.subtract(wh, self._speed, out=change)
+            np.clip(change, -limit, limit, out=change)
+            np.add(self._speed, change, out=wh)
+            np.copyto(self._speed, wh)
         kernels.advance(self._x, self._y, self._th, self._c, self._s, wh, KHEPERA.max_speed,
                 KHEPERA.wheel_separation, self._dt, self.config.physics_substeps, self._radius,
                 self._limit, _CONTACT_TOLERANCE, _CONTACT_ITERATIONS)
@@ -331,6 +343,7 @@ class BatchWorld:
         min_sq = (2.0 * self._radius + clearance) ** 2
         rng = self._pose_rng
         x, y = self._x, self._y
+        self._speed[mask] = 0.0  # placed at rest
         placed = ~mask  # the obstacles a new robot must clear
         for i in range(self.robots):
             todo = np.flatnonzero(mask[:, i])

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+from sim_server.world.khepera import KHEPERA
 from swarm_common.config import ConfigError, check_range
 
 __all__ = ["WorldConfig"]
@@ -19,6 +21,10 @@ class WorldConfig:
     physics_substeps: int = 4  # physics steps per control period
     sensor_noise: bool = True  # the IR lookup table's noise
     wheel_slip: float = 0.1  # relative slip: realised speed = command * U(1 - s, 1 + s)
+    # Limit (m/s^2 at the wheel rim) on how fast a wheel's realised speed follows its command;
+    # 0: none, a command is realised within its control step (the kinematic model). Webots'
+    # torque-limited Khepera III motors allow ~7.6 (`KHEPERA.motor_acceleration`).
+    wheel_acceleration: float = 0.0
     randomise_poses: bool = True  # a new evaluation / episode id randomises the pose
     pose_clearance: float = 0.01  # m kept free around a random pose (walls and robots)
 
@@ -30,6 +36,7 @@ class WorldConfig:
         check_range(name, "physics_substeps", self.physics_substeps, 1, 100)
         check_range(name, "wheel_slip", self.wheel_slip, 0.0, 1.0, high_open=True)
         check_range(name, "pose_clearance", self.pose_clearance, 0.0, 0.1)
+        check_range(name, "wheel_acceleration", self.wheel_acceleration, 0.0, 1000.0)
         free = (self.arena_size - 2 * (0.064 + self.pose_clearance)) ** 2
         if self.robots * (2 * 0.064 + self.pose_clearance) ** 2 > 0.5 * free:
             raise ConfigError(
@@ -40,3 +47,11 @@ class WorldConfig:
     @property
     def half_size(self) -> float:
         return 0.5 * self.arena_size
+
+    @property
+    def speed_change_limit(self) -> float:
+        """Largest change of a wheel's realised normalised speed per control step (inf: no
+        limit): wheel_acceleration * control_period / the full-command rim speed."""
+        if self.wheel_acceleration == 0.0:
+            return math.inf
+        return self.wheel_acceleration * self.control_period / KHEPERA.max_speed

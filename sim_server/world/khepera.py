@@ -17,6 +17,8 @@ class Khepera:
     wheel_radius: float = 0.0212  # m
     wheel_separation: float = 0.0916  # m
     max_wheel_velocity: float = 19.1  # rad/s
+    max_wheel_torque: float = 0.057  # N m per wheel motor
+    wheel_mass: float = 0.01  # kg each
     sensor_height: float = 0.027  # m above the floor
     # IR sensors ds0..ds8, angle counter-clockwise from forward, beams pointing radially out.
     sensor_angles_deg: tuple[float, ...] = (
@@ -29,6 +31,16 @@ class Khepera:
     def max_speed(self) -> float:
         """Rim speed of a wheel at full command, m/s (about 0.405)."""
         return self.max_wheel_velocity * self.wheel_radius
+
+    @property
+    def motor_acceleration(self) -> float:
+        """The acceleration (m/s^2) the two motors' torque limit allows the robot, about 7.6:
+        2 (max_wheel_torque / wheel_radius) / (mass + 2 wheel_mass). Webots' velocity-
+        controlled motors apply at most that torque, so a speed change takes time there
+        (rotational inertia and rolling friction ignored; the wheels' grip, mu g ~ 9.8 m/s^2
+        with Webots' default friction 1, is not the binding limit)."""
+        force = 2.0 * self.max_wheel_torque / self.wheel_radius
+        return force / (self.mass + 2.0 * self.wheel_mass)
 
     @property
     def sensor_angles(self) -> np.ndarray:

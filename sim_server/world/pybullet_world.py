@@ -95,6 +95,7 @@ class PyBulletWorld:
         self._max_speed = KHEPERA.max_speed
         self._separation = KHEPERA.wheel_separation
         self._dt = config.control_period / config.physics_substeps
+        self._speeds = [[0.0, 0.0] for _ in range(n)]  # realised, for wheel_acceleration
         self._angles = KHEPERA.sensor_angles  # (9,)
         self._step_count = 0
         # Ground truth (robots, 3), refreshed once per control step from Bullet, and the same
@@ -266,7 +267,9 @@ class PyBulletWorld:
 
         Speeds are clipped to [-1, 1] and non-finite ones count as 0; with
         `config.wheel_slip = s > 0` each wheel's realised speed is multiplied by an independent
-        U(1 - s, 1 + s) factor, drawn once per control step.
+        U(1 - s, 1 + s) factor, drawn once per control step. With `config.wheel_acceleration`
+        > 0 the realised speed then moves from the last step's towards that target by at most
+        `config.speed_change_limit` (robots are placed at rest).
         """
         w = np.asarray(wheels, dtype=np.float64)
         if w.shape != (self._n, 2):
@@ -280,14 +283,19 @@ class PyBulletWorld:
         dt = self._dt
         half_v = 0.5 * self._max_speed
         turn = self._max_speed / self._separation
+        limit = self.config.speed_change_limit
         chords = []  # linear speed along the chord of each substep's arc, m/s
         omegas = []  # rad/s
         starts = []  # heading at the middle of the first substep
-        for (left, right), (slip_l, slip_r), heading in zip(
-            w.tolist(), factors, self._poses[:, 2].tolist(), strict=True
+        for (left, right), (slip_l, slip_r), heading, realised in zip(
+            w.tolist(), factors, self._poses[:, 2].tolist(), self._speeds, strict=True
         ):
             left = slip_l * (left if -1.0 <= left <= 1.0 else _clip_speed(left))
             right = slip_r * (right if -1.0 <= right <= 1.0 else _clip_speed(right))
+            if limit < math.inf:  # torque-limited motors: the speed moves towards the command
+                left = realised[0] + min(max(left - realised[0], -limit), limit)
+                right = realised[1] + min(max(right - realised[1], -limit), limit)
+                realised[0], realised[1] = left, right
             v = half_v * (left + right)
             om = turn * (right - left)
             half_turn = 0.5 * om * dt
@@ -429,6 +437,7 @@ class PyBulletWorld:
             (0.0, 0.0, math.sin(half), math.cos(half)), physicsClientId=cid,
         )
         pb.resetBaseVelocity(body, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), physicsClientId=cid)
+        self._speeds[i] = [0.0, 0.0]  # placed at rest
 
     def _read_poses(self) -> None:
         """Refresh the pose cache from Bullet; put robots back on their plane, upright, if

@@ -135,6 +135,10 @@ class Settings:
     scale: float = 1.0  # PSO iterations and Q episodes (and the network's learning episodes)
     evaluation_steps: int = EVALUATION_STEPS
     final_evaluations: int = FINAL_EVALUATIONS
+    wheel_acceleration: float = 0.0  # WorldConfig's; 0: the kinematic drive
+
+    def world(self, row: Row) -> WorldConfig:
+        return WorldConfig(robots=row.robots, wheel_acceleration=self.wheel_acceleration)
 
     def runs_of(self, row: Row) -> int:
         override = dict(self.row_runs).get(row.key)
@@ -155,7 +159,8 @@ class Settings:
         """The settings that make a row's numbers (for --resume)."""
         return {"key": row.key, "seed": self.seed, "runs": self.runs_of(row),
                 "scale": self.scale, "evaluation_steps": self.evaluation_steps,
-                "final_evaluations": self.final_evaluations}
+                "final_evaluations": self.final_evaluations,
+                "wheel_acceleration": self.wheel_acceleration}
 
     def sequential_steps(self, row: Row) -> int:
         if row.algorithm == "pso":
@@ -179,7 +184,7 @@ def run_row(row: Row, settings: Settings,
     """Run every run of one row (batched) and return its records."""
     runs = settings.runs_of(row)
     rng = generator(settings.seed, "repro.learner", row.index)
-    config = WorldConfig(robots=row.robots)
+    config = settings.world(row)
     start = time.perf_counter()
     arrays: dict[str, np.ndarray]
     if row.algorithm == "pso":
@@ -303,7 +308,9 @@ def write_report(results: dict[str, RowResult], out: Path, settings: Settings,
         + f"; scale {settings.scale:g} (PSO iterations "
         f"{settings.pso_params().iterations}, episodes {EPISODES['qtable']}/"
         f"{EPISODES['qnet']} x scale); evaluations of {settings.evaluation_steps} steps "
-        f"(+1 settling step), {settings.final_evaluations} final evaluations.  ",
+        f"(+1 settling step), {settings.final_evaluations} final evaluations; drive: "
+        + (f"torque-limited, wheel_acceleration {settings.wheel_acceleration:g} m/s^2"
+           if settings.wheel_acceleration else "kinematic (wheel_acceleration 0)") + ".  ",
         f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}"
         + (f"; wall time {wall_s:.0f} s" if wall_s is not None else "") + ".",
         "",
@@ -371,9 +378,8 @@ def _cost_per_step(row: Row, settings: Settings) -> float:
     runs = settings.runs_of(row)
     if row.algorithm == "pso":
         worlds = runs * math.ceil(20 / row.learners)
-        return 4e-4 + 1.2e-6 * worlds * row.robots
-    fixed = 1.2e-3 if row.algorithm == "qnet" else 6e-4
-    return fixed + (4e-6 if row.algorithm == "qnet" else 2e-6) * runs * row.robots
+        return 3e-4 + 5e-7 * worlds * row.robots
+    return 1e-4 + (3.8e-6 if row.algorithm == "qnet" else 1.6e-6) * runs * row.robots
 
 
 class ProgressBar:
@@ -512,6 +518,9 @@ def add_table4_arguments(p: argparse.ArgumentParser) -> None:
                    help="scored control steps per evaluation / episode (default 625 = 20 s)")
     p.add_argument("--final-evaluations", type=int, default=FINAL_EVALUATIONS,
                    help="final evaluations of PSO's swarm best (default 40)")
+    p.add_argument("--wheel-acceleration", type=float, default=0.0, metavar="A",
+                   help="the world's wheel_acceleration, m/s^2 (default 0: speeds change within "
+                        "a step; 7.6: Webots' torque-limited Khepera III motors)")
     p.add_argument("--jobs", type=int, default=1,
                    help="rows run in parallel processes (default 1)")
     p.add_argument("--resume", action="store_true",
@@ -555,13 +564,18 @@ def _load_matching(rows: list[Row], folder: Path, settings: Settings,
 
 def table4_main(args: argparse.Namespace) -> int:
     runs, row_runs = _parse_runs(args.runs)
+    try:
+        WorldConfig(wheel_acceleration=args.wheel_acceleration)
+    except ValueError as e:
+        raise SystemExit(f"--wheel-acceleration: {e}") from None
     if not 0 < args.scale <= 10:
         raise SystemExit("--scale must be in (0, 10]")
     if args.evaluation_steps < 1 or args.final_evaluations < 1 or args.jobs < 1:
         raise SystemExit("--evaluation-steps, --final-evaluations and --jobs must be >= 1")
     settings = Settings(seed=args.seed, runs=runs, row_runs=row_runs, scale=args.scale,
                         evaluation_steps=args.evaluation_steps,
-                        final_evaluations=args.final_evaluations)
+                        final_evaluations=args.final_evaluations,
+                        wheel_acceleration=args.wheel_acceleration)
     out = Path(args.out)
     folder = out / "rows"
     selected = [ROW_BY_KEY[k] for k in (args.rows or [r.key for r in ROWS])]

@@ -53,6 +53,9 @@ def test_settings_scale_and_runs() -> None:
     assert s.pso_params().iterations == 3 and s.episodes(rows["qnet-1"]) == 150
     assert s.qnet_params().learning_episodes == 100
     assert [r.index for r in ROWS] == list(range(len(ROWS)))
+    torque = Settings(wheel_acceleration=7.6)
+    assert torque.world(rows["qnet-4"]).wheel_acceleration == 7.6
+    assert torque.row_meta(rows["qnet-4"]) != Settings().row_meta(rows["qnet-4"])
 
 
 def test_table4_end_to_end(tmp_path: Path) -> None:
@@ -129,3 +132,10 @@ def test_no_ros_needed() -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
                          text=True, timeout=120)
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr
+
+
+def test_bad_wheel_acceleration_is_refused_before_any_row(tmp_path: Path) -> None:
+    out = tmp_path / "bad"
+    with pytest.raises(SystemExit, match="wheel_acceleration"):
+        _run([*TINY, "--rows", "qtable-1", "--wheel-acceleration", "-2", "--out", str(out)])
+    assert not out.exists()

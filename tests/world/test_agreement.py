@@ -176,3 +176,50 @@ def test_fitness_agrees_at_200_evaluations(weights: np.ndarray) -> None:
     # Measured: good -0.003 (MW p 0.94, KS p 0.77), poor +0.002 (0.38, 0.80); ~2 min each.
     diff, mw, ks, _ = compare(weights, 200, seed=31)
     assert abs(diff) < 0.02 and mw > 0.05 and ks > 0.05, (diff, mw, ks)
+
+
+@pytest.mark.parametrize("backend", ["batch", "pybullet"])
+def test_torque_limited_motors_ramp_the_speed_alike(backend: str) -> None:
+    # wheel_acceleration = the Webots motors' limit: a full reversal takes 4 control steps,
+    # both backends realise the same hand-computed ramp, and placing a robot stops it.
+    config = WorldConfig(robots=1, sensor_noise=False, wheel_slip=0.0,
+                         wheel_acceleration=KHEPERA.motor_acceleration)
+    limit = config.speed_change_limit
+    assert KHEPERA.motor_acceleration == pytest.approx(7.57, abs=0.01)
+    assert limit == pytest.approx(0.598, abs=0.001)
+    commands = [1.0] * 5 + [-1.0] * 6 + ["place", 1.0]
+    speeds, v = [], 0.0
+    for c in commands:
+        if c == "place":
+            v = 0.0
+            continue
+        v += max(-limit, min(limit, c - v))
+        speeds.append(v)
+    assert speeds[:2] == pytest.approx([limit, 1.0]) and speeds[-2] == -1.0
+    world: BatchWorld | PyBulletWorld
+    if backend == "batch":
+        world = BatchWorld(config, 1, 0)
+        start = np.array([[[-0.3, 0.0, 0.0]]])
+    else:
+        world = PyBulletWorld(config, 0)
+        start = np.array([[-0.3, 0.0, 0.0]])
+    try:
+        world.set_poses(start)
+        moves = []
+        for c in commands:
+            before = float(world.poses().reshape(-1)[0])
+            if c == "place":
+                world.set_poses(start)
+                continue
+            world.step(np.full((*start.shape[:-1], 2), c))
+            moves.append(float(world.poses().reshape(-1)[0]) - before)
+    finally:
+        world.close()
+    np.testing.assert_allclose(moves, np.array(speeds) * KHEPERA.max_speed * 0.032,
+                               rtol=0, atol=1e-9)
+
+
+def test_wheel_acceleration_is_validated() -> None:
+    with pytest.raises(ValueError, match="wheel_acceleration"):
+        WorldConfig(wheel_acceleration=-1.0)
+    assert WorldConfig().speed_change_limit == math.inf
