@@ -17,10 +17,11 @@ from typing import Any, Literal
 import numpy as np
 
 from robot_agent.core import qnet, qtable
+from robot_agent.core.controller import PROXIMITY_SENSORS
 from robot_agent.core.pso_agent import EvaluationResult, StepOutput
 from robot_agent.core.softmax import float_max
 
-__all__ = ["QAgent", "final_window"]
+__all__ = ["QAgent", "final_window", "warm_up"]
 
 Algorithm = Literal["qlearn-table", "qlearn-nn"]
 _EMPTY = np.zeros(0)
@@ -37,11 +38,28 @@ def final_window(algorithm: str, episodes: int) -> tuple[int, int]:
     return max(0, first), episodes
 
 
+def warm_up(algorithm: Algorithm) -> None:
+    """Compile the learner's kernels (or load them from numba's cache) now, on a throwaway
+    learner: the first control step must not wait seconds for the compiler (it would miss
+    the world's command timeout)."""
+    scratch = np.random.default_rng(0)  # a throwaway stream: the agent's is untouched
+    scan = np.zeros(PROXIMITY_SENSORS)
+    if algorithm == "qlearn-table":
+        table = qtable.init(qtable.QTableParams())
+        qtable.act(scratch, table, qtable.encode_state(scan))
+    else:
+        params = qnet.QNetParams()
+        net = qnet.init(scratch, params)
+        qnet.update(net, params, scan, 0, 0.0, scan)
+        qnet.act(scratch, net, params, scan)
+
+
 class QAgent:
     """The Q-learning schedule of one robot: `episodes` episodes, then it stands still."""
 
     def __init__(self, algorithm: Algorithm, params: qtable.QTableParams | qnet.QNetParams,
                  rng: np.random.Generator, episodes: int, episode_steps: int = 625) -> None:
+        warm_up(algorithm)
         self.algorithm, self.params, self.rng = algorithm, params, rng
         self.episodes, self.episode_steps = episodes, episode_steps
         if algorithm == "qlearn-table":

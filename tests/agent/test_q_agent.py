@@ -50,3 +50,34 @@ def test_table_learns_from_every_step() -> None:
         agent.on_scan(k, np.zeros(9))
     assert agent.table.steps == 2 * 20  # one update per acted step
     assert np.count_nonzero(agent.table.q) > 0
+
+
+@pytest.mark.parametrize("algorithm", ["qlearn-table", "qlearn-nn"])
+def test_kernels_are_ready_before_the_first_step(algorithm: str) -> None:
+    # In a fresh interpreter: constructing the agent compiles (or loads) its kernels, so its
+    # first control step does not wait for numba; the agent's own generator is untouched.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import numpy as np\n"
+        "from robot_agent.core import qnet, qnet_kernel, qtable\n"
+        "from robot_agent.core.softmax import _sample_rows\n"
+        "from robot_agent.core.q_agent import QAgent\n"
+        "from swarm_common.rng import generator\n"
+        f"algorithm = {algorithm!r}\n"
+        "params = qtable.QTableParams() if algorithm == 'qlearn-table' else qnet.QNetParams()\n"
+        "agent = QAgent(algorithm, params, generator(2, 'agent.q'), 3, 10)\n"
+        "kernels = [_sample_rows]\n"
+        "if algorithm == 'qlearn-nn':\n"
+        "    kernels += [qnet_kernel.learn, qnet_kernel.q_values]\n"
+        "    fresh = qnet.init(generator(2, 'agent.q'), params)\n"
+        "    assert np.array_equal(agent.net.hidden_weights, fresh.hidden_weights)\n"
+        "assert all(k.signatures for k in kernels), [k.signatures for k in kernels]\n"
+        "print('ok')\n"
+    )
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr
