@@ -173,7 +173,8 @@ def test_fitness_agrees_quick(weights: np.ndarray, level: float) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("weights", [GOOD, POOR], ids=["good", "poor"])
 def test_fitness_agrees_at_200_evaluations(weights: np.ndarray) -> None:
-    # Measured: good -0.003 (MW p 0.94, KS p 0.77), poor +0.002 (0.38, 0.80); ~2 min each.
+    # Measured (compiled engine): good -0.003 (MW p 0.96, KS p 0.80), poor +0.002 (0.43,
+    # 0.89); ~40 s each.
     diff, mw, ks, _ = compare(weights, 200, seed=31)
     assert abs(diff) < 0.02 and mw > 0.05 and ks > 0.05, (diff, mw, ks)
 
