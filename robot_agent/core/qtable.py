@@ -8,7 +8,10 @@ Reward: the per-step fitness. Policy: softmax with temperature T (Eq. 10). Learn
 
     Q(s, a) <- (1 - alpha) Q(s, a) + alpha (r + gamma max_a' Q(s', a')),
 
-then, every step, alpha <- max(alpha / 1.0001, 0.3) and T <- max(T / 1.0008, 0.05).
+then, every step, alpha <- max(alpha / 1.0001, 0.3) and T <- max(T / 1.0008, 0.05)
+(``schedule="step"``, the reading of Table II we use). ``schedule="state"`` keeps an alpha and
+a T per state instead, decayed each time that state is learnt in: a reading under which rare
+states keep exploring (an experiment on the paper's slow convergence, not the default).
 
 Every array of `QTableState` has arbitrary leading ("run") dimensions; `act` and `update` take
 states/actions/rewards of that leading shape and work in place, without per-step allocation
@@ -66,9 +69,12 @@ class QTableParams:
     temperature_min: float = 0.05
     threshold: float = SENSOR_THRESHOLD  # proximity >= threshold is an obstacle bit
     levels: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)  # speed levels per wheel
+    schedule: str = "step"  # "step": alpha and T decay every step; "state": per state
 
     def __post_init__(self) -> None:
         name = type(self).__name__
+        if self.schedule not in ("step", "state"):
+            raise ConfigError(f"{name}.schedule = {self.schedule!r}: expected 'step' or 'state'")
         check_range(name, "gamma", self.gamma, 0.0, 1.0, high_open=True)
         check_range(name, "alpha0", self.alpha0, 0.0, 1.0, low_open=True)
         check_range(name, "alpha_decay", self.alpha_decay, 1.0)
@@ -89,7 +95,8 @@ class QTableState:
     """A learner's table and schedules; leading dimensions are runs.
 
     q (..., 512, A) action values, 0 at the start; alpha (...) learning rate; temperature (...)
-    softmax temperature; steps (...) updates so far.
+    softmax temperature (both (..., 512), one per state, with ``schedule="state"``); steps
+    (...) updates so far.
     """
 
     q: np.ndarray
@@ -101,10 +108,11 @@ class QTableState:
 def init(params: QTableParams, batch_shape: tuple[int, ...] = ()) -> QTableState:
     """A fresh learner per run of ``batch_shape``: Q = 0, alpha = alpha0, T = temperature0."""
     shape = tuple(batch_shape)
+    schedules = (*shape, STATES) if params.schedule == "state" else shape
     return QTableState(
         q=np.zeros((*shape, STATES, params.actions)),
-        alpha=np.full(shape, params.alpha0),
-        temperature=np.full(shape, params.temperature0),
+        alpha=np.full(schedules, params.alpha0),
+        temperature=np.full(schedules, params.temperature0),
         steps=np.zeros(shape, dtype=np.int64),
     )
 
@@ -157,12 +165,25 @@ def _rows(q: np.ndarray, s: np.ndarray | int) -> np.ndarray:
     return np.take_along_axis(q, np.asarray(s)[..., None, None], axis=-2)[..., 0, :]
 
 
+def _per_state(state: QTableState) -> bool:
+    """Whether the schedules are per state (``schedule="state"``): alpha is (..., 512)."""
+    return state.alpha.ndim == state.q.ndim - 1
+
+
+def _at(values: np.ndarray, s: np.ndarray | int) -> np.ndarray:
+    """values (..., 512) at state(s) s (...): each run's entry of its state."""
+    return np.take_along_axis(values, np.asarray(s)[..., None], axis=-1)[..., 0]
+
+
 def act(rng: np.random.Generator, state: QTableState, s: np.ndarray | int) -> np.ndarray:
     """Softmax action(s) (...) in state(s) ``s`` (...), at each run's current temperature.
 
     Draws exactly one uniform per run from ``rng``. Does not change ``state``.
     """
-    return sample_softmax(rng, _rows(state.q, s), state.temperature)
+    temperature = state.temperature
+    if _per_state(state):
+        temperature = _at(temperature, s)
+    return sample_softmax(rng, _rows(state.q, s), temperature)
 
 
 def update(
@@ -183,6 +204,9 @@ def update(
     if not q.flags.c_contiguous:
         raise ValueError("QTableState.q must be C-contiguous (in-place flat update)")
     alpha, temperature, steps = state.alpha, state.temperature, state.steps
+    if _per_state(state):
+        _update_per_state(state, params, s, a, r, s_next)
+        return
     if (q.ndim == 2 and alpha.ndim == 0 and temperature.ndim == 0 and steps.ndim == 0
             and is_index(s) and is_index(a) and is_index(s_next)
             and isinstance(r, (float, int))):
@@ -208,3 +232,24 @@ def update(
     np.divide(temperature, params.temperature_decay, out=temperature)
     np.maximum(temperature, params.temperature_min, out=temperature)
     steps += 1
+
+
+def _update_per_state(state: QTableState, params: QTableParams, s: np.ndarray | int,
+                      a: np.ndarray | int, r: np.ndarray | float,
+                      s_next: np.ndarray | int) -> None:
+    """`update` with one alpha and T per state: Eq. 9 with alpha of state s, then s's alpha
+    and T decay (the other states' stay)."""
+    q = state.q
+    n_states, n_actions = q.shape[-2:]
+    flat = q.reshape(-1)
+    index = (_row_offsets(q.shape[:-2], n_states * n_actions) + np.asarray(s) * n_actions
+             + np.asarray(a))
+    al = _at(state.alpha, s)
+    bootstrap = _rows(q, s_next).max(axis=-1)
+    flat[index] = (1.0 - al) * flat[index] + al * (r + params.gamma * bootstrap)
+    key = np.asarray(s)[..., None]
+    np.put_along_axis(state.alpha, key, np.maximum(al / params.alpha_decay,
+                                                   params.alpha_min)[..., None], axis=-1)
+    t = np.maximum(_at(state.temperature, s) / params.temperature_decay, params.temperature_min)
+    np.put_along_axis(state.temperature, key, t[..., None], axis=-1)
+    state.steps += 1

@@ -136,6 +136,7 @@ class Settings:
     evaluation_steps: int = EVALUATION_STEPS
     final_evaluations: int = FINAL_EVALUATIONS
     wheel_acceleration: float = 0.0  # WorldConfig's; 0: the kinematic drive
+    qtable_schedule: str = "step"  # QTableParams.schedule: "step" (Table II per step), "state"
 
     def world(self, row: Row) -> WorldConfig:
         return WorldConfig(robots=row.robots, wheel_acceleration=self.wheel_acceleration)
@@ -152,6 +153,9 @@ class Settings:
     def episodes(self, row: Row) -> int:
         return max(1, round(EPISODES[row.algorithm] * self.scale))
 
+    def qtable_params(self) -> qtable.QTableParams:
+        return qtable.QTableParams(schedule=self.qtable_schedule)
+
     def qnet_params(self) -> qnet.QNetParams:
         return qnet.QNetParams(learning_episodes=max(1, round(1000 * self.scale)))
 
@@ -160,7 +164,9 @@ class Settings:
         return {"key": row.key, "seed": self.seed, "runs": self.runs_of(row),
                 "scale": self.scale, "evaluation_steps": self.evaluation_steps,
                 "final_evaluations": self.final_evaluations,
-                "wheel_acceleration": self.wheel_acceleration}
+                "wheel_acceleration": self.wheel_acceleration,
+                **({"qtable_schedule": self.qtable_schedule} if row.algorithm == "qtable"
+                   else {})}
 
     def sequential_steps(self, row: Row) -> int:
         if row.algorithm == "pso":
@@ -202,7 +208,7 @@ def run_row(row: Row, settings: Settings,
     else:
         episodes = settings.episodes(row)
         params: qtable.QTableParams | qnet.QNetParams = (
-            qtable.QTableParams() if row.algorithm == "qtable" else settings.qnet_params())
+            settings.qtable_params() if row.algorithm == "qtable" else settings.qnet_params())
         qres = run_q_batch(row.algorithm, config, runs, episodes, rng,
                            _seed(settings.seed, "repro.world", row), params=params,
                            episode_steps=settings.evaluation_steps, progress=progress)
@@ -310,7 +316,9 @@ def write_report(results: dict[str, RowResult], out: Path, settings: Settings,
         f"{EPISODES['qnet']} x scale); evaluations of {settings.evaluation_steps} steps "
         f"(+1 settling step), {settings.final_evaluations} final evaluations; drive: "
         + (f"torque-limited, wheel_acceleration {settings.wheel_acceleration:g} m/s^2"
-           if settings.wheel_acceleration else "kinematic (wheel_acceleration 0)") + ".  ",
+           if settings.wheel_acceleration else "kinematic (wheel_acceleration 0)")
+        + ("; table-Q schedules per state" if settings.qtable_schedule == "state" else "")
+        + ".  ",
         f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}"
         + (f"; wall time {wall_s:.0f} s" if wall_s is not None else "") + ".",
         "",
@@ -521,6 +529,9 @@ def add_table4_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wheel-acceleration", type=float, default=0.0, metavar="A",
                    help="the world's wheel_acceleration, m/s^2 (default 0: speeds change within "
                         "a step; 7.6: Webots' torque-limited Khepera III motors)")
+    p.add_argument("--qtable-schedule", choices=("step", "state"), default="step",
+                   help="table-Q's alpha and T decay every control step (default, Table II) or "
+                        "per state, each time it is learnt in (an experiment)")
     p.add_argument("--jobs", type=int, default=1,
                    help="rows run in parallel processes (default 1)")
     p.add_argument("--resume", action="store_true",
@@ -575,7 +586,8 @@ def table4_main(args: argparse.Namespace) -> int:
     settings = Settings(seed=args.seed, runs=runs, row_runs=row_runs, scale=args.scale,
                         evaluation_steps=args.evaluation_steps,
                         final_evaluations=args.final_evaluations,
-                        wheel_acceleration=args.wheel_acceleration)
+                        wheel_acceleration=args.wheel_acceleration,
+                        qtable_schedule=args.qtable_schedule)
     out = Path(args.out)
     folder = out / "rows"
     selected = [ROW_BY_KEY[k] for k in (args.rows or [r.key for r in ROWS])]

@@ -126,3 +126,30 @@ def test_params_are_checked() -> None:
     with pytest.raises(ConfigError, match="levels"):
         from_mapping(QTableParams, {"levels": [0.0, -1.0]})
     assert from_mapping(QTableParams, {"gamma": 0.9}).gamma == 0.9
+
+
+def test_per_state_schedules_decay_only_the_state_learnt_in() -> None:
+    params = qtable.QTableParams(schedule="state")
+    st = qtable.init(params, (2,))
+    assert st.alpha.shape == st.temperature.shape == (2, qtable.STATES)
+    qtable.update(st, params, np.array([3, 5]), np.array([1, 2]), np.array([1.0, 0.5]),
+                  np.array([4, 4]))
+    assert st.q[0, 3, 1] == 1.0 and st.q[1, 5, 2] == 0.5  # alpha0 = 1 of those states
+    assert st.alpha[0, 3] == pytest.approx(1 / 1.0001) and st.alpha[1, 5] == st.alpha[0, 3]
+    assert st.temperature[0, 3] == pytest.approx(20 / 1.0008)
+    untouched = np.ones((2, qtable.STATES), dtype=bool)
+    untouched[0, 3] = untouched[1, 5] = False
+    assert (st.alpha[untouched] == 1.0).all() and (st.temperature[untouched] == 20.0).all()
+    assert list(st.steps) == [1, 1]
+    with pytest.raises(ValueError, match="schedule"):
+        qtable.QTableParams(schedule="episode")
+
+
+def test_per_state_temperature_drives_the_choice_in_that_state() -> None:
+    params = qtable.QTableParams(schedule="state")
+    st = qtable.init(params)
+    st.q[3, 7] = st.q[4, 7] = 1.0
+    st.temperature[3], st.temperature[4] = 1e-9, 1e9  # greedy in state 3, uniform in 4
+    rng = np.random.default_rng(0)
+    assert {int(qtable.act(rng, st, 3)) for _ in range(50)} == {7}
+    assert len({int(qtable.act(rng, st, 4)) for _ in range(50)}) > 10

@@ -56,6 +56,10 @@ def test_settings_scale_and_runs() -> None:
     torque = Settings(wheel_acceleration=7.6)
     assert torque.world(rows["qnet-4"]).wheel_acceleration == 7.6
     assert torque.row_meta(rows["qnet-4"]) != Settings().row_meta(rows["qnet-4"])
+    per_state = Settings(qtable_schedule="state")
+    assert per_state.qtable_params().schedule == "state"
+    assert per_state.row_meta(rows["qtable-4"]) != Settings().row_meta(rows["qtable-4"])
+    assert per_state.row_meta(rows["pso-cc-4"]) == Settings().row_meta(rows["pso-cc-4"])
 
 
 def test_table4_end_to_end(tmp_path: Path) -> None:
