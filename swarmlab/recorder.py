@@ -137,7 +137,7 @@ class Recorder(Node):
     """Subscribes raw to every topic and writes each message into `bag` at its sim time."""
 
     def __init__(self, bag: BagWriter, topics: list[RecordedTopic], info: dict[str, Any],
-                 flush_every: float = 1.0) -> None:
+                 flush_every: float = 1.0, robots: int = 0, gate_timeout: float = 60.0) -> None:
         super().__init__("recorder", start_parameter_services=False)
         self.bag, self.flush_every = bag, flush_every
         self.latest = 0  # the latest simulated time seen (ns)
@@ -156,19 +156,53 @@ class Recorder(Node):
         bag.flush()
         self.info_pub = self.create_publisher(RunInfo, RUN_INFO, LATCHED)
         self.info_pub.publish(run_info)
+        # The world starts stepping once its scan topics have their readers, this recorder's
+        # included (extra_subscribers). So the scan subscriptions come last, when every
+        # agent's publishers are matched: then no command of step 0 onwards can be missed
+        # (transient-local history covers only 100 messages; a short run can be over before
+        # a late discovery).
+        scans = {t.proximity_topic(i) for i in range(robots)}
+        agents = {name for i in range(robots) for name in (t.wheels_topic(i),
+                                                            t.evaluation_topic(i))}
+        self._gated = [topic for topic in topics if topic.name in scans]
+        self._awaited: list[Any] = []
         for topic in topics:
-            # A transient-local reader gets the publisher's history (depth 100) on matching;
-            # a volatile publisher (/clock, /world/status) needs a volatile reader.
-            durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local
-                          else DurabilityPolicy.VOLATILE)
-            qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                             history=HistoryPolicy.KEEP_LAST, durability=durability)
-            handler = self._on_status if topic.msgtype == _STATUS else self._on_stamped
-            conn = self.connections[topic.name]
-            self.counts[topic.name] = 0
-            self.create_subscription(_message_class(topic.msgtype), topic.name,
-                                     functools.partial(handler, conn), qos, raw=True)
+            if topic.name not in scans:
+                sub = self._subscribe(topic)
+                if topic.name in agents:
+                    self._awaited.append(sub)
+        self._gate_deadline = time.monotonic() + gate_timeout
+        self._gate = self.create_timer(0.02, self._open_gate) if self._gated else None
         self.create_timer(min(flush_every, 1.0), self.maybe_flush)  # also when all is quiet
+
+    def _subscribe(self, topic: RecordedTopic) -> Any:
+        # A transient-local reader gets the publisher's history (depth 100) on matching;
+        # a volatile publisher (/clock, /world/status) needs a volatile reader.
+        durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local
+                      else DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, durability=durability)
+        handler = self._on_status if topic.msgtype == _STATUS else self._on_stamped
+        conn = self.connections[topic.name]
+        self.counts[topic.name] = 0
+        return self.create_subscription(_message_class(topic.msgtype), topic.name,
+                                        functools.partial(handler, conn), qos, raw=True)
+
+    def _open_gate(self) -> None:
+        """Subscribe to the scan topics once every agent publisher is matched (or, logged,
+        after the gate timeout: then record what comes)."""
+        ready = all(sub.get_publisher_count() > 0 for sub in self._awaited)
+        if not ready and time.monotonic() < self._gate_deadline:
+            return
+        if not ready:
+            self.get_logger().warning("not every agent publisher was matched in time; "
+                                      "recording the scans anyway")
+        assert self._gate is not None
+        self._gate.cancel()
+        self.destroy_timer(self._gate)
+        for topic in self._gated:
+            self._subscribe(topic)
+        self._gated = []
 
     def _on_stamped(self, conn: Any, data: bytes) -> None:
         if len(data) < 12:  # too short for a stamp (a foreign writer?): keep it, at "now"
@@ -284,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=["python"], signal_handler_options=SignalHandlerOptions.NO)
     recorder: Recorder | None = None
     try:
-        recorder = Recorder(bag, topics, info, args.flush_every)
+        recorder = Recorder(bag, topics, info, args.flush_every, robots=args.robots)
         if args.executor == "events":
             from rclpy.experimental import EventsExecutor
 
