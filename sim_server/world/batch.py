@@ -25,7 +25,7 @@ Model:
 - Sensors: nine rays per robot from the body surface (`KHEPERA.sensor_radius`) at the sensor
   angles, cast in closed form against the four walls and the other robots' circles; the
   nearest hit's distance goes through `sensor.proximity_from_distance`'s lookup-table
-  response and noise (same function, vectorised; beams ending beyond `NOISE_CUTOFF` read 0
+  response and noise (the same arithmetic, compiled; beams ending beyond `NOISE_CUTOFF` read 0
   without a draw, see there).
 
 The state and the random draws live here, in NumPy arrays; motion, contacts and the rays
