@@ -194,7 +194,8 @@ def update(
     r: np.ndarray | float,
     s_next: np.ndarray | int,
 ) -> None:
-    """One Q-learning step (Eq. 9) per run, then the per-step alpha and T decays, in place.
+    """One Q-learning step (Eq. 9) per run, then the alpha and T decays (per step, or of
+    state s with per-state schedules), in place.
 
     ``s``, ``a``, ``s_next`` are int arrays (or scalars) of the batch shape, ``r`` the rewards.
     The bootstrap ``max Q(s', .)`` is read before Q(s, a) is written, so s' = s uses the old
@@ -204,11 +205,9 @@ def update(
     if not q.flags.c_contiguous:
         raise ValueError("QTableState.q must be C-contiguous (in-place flat update)")
     alpha, temperature, steps = state.alpha, state.temperature, state.steps
-    if _per_state(state):
-        _update_per_state(state, params, s, a, r, s_next)
-        return
-    if (q.ndim == 2 and alpha.ndim == 0 and temperature.ndim == 0 and steps.ndim == 0
-            and is_index(s) and is_index(a) and is_index(s_next)
+    per_state = _per_state(state)
+    if (not per_state and q.ndim == 2 and alpha.ndim == 0 and temperature.ndim == 0
+            and steps.ndim == 0 and is_index(s) and is_index(a) and is_index(s_next)
             and isinstance(r, (float, int))):
         # One learner, scalar arguments: the same arithmetic on floats (bit-identical).
         flat = q.reshape(-1)
@@ -226,30 +225,19 @@ def update(
     flat = q.reshape(-1)  # a view, so the update below lands in state.q
     index = _row_offsets(batch_shape, n_states * n_actions) + np.asarray(s) * n_actions + a
     bootstrap = _rows(q, s_next).max(axis=-1)
-    flat[index] = (1.0 - alpha) * flat[index] + alpha * (r + params.gamma * bootstrap)
+    rate = _at(alpha, s) if per_state else alpha
+    flat[index] = (1.0 - rate) * flat[index] + rate * (r + params.gamma * bootstrap)
+    steps += 1
+    if per_state:  # only state s's schedules move
+        key = np.asarray(s)[..., None]
+        t = _at(temperature, s)
+        np.put_along_axis(alpha, key, np.maximum(rate / params.alpha_decay,
+                                                 params.alpha_min)[..., None], axis=-1)
+        np.put_along_axis(temperature, key, np.maximum(t / params.temperature_decay,
+                                                       params.temperature_min)[..., None],
+                          axis=-1)
+        return
     np.divide(alpha, params.alpha_decay, out=alpha)
     np.maximum(alpha, params.alpha_min, out=alpha)
     np.divide(temperature, params.temperature_decay, out=temperature)
     np.maximum(temperature, params.temperature_min, out=temperature)
-    steps += 1
-
-
-def _update_per_state(state: QTableState, params: QTableParams, s: np.ndarray | int,
-                      a: np.ndarray | int, r: np.ndarray | float,
-                      s_next: np.ndarray | int) -> None:
-    """`update` with one alpha and T per state: Eq. 9 with alpha of state s, then s's alpha
-    and T decay (the other states' stay)."""
-    q = state.q
-    n_states, n_actions = q.shape[-2:]
-    flat = q.reshape(-1)
-    index = (_row_offsets(q.shape[:-2], n_states * n_actions) + np.asarray(s) * n_actions
-             + np.asarray(a))
-    al = _at(state.alpha, s)
-    bootstrap = _rows(q, s_next).max(axis=-1)
-    flat[index] = (1.0 - al) * flat[index] + al * (r + params.gamma * bootstrap)
-    key = np.asarray(s)[..., None]
-    np.put_along_axis(state.alpha, key, np.maximum(al / params.alpha_decay,
-                                                   params.alpha_min)[..., None], axis=-1)
-    t = np.maximum(_at(state.temperature, s) / params.temperature_decay, params.temperature_min)
-    np.put_along_axis(state.temperature, key, t[..., None], axis=-1)
-    state.steps += 1

@@ -18,13 +18,6 @@ __all__ = ["sample_softmax", "softmax"]
 _TINY = float(np.finfo(np.float64).tiny)
 
 
-def _scalar(x: np.ndarray | float) -> float | None:
-    """``x`` as a float if it is a Python float or int (or np.float64) or a 0-d array, else None."""
-    if isinstance(x, (float, int)) or (isinstance(x, np.ndarray) and x.ndim == 0):
-        return float(x)
-    return None
-
-
 def float_maximum(a: float, b: float) -> float:
     """``np.maximum(a, b)`` of two floats, bit for bit, without a ufunc call when they differ.
 
@@ -55,23 +48,13 @@ def float_max(a: np.ndarray) -> float:
 def _weights(values: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
     """Unnormalised softmax weights exp((Q - max Q) / T) in (0, 1], a fresh (..., A) array."""
     q = np.asarray(values, dtype=np.float64)
-    t_scalar = _scalar(temperature) if q.ndim == 1 else None
-    if t_scalar is not None:  # one row, one temperature: no broadcasting needed
-        t: np.ndarray | float = float_maximum(t_scalar, _TINY)
-        z = q - float_max(q)
-    else:
-        t = np.maximum(np.asarray(temperature, dtype=np.float64), _TINY)[..., None]
-        z = q - q.max(axis=-1, keepdims=True)
-    _scaled_exp(z, t)
+    t = np.maximum(np.asarray(temperature, dtype=np.float64), _TINY)[..., None]
+    z = q - q.max(axis=-1, keepdims=True)
+    # A tiny T sends (Q - max)/T to -inf: exp gives 0, which is the intended limit.
+    with np.errstate(over="ignore", under="ignore"):
+        np.divide(z, t, out=z)
+        np.exp(z, out=z)
     return z
-
-
-@np.errstate(over="ignore", under="ignore")  # cheaper per call than a `with` block
-def _scaled_exp(z: np.ndarray, t: np.ndarray | float) -> None:
-    """z <- exp(z / t) in place. A tiny T sends (Q - max)/T to -inf: exp gives 0, which is the
-    intended limit."""
-    np.divide(z, t, out=z)
-    np.exp(z, out=z)
 
 
 def softmax(values: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
