@@ -234,3 +234,88 @@ class PsoAgent:
         self.step_in_task = -1
         if self.task_index >= len(self.tasks):
             self.done = True
+
+    # --- checkpoint (robot_agent.core.checkpoint: save_checkpoint, load_checkpoint, restore) -
+    # The safe point is an iteration boundary: see the checkpoint module's docstring.
+    def at_safe_point(self) -> bool:
+        """Whether a checkpoint may be taken: the first evaluation of an iteration (or of the
+        finals) comes next, and nothing of it has begun (not even its move)."""
+        if self.done or self.step_in_task != -1:
+            return False
+        i = self.task_index
+        return i == 0 or self.tasks[i - 1].iteration != self.tasks[i].iteration
+
+    def safe_point_label(self) -> dict[str, int]:
+        """{"iteration": t}, the iteration that starts next (t = params.iterations: the finals)."""
+        if not self.at_safe_point():
+            raise ValueError("PsoAgent is not at an iteration boundary (at_safe_point() is "
+                             "false): no safe point label")
+        return {"iteration": self.tasks[self.task_index].iteration}
+
+    def checkpoint_settings(self) -> dict[str, object]:
+        """What the agent was built from (its generator aside); a checkpoint restores only
+        into an agent built the same."""
+        return {"algorithm": "pso", "robot": self.robot, "robots": self.robots,
+                "params": self.params, "control": self.control,
+                "evaluation_steps": self.evaluation_steps,
+                "final_evaluations": self.final_evaluations}
+
+    def checkpoint_state(
+        self,
+    ) -> tuple[dict[str, int], dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(scalars, arrays, lists): the schedule position, the swarm state (every `PsoState`
+        array) and the received bests (one row per particle and iteration, in arrival order)
+        and `best_position` (0 or 1 rows). Copies."""
+        scalars = {"task_index": self.task_index, "evaluation": self.evaluation,
+                   "gave_up_at": self._gave_up_at, "start_step": self.start_step}
+        arrays = {name: np.array(value) for name, value in vars(self.state).items()}
+        rows = [(p, i, *best) for p, by_iteration in self.received.items()
+                for i, best in by_iteration.items()]
+        d = self.params.dimensions
+        best = [] if self.best_position is None else [self.best_position]
+        lists = {
+            "received_particle": np.array([r[0] for r in rows], dtype=np.int64),
+            "received_iteration": np.array([r[1] for r in rows], dtype=np.int64),
+            "received_position": np.array([r[2] for r in rows], dtype=np.float64).reshape(-1, d),
+            "received_fitness": np.array([r[3] for r in rows], dtype=np.float64),
+            "received_count": np.array([r[4] for r in rows], dtype=np.int64),
+            "best_position": np.array(best, dtype=np.float64).reshape(-1, d),
+        }
+        return scalars, arrays, lists
+
+    def restore_state(self, label: dict[str, int], scalars: dict[str, int],
+                      arrays: dict[str, np.ndarray], lists: dict[str, np.ndarray]) -> None:
+        """Take over a `checkpoint_state` (layout already checked by `checkpoint.restore`);
+        raises ValueError, changing nothing, if it is not a safe point of this schedule."""
+        i = int(scalars["task_index"])
+        if not 0 <= i < len(self.tasks) or (
+                i > 0 and self.tasks[i - 1].iteration == self.tasks[i].iteration):
+            raise ValueError(f"task_index = {i}: expected the first task of an iteration of "
+                             f"this schedule ({len(self.tasks)} tasks)")
+        if label != {"iteration": self.tasks[i].iteration}:
+            raise ValueError(f"label {label} does not match task_index = {i} "
+                             f"(iteration {self.tasks[i].iteration})")
+        particles = lists["received_particle"]
+        rows = len(particles)
+        names = ("received_particle", "received_iteration", "received_position",
+                 "received_fitness", "received_count")
+        if any(len(lists[n]) != rows for n in names) or len(lists["best_position"]) > 1:
+            raise ValueError(f"received bests of unequal lengths {[len(lists[n]) for n in names]}"
+                             f" or {len(lists['best_position'])} best positions (expected <= 1)")
+        if any(p in self.block or not 0 <= p < self.params.particles for p in particles.tolist()):
+            raise ValueError(f"received bests of particles {sorted(set(particles.tolist()))}: "
+                             f"expected particles outside this robot's {list(self.block)}")
+        for name, value in arrays.items():
+            np.copyto(getattr(self.state, name), value)
+        self.received = {}
+        for p, it, position, fitness, count in zip(
+                particles.tolist(), lists["received_iteration"].tolist(),
+                lists["received_position"], lists["received_fitness"].tolist(),
+                lists["received_count"].tolist(), strict=True):
+            self.received.setdefault(p, {})[it] = (position.copy(), fitness, count)
+        self.task_index, self.evaluation = i, int(scalars["evaluation"])
+        self._gave_up_at, self.start_step = int(scalars["gave_up_at"]), int(scalars["start_step"])
+        best = lists["best_position"]
+        self.best_position = best[0].copy() if len(best) else None
+        self.step_in_task, self.done = -1, False
+        self.fitness.reset()

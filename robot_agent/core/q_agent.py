@@ -160,3 +160,54 @@ class QAgent:
         return EvaluationResult("episode", self.episode - 1, -1, self.episode, float(reward),
                                 float(f_v), float(f_i), self.count, self.start_step, step - 1,
                                 _EMPTY)
+
+    # --- checkpoint (robot_agent.core.checkpoint: save_checkpoint, load_checkpoint, restore) -
+    # The safe point is just after an episode's settling scan, when the previous episode's
+    # last action is learnt: see the checkpoint module's docstring.
+    def at_safe_point(self) -> bool:
+        """Whether a checkpoint may be taken: an episode has just begun (its settling scan is
+        answered, the previous episode learnt and reported) and nothing of it is acted yet."""
+        return (not self.done and self.episode >= 1 and self.step_in_episode == 0
+                and self.prev_state is None)
+
+    def safe_point_label(self) -> dict[str, int]:
+        """{"episode": e}: the episode about to be acted (0-based; e episodes are finished)."""
+        if not self.at_safe_point():
+            raise ValueError("QAgent is not at the start of an episode (at_safe_point() is "
+                             "false): no safe point label")
+        return {"episode": self.episode - 1}
+
+    def checkpoint_settings(self) -> dict[str, object]:
+        """What the agent was built from (its generator aside); a checkpoint restores only
+        into an agent built the same."""
+        return {"algorithm": self.algorithm, "params": self.params, "episodes": self.episodes,
+                "episode_steps": self.episode_steps}
+
+    def checkpoint_state(
+        self,
+    ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(scalars, arrays, lists): the episode counters, the running sums and the learner
+        (every array of the table's or the network's state). Copies."""
+        scalars = {"episode": self.episode, "start_step": self.start_step,
+                   "prev_action": self.prev_action, "prev_speed": self.prev_speed,
+                   "count": self.count}
+        learner = self.table if self.algorithm == "qlearn-table" else self.net
+        arrays = {name: np.array(value) for name, value in vars(learner).items()}
+        arrays["sums"] = self.sums.copy()
+        return scalars, arrays, {}
+
+    def restore_state(self, label: dict[str, int], scalars: dict[str, Any],
+                      arrays: dict[str, np.ndarray], lists: dict[str, np.ndarray]) -> None:
+        """Take over a `checkpoint_state` (layout already checked by `checkpoint.restore`);
+        raises ValueError, changing nothing, if it is not a safe point of this schedule."""
+        episode = int(scalars["episode"])
+        if not 1 <= episode <= self.episodes or label != {"episode": episode - 1}:
+            raise ValueError(f"episode = {episode}, label {label}: expected an episode in "
+                             f"1..{self.episodes} and the label {{'episode': {episode - 1}}}")
+        learner = self.table if self.algorithm == "qlearn-table" else self.net
+        for name, value in arrays.items():
+            np.copyto(self.sums if name == "sums" else getattr(learner, name), value)
+        self.episode, self.start_step = episode, int(scalars["start_step"])
+        self.prev_action, self.count = int(scalars["prev_action"]), int(scalars["count"])
+        self.prev_speed = float(scalars["prev_speed"])
+        self.step_in_episode, self.prev_state, self.done = 0, None, False
