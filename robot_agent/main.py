@@ -1,21 +1,36 @@
-"""`python -m robot_agent`: parse and check every setting, then learn until done or stopped."""
+"""`python -m robot_agent`: parse and check every setting, then learn until done or stopped.
+
+Settings come from the defaults (the paper's), then `--set KEY=VALUE`, then the flags, then
+the node's ROS parameters (`--params-file FILE`, handed to rcl, and `--ros-args -p key:=value`
+or `--params-file`), which rcl matches to the node's name; every setting is a declared
+parameter of the running node (`ros_settings`), and `LIVE` ones may be set while it runs.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from robot_agent.settings import ALGORITHMS, AgentConfig, learner_params_class, node_name
+from robot_agent.core import pso, qnet, qtable
+from robot_agent.settings import ALGORITHMS, AgentConfig, learner_params_class
 from swarm_common.config import ConfigError
 from swarm_common.params import (
     build_settings,
-    load_parameters_file,
+    describe_table,
     parse_overrides,
+    ros_arguments,
     split_ros_args,
 )
 
-__all__ = ["build_learner", "main", "parse_settings"]
+if TYPE_CHECKING:
+    from rclpy.node import Node
+
+__all__ = ["LIVE", "build_learner", "main", "parse_settings", "ros_settings"]
+
+# Settings the running agent reads live, so a ROS `set_parameters` may change them.
+LIVE = ("neighbour_timeout",)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,32 +44,100 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, help="PSO iterations (default 30)")
     p.add_argument("--particles", type=int, help="PSO particles (default 20)")
     p.add_argument("--episodes", type=int, help="Q-learning episodes (default: the paper's)")
-    p.add_argument("--params-file", help="ROS 2 parameters YAML (agent_<i>: ros__parameters)")
+    p.add_argument("--params-file", help="ROS 2 parameters YAML, read by rcl like --ros-args "
+                   "--params-file (sections /**, the node's name; wins over --set)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any agent or learner setting, e.g. --set gamma=0.9 (repeatable)")
     p.add_argument("--exit-when-done", action="store_true",
                    help="exit at the end instead of standing still until stopped")
+    p.add_argument("--describe-params", action="store_true",
+                   help="print a markdown table of every parameter and exit")
+    p.add_argument("--checkpoint-dir", metavar="DIR",
+                   help="checkpoint the learner into DIR/robot_<i>.npz at every safe point")
+    p.add_argument("--resume", metavar="PATH",
+                   help="start from a checkpoint: a robot_<i>.npz file, or a run folder "
+                        "(its checkpoints/robot_<i>.npz)")
+    return p
+
+
+def checkpoint_file(path: str, robot: int) -> Path:
+    """The checkpoint `--resume PATH` names for robot `robot`."""
+    p = Path(path)
+    if p.is_dir():
+        for candidate in (p / "checkpoints" / f"robot_{robot}.npz", p / f"robot_{robot}.npz"):
+            if candidate.is_file():
+                return candidate
+        raise ConfigError(f"--resume {path}: no checkpoints/robot_{robot}.npz or "
+                          f"robot_{robot}.npz in that folder")
+    if not p.is_file():
+        raise ConfigError(f"--resume {path}: no such checkpoint file or run folder")
     return p
 
 
 def parse_settings(argv: list[str]) -> tuple[AgentConfig, Any]:
-    """(AgentConfig, the learner's Params) from file, --set and flags (later wins)."""
+    """(AgentConfig, the learner's Params) from --set and flags (later wins).
+
+    A `--params-file` is only checked here (it exists, is YAML); rcl reads it at start.
+    """
+    agent, learner, _ = _parse(argv)
+    return agent, learner
+
+
+def _parse(argv: list[str]) -> tuple[AgentConfig, Any, argparse.Namespace]:
     args = build_parser().parse_args(argv)
-    values: dict[str, Any] = {}
     flags = {k: getattr(args, k) for k in ("robot", "robots", "algorithm", "control", "seed",
                                            "iterations", "particles", "episodes")}
     if args.exit_when_done:
         flags["exit_when_done"] = True
-    if args.params_file:
-        robot = flags["robot"] if flags["robot"] is not None else 0
-        values.update(load_parameters_file(args.params_file, node_name(robot)))
-    values.update(parse_overrides(args.set))
+    if args.checkpoint_dir:
+        flags["checkpoint_dir"] = str(Path(args.checkpoint_dir).resolve())
+    ros_arguments(args.params_file, [])
+    values: dict[str, Any] = parse_overrides(args.set)
     values.update({k: v for k, v in flags.items() if v is not None})
     algorithm = values.get("algorithm", "pso")
     if algorithm not in ALGORITHMS:
         raise ConfigError(f"algorithm = {algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
     agent, learner = build_settings(values, AgentConfig, learner_params_class(algorithm))
-    return agent, learner
+    return agent, learner, args
+
+
+def ros_settings(node: Node, config: AgentConfig, learner: Any) -> tuple[AgentConfig, Any]:
+    """The agent node's settings and learner with its ROS parameter overrides, declared as
+    parameters. Called by `AgentNode.__init__` before anything uses them.
+
+    Raises ConfigError for an unknown key or a bad value, and for a `robot` other than the
+    one the node is named for; a learner whose settings changed is built anew.
+    """
+    from swarm_ros.parameters import declare_settings, parameter_overrides, with_overrides
+
+    overrides = parameter_overrides(node)
+    algorithm = overrides.get("algorithm", config.algorithm)
+    if algorithm not in ALGORITHMS:
+        raise ConfigError(f"algorithm = {algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
+    new_config, params = with_overrides(overrides, (config, learner.params),
+                                        (AgentConfig, learner_params_class(algorithm)))
+    if new_config.robot != config.robot:
+        raise ConfigError(
+            f"robot = {new_config.robot} from ROS parameters, but this node "
+            f"({node.get_fully_qualified_name()}) drives robot {config.robot}: choose the "
+            f"robot with --robot")
+    if (new_config, params) != (config, learner.params):
+        learner = build_learner(new_config, params)
+    declare_settings(node, {"config": new_config}, live=LIVE, fixed=(params,))
+    return new_config, learner
+
+
+def describe() -> str:
+    """The markdown table of an agent's parameters (its own, then each learner's)."""
+    return describe_table(
+        [("agent", (AgentConfig,)), ("agent (pso)", (pso.PsoParams,)),
+         ("agent (qlearn-table)", (qtable.QTableParams,)),
+         ("agent (qlearn-nn)", (qnet.QNetParams,))], {"agent": LIVE})
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
 
 
 def build_learner(agent: AgentConfig, params: Any) -> Any:
@@ -73,7 +156,12 @@ def build_learner(agent: AgentConfig, params: Any) -> Any:
 def main(argv: list[str] | None = None) -> int:
     argv, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     try:
-        agent_cfg, params = parse_settings(argv)
+        agent_cfg, params, args = _parse(argv)
+        if args.describe_params:
+            print(describe(), end="")
+            return 0
+        ros_args = ros_arguments(args.params_file, ros_args)
+        resume = checkpoint_file(args.resume, agent_cfg.robot) if args.resume else None
         learner = build_learner(agent_cfg, params)
     except ConfigError as exc:
         print(f"robot_agent: {exc}", file=sys.stderr)
@@ -85,9 +173,33 @@ def main(argv: list[str] | None = None) -> int:
     from robot_agent.node import AgentNode
     from swarm_ros.process import init_node_process
 
-    init_node_process(ros_args)
-    node = AgentNode(agent_cfg, learner)
+    try:
+        init_node_process(ros_args)
+    except Exception as exc:  # rcl refused the ROS arguments (e.g. a bad parameters file)
+        print(f"robot_agent: ROS arguments {' '.join(ros_args)!r}: {_one_line(exc)}",
+              file=sys.stderr)
+        return 2
+    try:
+        node = AgentNode(agent_cfg, learner)
+    except ConfigError as exc:
+        print(f"robot_agent: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    agent_cfg, learner = node.config, node.learner  # with the ROS parameters applied
     log = node.get_logger()
+    if resume is not None:
+        from robot_agent.core.checkpoint import CheckpointError, load_checkpoint, restore
+
+        try:
+            checkpoint = load_checkpoint(resume)
+            restore(learner, checkpoint)
+        except (CheckpointError, OSError) as exc:
+            print(f"robot_agent: --resume {resume}: {_one_line(exc)}", file=sys.stderr)
+            node.destroy_node()
+            rclpy.try_shutdown()
+            return 2
+        label = ", ".join(f"{k} {v}" for k, v in checkpoint.label.items())
+        log.info(f"resumed from {resume} at {label}")
     log.info(f"robot {agent_cfg.robot}/{agent_cfg.robots}: {agent_cfg.algorithm}, "
              f"{learner.total_evaluations} evaluations to run")
     announced = False
@@ -108,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         # A signal shut the context down while a call was under way: a clean stop.
     finally:
+        if rclpy.ok() and not node.flush():  # the last command and Evaluation reach their readers
+            log.warning("not every subscriber acknowledged the last messages within 2 s")
         node.waiter.close()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -7,6 +7,13 @@
                          in   (PSO) the others' bests: the ring neighbours for the moves, all
                               of them for the final choice of the swarm's best
 
+Robustness: the command and best publishers offer a liveliness lease (`QOS_ALIVE`), so the
+world and the other agents notice within about a second that this process is gone; this
+agent in turn does not wait for the bests of a particle whose owner is gone (see
+`wait_for_bests`). With `checkpoint_dir` set, the learner is checkpointed at every safe
+point (PSO: each iteration boundary; Q-learning: each episode start) into
+`checkpoint_dir/robot_<i>.npz`, atomically; `python -m robot_agent --resume` restores it.
+
 The learner is a pure core (`core.pso_agent.PsoAgent`, `core.q_agent.QAgent`); the node turns
 messages into arrays, calls it, and turns its output back into messages.
 """
@@ -15,17 +22,22 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from rclpy.node import Node
 from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
 
+from robot_agent.core.checkpoint import save_checkpoint
 from robot_agent.core.pso_agent import EvaluationResult, PsoAgent, SharedBest, StepOutput
 from robot_agent.core.q_agent import QAgent
+from robot_agent.main import ros_settings
 from robot_agent.settings import AgentConfig, node_name
+from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.topics import (
     QOS,
+    QOS_ALIVE,
     QOS_LIVE,
     evaluation_topic,
     particle_topic,
@@ -44,10 +56,11 @@ class AgentNode(Node):
 
     def __init__(self, config: AgentConfig, learner: PsoAgent | QAgent) -> None:
         super().__init__(node_name(config.robot))
+        config, learner = ros_settings(self, config, learner)  # declared parameters
         self.config, self.learner = config, learner
         i = config.robot
         self.scans: deque[ProximityScan] = deque()
-        self.wheels_pub = self.create_publisher(WheelSpeeds, wheels_topic(i), QOS)
+        self.wheels_pub = self.create_publisher(WheelSpeeds, wheels_topic(i), QOS_ALIVE)
         self.eval_pub = self.create_publisher(Evaluation, evaluation_topic(i), QOS)
         self.command = WheelSpeeds(robot=i)
         self.command.header.frame_id = f"robot_{i}"
@@ -56,7 +69,8 @@ class AgentNode(Node):
         self.best_pubs: dict[int, Any] = {}
         if isinstance(learner, PsoAgent):
             for j in learner.block:
-                self.best_pubs[j] = self.create_publisher(ParticleBest, particle_topic(j), QOS)
+                self.best_pubs[j] = self.create_publisher(ParticleBest, particle_topic(j),
+                                                          QOS_ALIVE)
             for j in range(learner.params.particles):
                 if j not in learner.block:
                     self.create_subscription(ParticleBest, particle_topic(j),
@@ -64,6 +78,15 @@ class AgentNode(Node):
         self.answered = 0
         self.last_step = -1
         self.waiter = Waiter(self)  # a lean wait on the scan (and best) subscriptions
+        # Made after the waiter: the watch's own readers stay out of the lean wait set.
+        others = [j for j in range(learner.params.particles) if j not in learner.block] \
+            if isinstance(learner, PsoAgent) else []
+        self.watch = LivelinessWatch(self, {j: (ParticleBest, particle_topic(j)) for j in others})
+        self.once_gone: set[int] = set()  # particles whose owner was gone at some point
+        self.checkpoint_path = (Path(config.checkpoint_dir) / f"robot_{i}.npz"
+                                if config.checkpoint_dir else None)
+        self._saved_label: dict[str, int] | None = None
+        self.checkpoints = 0
 
     def _on_best(self, msg: ParticleBest) -> None:
         assert isinstance(self.learner, PsoAgent)
@@ -71,22 +94,87 @@ class AgentNode(Node):
                                              np.asarray(msg.position), msg.fitness,
                                              msg.evaluations))
 
+    def _owners_gone(self) -> list[int]:
+        """Particles (of the ones needed) whose owner's publisher is gone right now."""
+        for j in self.watch.poll(force=True):
+            if self.watch.state[j].gone and j not in self.once_gone:
+                self.once_gone.add(int(j))  # type: ignore[call-overload]
+                self.get_logger().warning(
+                    f"the owner of particle {j} is gone: its last known best stands in")
+        return [int(j) for j in self.watch.gone()]  # type: ignore[call-overload]
+
+    def _worth_waiting(self, particle: int, iteration: int) -> bool:
+        """Wait for `particle`'s best of `iteration`? Not if its owner is gone, nor if it was
+        gone once and has not caught up since (a robot restarted from a checkpoint runs
+        behind the swarm: waiting for it would hold every healthy robot back)."""
+        if self.watch.state[particle].gone:
+            return False
+        if particle not in self.once_gone:
+            return True
+        assert isinstance(self.learner, PsoAgent)
+        known = self.learner.received.get(particle, {})
+        return bool(known) and max(known) >= iteration - 1
+
     def wait_for_bests(self) -> None:
-        """Before an iteration starts: spin (wall-bounded) until the neighbours' bests are in."""
+        """Before an iteration starts: wait (wall-bounded) for the neighbours' bests.
+
+        Bests are published before the command that ends an iteration, so in a healthy
+        swarm they are in (or a few ms away) when the next scan arrives: the wait keeps runs
+        reproducible. A particle whose owner is gone (liveliness, within about a second) is
+        not waited for, so a lost neighbour never makes a healthy robot miss its command;
+        the ring goes on with the last known best. `neighbour_timeout` bounds the wait for
+        an owner that is alive but silent.
+        """
         missing = self.learner.missing_bests()
         if not missing:
             return
+        assert isinstance(self.learner, PsoAgent)
+        task = self.learner.tasks[self.learner.task_index]
         deadline = time.monotonic() + self.config.neighbour_timeout
-        while missing and time.monotonic() < deadline:
-            self.waiter.wait(min(0.05, max(0.0, deadline - time.monotonic())))
+        while missing:
+            self._owners_gone()
+            if not any(self._worth_waiting(j, task.iteration - 1) for j in missing):
+                break
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.get_logger().warning(
+                    f"no personal best from particles {missing} within "
+                    f"{self.config.neighbour_timeout} s (their robot is silent?): going on "
+                    f"with the last known ones")
+                break
+            self.waiter.wait(min(0.05, left))
             missing = self.learner.missing_bests()
         if missing:
-            self.get_logger().warning(
-                f"no personal best from particles {missing} within "
-                f"{self.config.neighbour_timeout} s (their robot is gone?): going on with the "
-                f"last known ones")
-            assert isinstance(self.learner, PsoAgent)
             self.learner.proceed_without_missing()
+
+    def save_checkpoint(self) -> None:
+        """At a safe point of the learner, once per safe point: write its checkpoint."""
+        learner = self.learner
+        if self.checkpoint_path is None or not learner.at_safe_point():
+            return
+        label = learner.safe_point_label()
+        if label == self._saved_label:
+            return
+        try:
+            save_checkpoint(learner, self.checkpoint_path)
+        except OSError as exc:
+            self.get_logger().error(
+                f"cannot write the checkpoint {self.checkpoint_path} ({exc.strerror or exc}): "
+                f"going on without checkpoints", once=True)
+            return
+        self._saved_label = label
+        self.checkpoints += 1
+
+    def flush(self, timeout: float = 2.0) -> bool:
+        """Wait (bounded) until every subscriber acknowledged what this node published."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout
+        ok = True
+        for pub in [self.wheels_pub, self.eval_pub, *self.best_pubs.values()]:
+            left = max(0.0, deadline - time.monotonic())
+            ok &= bool(pub.wait_for_all_acked(Duration(seconds=left)))
+        return ok
 
     def answer(self, scan: ProximityScan) -> None:
         """Answer one scan: evaluations and bests first, then the command.
@@ -98,6 +186,7 @@ class AgentNode(Node):
             self.wheels_pub.publish(self.command)
             return
         self.last_step = scan.step
+        self.watch.poll()  # keep the neighbours' liveliness current (at most every 50 ms)
         self.wait_for_bests()
         out = self.learner.on_scan(scan.step, np.asarray(scan.proximity, dtype=np.float64))
         self._publish_results(out, scan)
@@ -107,6 +196,7 @@ class AgentNode(Node):
         cmd.left, cmd.right, cmd.evaluation = out.left, out.right, out.evaluation
         self.wheels_pub.publish(cmd)
         self.answered += 1
+        self.save_checkpoint()  # after the command: the world steps meanwhile
 
     def _publish_results(self, out: StepOutput, scan: ProximityScan) -> None:
         for best in out.share:

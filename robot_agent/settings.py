@@ -19,16 +19,18 @@ PAPER_EPISODES = {"qlearn-table": 1000, "qlearn-nn": 1500}
 class AgentConfig:
     """Which robot this agent drives and how; defaults are the paper's."""
 
-    robot: int = 0
-    robots: int = 4
-    algorithm: Algorithm = "pso"
+    robot: int = 0  # this robot's index, 0-based (it names the node)
+    robots: int = 4  # robots in the arena (PSO splits the particles among them)
+    algorithm: Algorithm = "pso"  # the learner
     control: Literal["cc", "cd", "dd"] = "cc"  # PSO's Braitenberg discretisation
-    seed: int = 0
+    seed: int = 0  # run seed: the learner's random draws follow from it
     evaluation_steps: int = 625  # 20 s at 32 ms: one PSO evaluation or Q-learning episode
     final_evaluations: int = 40  # PSO: tests of the swarm's best at the end
     episodes: int = 0  # Q-learning episodes; 0 = the paper's (1000 table, 1500 network)
     neighbour_timeout: float = 10.0  # wall s to wait for a neighbour's best before going on
     exit_when_done: bool = False  # exit at the end instead of standing still until stopped
+    # Write the learner's checkpoint into this folder at every safe point (empty: never).
+    checkpoint_dir: str = ""
 
     def __post_init__(self) -> None:
         name = type(self).__name__

@@ -1,117 +1,164 @@
-"""`python -m sim_server`: parse and check every setting, then serve the world until stopped."""
+"""`python -m sim_server`: parse and check every setting, then serve the world until stopped.
+
+Settings come from the defaults (the paper's), then `--set KEY=VALUE`, then the flags, then
+the node's ROS parameters (`--params-file FILE`, handed to rcl, and `--ros-args -p key:=value`
+or `--params-file`), which rcl matches to the node's name; every setting is a declared
+parameter of the running node (`ros_settings`), and `LIVE` ones may be set while it runs.
+"""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
-from swarm_common.config import ConfigError, to_mapping
+from swarm_common.config import ConfigError
 from swarm_common.params import (
     build_settings,
-    load_parameters_file,
+    describe_table,
     parse_overrides,
+    ros_arguments,
     split_ros_args,
 )
 
-__all__ = ["main", "parse_settings"]
+if TYPE_CHECKING:
+    from rclpy.node import Node
 
-# Parameters every rclpy node declares itself.
-_ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+    from sim_server.world.interface import World
+
+__all__ = ["LIVE", "build_world", "check_settings", "main", "parse_settings", "ros_settings"]
+
+# Settings the running world reads live, so a ROS `set_parameters` may change them.
+LIVE = ("command_timeout", "command_expiry", "poses_every")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sim_server",
-        description="The PyBullet world of Khepera III robots, as a ROS 2 node.")
+        description="The PyBullet world of Khepera III robots, as a ROS 2 node. ROS arguments "
+                    "follow --ros-args (e.g. --ros-args -p command_timeout:=1.5).")
     p.add_argument("--robots", type=int, help="number of robots (default 4)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], help="default lockstep")
     p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--params-file", help="ROS 2 parameters YAML (world_server: ros__parameters)")
+    p.add_argument("--params-file", help="ROS 2 parameters YAML, read by rcl like --ros-args "
+                   "--params-file (sections /**, world_server, /world_server; wins over --set)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any world or server setting, e.g. --set wheel_slip=0 (repeatable)")
     p.add_argument("--print-params", action="store_true",
-                   help="print the resulting parameters YAML and exit")
+                   help="print the parameters YAML of the defaults, --set and flags, and exit")
+    p.add_argument("--describe-params", action="store_true",
+                   help="print a markdown table of every parameter and exit")
     return p
 
 
+def check_settings(world: WorldConfig, server: ServerConfig) -> None:
+    """Checks that span both classes."""
+    poses = len(server.initial_poses) // 3
+    if server.initial_poses and poses != world.robots:
+        raise ConfigError(f"initial_poses holds {poses} poses for {world.robots} robots: "
+                          f"give x, y, heading for each robot, or none")
+
+
 def parse_settings(argv: list[str]) -> tuple[WorldConfig, ServerConfig, argparse.Namespace]:
-    """Every setting from file, --set and flags (later wins); errors name the bad value."""
+    """Every setting from --set and flags (later wins); errors name the bad value.
+
+    A `--params-file` is only checked here (it exists, is YAML); rcl reads it at start.
+    """
     args = build_parser().parse_args(argv)
-    values: dict[str, Any] = {}
-    if args.params_file:
-        values.update(load_parameters_file(args.params_file, NODE_NAME))
-    values.update(parse_overrides(args.set))
+    values: dict[str, Any] = parse_overrides(args.set)
     for key in ("robots", "clock", "seed"):
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)
     world, server = build_settings(values, WorldConfig, ServerConfig)
+    check_settings(world, server)
+    ros_arguments(args.params_file, [])
     return world, server, args
 
 
-def _apply_ros_parameters(world: WorldConfig, server: ServerConfig
-                          ) -> tuple[WorldConfig, ServerConfig]:
-    """Settings given as ROS parameters (`--ros-args -p key:=value` or `--params-file`) win."""
-    from rclpy.node import Node
+def build_world(config: WorldConfig, server: ServerConfig) -> World:
+    import numpy as np
 
-    probe = Node(NODE_NAME, automatically_declare_parameters_from_overrides=True)
-    try:
-        params: dict[str, Any] = probe.get_parameters_by_prefix("")
-        given = {name: p.value for name, p in params.items() if name not in _ROS_OWN_PARAMETERS}
-    finally:
-        probe.destroy_node()
-    if not given:
-        return world, server
-    values = {**to_mapping(world), **to_mapping(server), **given}
-    return build_settings(values, WorldConfig, ServerConfig)  # type: ignore[return-value]
+    from sim_server.world.pybullet_world import PyBulletWorld
+
+    world = PyBulletWorld(config, seed=server.seed)
+    if server.initial_poses:
+        world.set_poses(np.asarray(server.initial_poses, dtype=np.float64).reshape(-1, 3))
+    return world
+
+
+def ros_settings(node: Node, world: World, config: WorldConfig, server: ServerConfig
+                 ) -> tuple[World, WorldConfig, ServerConfig]:
+    """The world node's settings with its ROS parameter overrides, declared as parameters.
+
+    Called by `WorldServer.__init__` before anything uses the settings. Raises ConfigError
+    for an unknown key or a bad value; a world whose settings changed is built anew.
+    """
+    from swarm_ros.parameters import declare_settings, parameter_overrides, with_overrides
+
+    new_config, new_server = with_overrides(parameter_overrides(node), (config, server))
+    check_settings(new_config, new_server)
+    if (new_config, new_server.seed, new_server.initial_poses) != (
+            config, server.seed, server.initial_poses):
+        world.close()
+        world = build_world(new_config, new_server)
+    declare_settings(node, {"config": new_config, "server": new_server}, live=LIVE)
+    return world, new_config, new_server
+
+
+def describe() -> str:
+    """The markdown table of the world's parameters."""
+    return describe_table([(NODE_NAME, (WorldConfig, ServerConfig))], {NODE_NAME: LIVE})
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
-    import numpy as np
-    import rclpy
-
     argv, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     try:
         world_cfg, server_cfg, args = parse_settings(argv)
+        ros_args = ros_arguments(args.params_file, ros_args)
     except ConfigError as exc:
         print(f"sim_server: {exc}", file=sys.stderr)
         return 2
+    if args.describe_params:
+        print(describe(), end="")
+        return 0
     if args.print_params:
         from swarm_common.params import to_parameters_yaml
 
         print(to_parameters_yaml(NODE_NAME, world_cfg, server_cfg), end="")
         return 0
 
+    import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from sim_server.node import WorldServer
-    from sim_server.world.pybullet_world import PyBulletWorld
+    from sim_server.node import RobotLost, WorldServer
     from swarm_ros.process import init_node_process
 
-    init_node_process(ros_args)
     try:
-        world_cfg, server_cfg = _apply_ros_parameters(world_cfg, server_cfg)
+        init_node_process(ros_args)
+    except Exception as exc:  # rcl refused the ROS arguments (e.g. a bad parameters file)
+        print(f"sim_server: ROS arguments {' '.join(ros_args)!r}: {_one_line(exc)}",
+              file=sys.stderr)
+        return 2
+    world = build_world(world_cfg, server_cfg)
+    try:
+        node = WorldServer(world, world_cfg, server_cfg)
     except ConfigError as exc:
         print(f"sim_server: {exc}", file=sys.stderr)
+        world.close()
         rclpy.try_shutdown()
         return 2
-    world = PyBulletWorld(world_cfg, seed=server_cfg.seed)
-    if server_cfg.initial_poses:
-        poses = np.asarray(server_cfg.initial_poses, dtype=np.float64).reshape(-1, 3)
-        if len(poses) != world_cfg.robots:
-            print(f"sim_server: initial_poses holds {len(poses)} poses for "
-                  f"{world_cfg.robots} robots", file=sys.stderr)
-            world.close()
-            rclpy.try_shutdown()
-            return 2
-        world.set_poses(poses)
-    node = WorldServer(world, world_cfg, server_cfg)
+    world = node.world
     code = 0
     try:
-        if server_cfg.clock == "lockstep":
+        if node.server.clock == "lockstep":
             node.run_lockstep()
         else:
             node.run_realtime()
@@ -120,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     except TimeoutError as exc:
         node.get_logger().error(str(exc))
         code = 3
+    except RobotLost as exc:  # on_robot_lost = stop
+        node.get_logger().error(str(exc))
+        code = 4
     except Exception:
         if rclpy.ok():
             raise

@@ -6,7 +6,13 @@ Topics (robot i = 0 .. robots-1):
   /robot_<i>/wheels      swarm_msgs/WheelSpeeds   robot i's command answering step k
   /robot_<i>/cmd_vel     geometry_msgs/Twist      real-time driving by any ROS client
   /world/poses           geometry_msgs/PoseArray  ground truth (x, y, heading)
-  /world/status          diagnostic_msgs/DiagnosticStatus  step, misses, rejected commands
+  /world/status          diagnostic_msgs/DiagnosticStatus  step, misses, rejected commands, lost
+  /diagnostics           diagnostic_msgs/DiagnosticArray   the same, with levels, per robot
+
+A robot whose agent is gone (the liveliness of its command publisher lapsed, or the agent
+left) is "lost": the world stops waiting for it and applies `on_robot_lost` (park, remove or
+stop); its first valid command afterwards takes it back in (re-posed, as at an evaluation
+start).
 
 The node only turns messages into arrays and back; the model is `sim_server.world`.
 """
@@ -20,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, Twist
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -28,11 +34,14 @@ from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
 from sim_server.commands import CommandGate
+from sim_server.main import ros_settings
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
 from sim_server.world.khepera import KHEPERA
+from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.topics import (
+    DIAGNOSTICS,
     POSES,
     QOS,
     QOS_LIVE,
@@ -43,7 +52,14 @@ from swarm_ros.topics import (
 )
 from swarm_ros.waiter import Waiter
 
-__all__ = ["WorldServer"]
+__all__ = ["RobotLost", "WorldServer"]
+
+# Where a removed robot waits for its agent: far outside the arena, one metre apart.
+_OUTSIDE = (5.0, 5.0)
+
+
+class RobotLost(RuntimeError):
+    """A robot's agent was lost and `on_robot_lost` is `stop`."""
 
 
 class WorldServer(Node):
@@ -51,6 +67,7 @@ class WorldServer(Node):
 
     def __init__(self, world: World, config: WorldConfig, server: ServerConfig) -> None:
         super().__init__(NODE_NAME)
+        world, config, server = ros_settings(self, world, config, server)  # declared parameters
         self.world, self.config, self.server = world, config, server
         n = config.robots
         self.gate = CommandGate(n)
@@ -64,6 +81,7 @@ class WorldServer(Node):
         self.clock_pub = self.create_publisher(Clock, "/clock", QOS)
         self.poses_pub = self.create_publisher(PoseArray, POSES, QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, STATUS, 10)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self.scan_pubs = [self.create_publisher(ProximityScan, proximity_topic(i), QOS)
                           for i in range(n)]
         self.scans = [ProximityScan(robot=i) for i in range(n)]
@@ -78,6 +96,13 @@ class WorldServer(Node):
         self.pose_array.header.frame_id = "arena"
         self.pose_array.poses = [Pose() for _ in range(n)]
         self.waiter = Waiter(self)  # the lockstep loop's lean wait on the command topics
+        # Made after the waiter: its own readers stay out of the lean wait set.
+        self.watch = LivelinessWatch(self, {i: (WheelSpeeds, wheels_topic(i)) for i in range(n)})
+        self.lost = np.zeros(n, dtype=bool)
+        self.lost_events = np.zeros(n, dtype=np.int64)
+        self.returns = np.zeros(n, dtype=np.int64)
+        self.removed_at: dict[int, np.ndarray] = {}  # robot -> pose it left the arena from
+        self._misses_reported = 0
 
     # --- commands -------------------------------------------------------------------------
     def _warn(self, robot: int, reason: str, detail: str) -> None:
@@ -104,6 +129,8 @@ class WorldServer(Node):
             return
         self.wheels[topic_robot] = (msg.left, msg.right)
         self.received[topic_robot] = True
+        if self.lost[topic_robot]:
+            self._take_back(topic_robot)
         self.pending_eval[topic_robot] = msg.evaluation
         self.last_command_time[topic_robot] = time.monotonic()
 
@@ -163,10 +190,87 @@ class WorldServer(Node):
                                   "misses": int(self.misses.sum())}
         values.update({f"misses_robot_{i}": int(m) for i, m in enumerate(self.misses)})
         values.update({f"rejected_{k}": v for k, v in sorted(self.gate.rejected.items())})
+        values["lost"] = ",".join(map(str, np.flatnonzero(self.lost))) or "none"
+        values.update({f"lost_robot_{i}": int(m) for i, m in enumerate(self.lost_events)})
+        values.update({f"returned_robot_{i}": int(m) for i, m in enumerate(self.returns)})
         status = DiagnosticStatus(name=NODE_NAME, hardware_id="world",
                                   message=f"step {self.world.step_count}")
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         self.status_pub.publish(status)
+        self.diagnostics_pub.publish(self._diagnostics(status))
+
+    def _diagnostics(self, world_status: DiagnosticStatus) -> DiagnosticArray:
+        """The status with levels for ROS tools: WARN while robots miss commands or are lost."""
+        misses = int(self.misses.sum())
+        missing = misses > self._misses_reported
+        self._misses_reported = misses
+        array = DiagnosticArray()
+        sec, nsec = self._stamp()
+        array.header.stamp.sec, array.header.stamp.nanosec = sec, nsec
+        world = DiagnosticStatus(name=f"{NODE_NAME}: world", hardware_id="world",
+                                 values=world_status.values)
+        lost = np.flatnonzero(self.lost).tolist()
+        if lost:
+            world.level, world.message = DiagnosticStatus.WARN, f"robots {lost} lost"
+        elif missing:
+            world.level, world.message = DiagnosticStatus.WARN, "robots miss commands"
+        else:
+            world.level, world.message = DiagnosticStatus.OK, f"step {self.world.step_count}"
+        array.status.append(world)
+        for i in range(self.config.robots):
+            robot = DiagnosticStatus(name=f"{NODE_NAME}: robot_{i}", hardware_id=f"robot_{i}")
+            robot.values = [KeyValue(key="misses", value=str(int(self.misses[i]))),
+                            KeyValue(key="lost", value=str(bool(self.lost[i])).lower())]
+            if self.lost[i]:
+                robot.level, robot.message = DiagnosticStatus.WARN, "lost: its agent is gone"
+            else:
+                robot.level, robot.message = DiagnosticStatus.OK, "stepping"
+            array.status.append(robot)
+        return array
+
+    # --- robots lost and back --------------------------------------------------------------
+    def check_agents(self, force: bool = False) -> None:
+        """Notice agents that are gone (liveliness; polled at most every 50 ms) and lose
+        their robots. Raises RobotLost when `on_robot_lost` is `stop` and one was lost."""
+        for key in self.watch.poll(force):
+            state = self.watch.state[key]
+            i = int(key)  # type: ignore[call-overload]
+            if state.gone and not self.lost[i]:
+                self._lose(i, state.failed)
+
+    def _lose(self, i: int, failed: bool) -> None:
+        self.lost[i] = True
+        self.lost_events[i] += 1
+        self.wheels[i] = 0.0
+        self._last_status = -math.inf  # report it at once
+        policy = self.server.on_robot_lost
+        why = ("its commands' liveliness lapsed (killed, hung or cut off)" if failed
+               else "its agent left")
+        if policy == "stop" and failed:
+            raise RobotLost(f"robot {i} lost at step {self.world.step_count}: {why}; "
+                            f"on_robot_lost = stop ends the run")
+        if policy == "remove":
+            poses = self.world.poses()
+            self.removed_at[i] = poses[i].copy()
+            self.world.place_robot(i, np.array([_OUTSIDE[0] + i, _OUTSIDE[1], 0.0]))
+        self.get_logger().warning(
+            f"robot {i} lost at step {self.world.step_count}: {why}; the world steps on "
+            f"without it ({'it left the arena' if policy == 'remove' else 'it parks'})")
+
+    def _take_back(self, i: int) -> None:
+        """The first accepted command of a lost robot: it is back from the next step on."""
+        self.lost[i] = False
+        self.returns[i] += 1
+        self.evaluation[i] = None  # whatever id it sends is new: the world re-poses it
+        pose = self.removed_at.pop(i, None)
+        if pose is not None and not self.config.randomise_poses:
+            self.world.place_robot(i, pose)
+        self._last_status = -math.inf
+        self.get_logger().info(f"robot {i} is back at step {self.world.step_count}")
+
+    def all_gone(self) -> bool:
+        """Every robot's agent has come and gone (done or lost)."""
+        return all(self.watch.state[i].gone for i in range(self.config.robots))
 
     # --- stepping -------------------------------------------------------------------------
     def advance(self) -> None:
@@ -209,8 +313,8 @@ class WorldServer(Node):
             if now > deadline:
                 missing = [i for i in range(self.config.robots) if not self.received[i]]
                 raise TimeoutError(f"robots {missing} never answered step 0")
-        timeout = self.server.command_timeout
         max_steps = self.server.max_steps
+        poll = self.watch.interval
         while rclpy.ok():
             self.advance()
             if max_steps and self.world.step_count >= max_steps:
@@ -218,17 +322,31 @@ class WorldServer(Node):
             self.received[:] = False
             self.expected_step = self.world.step_count
             self.publish_step()
-            until = time.monotonic() + timeout
-            while not self.received.all():
+            until = time.monotonic() + self.server.command_timeout  # settable live
+            while not (self.received | self.lost).all():
                 left = until - time.monotonic()
                 if left <= 0:
                     self._count_misses()
                     break
-                self.waiter.wait(left)
+                self.waiter.wait(min(left, poll))
+                self.check_agents()
+            while self.lost.all() and rclpy.ok():  # nobody to step for: wait for a return
+                if self.server.exit_when_done and self.all_gone():
+                    log.info("every robot's agent is done or gone: exiting")
+                    return
+                self.publish_status()
+                until = time.monotonic() + 0.5
+                while time.monotonic() < until and not self.received.any():
+                    self.waiter.wait(poll)
+                    self.check_agents(force=True)
+                if self.received.any():
+                    break
+                self.publish_step()  # a returning agent answers the current step
 
     def _count_misses(self) -> None:
         self._last_status = -math.inf  # report every miss at once: the run's result counts them
-        for i in np.flatnonzero(~self.received):
+        self.check_agents(force=True)  # a robot found lost now is not counted a miss
+        for i in np.flatnonzero(~self.received & ~self.lost):
             self.misses[i] += 1
             self.wheels[i] = 0.0
             self.get_logger().warning(
@@ -244,6 +362,10 @@ class WorldServer(Node):
             now = time.monotonic()
             stale = now - self.last_command_time > self.server.command_expiry
             self.wheels[stale] = 0.0
+            self.check_agents()
+            if self.server.exit_when_done and self.all_gone():
+                self.get_logger().info("every robot's agent is done or gone: exiting")
+                break
             self.publish_step()
             self.advance()
             if self.server.max_steps and self.world.step_count >= self.server.max_steps:
@@ -256,5 +378,7 @@ class WorldServer(Node):
 
     def summary(self) -> str:
         rejected = ", ".join(f"{k} {v}" for k, v in sorted(self.gate.rejected.items())) or "none"
+        lost = f"; robots lost {self.lost_events.tolist()}, back {self.returns.tolist()}" \
+            if self.lost_events.any() else ""
         return (f"stopped at step {self.world.step_count} (t = {self.world.time:.2f} s); "
-                f"misses {self.misses.tolist()}; rejected commands: {rejected}")
+                f"misses {self.misses.tolist()}; rejected commands: {rejected}{lost}")

@@ -16,7 +16,8 @@ NODE_NAME = "world_server"
 class ServerConfig:
     """How the world server steps and what it publishes."""
 
-    seed: int = 0
+    seed: int = 0  # run seed: start poses, sensor noise and wheel slip follow from it
+    # lockstep: step k waits for every robot's command for k; realtime: step at wall rate
     clock: Literal["lockstep", "realtime"] = "lockstep"
     # Lockstep: wall seconds to wait for a robot's command before it counts as a miss.
     command_timeout: float = 2.0
@@ -34,6 +35,12 @@ class ServerConfig:
     # Start poses x0, y0, heading0, x1, ... (m, rad; empty: random). Evaluation ids still
     # re-pose robots unless the world's randomise_poses is false.
     initial_poses: tuple[float, ...] = ()
+    # A robot whose agent is gone (its command publisher's liveliness lapsed, or it left):
+    # park: it stands still where it is, an obstacle; remove: it leaves the arena until its
+    # agent returns; stop: the world ends the run (exit code 4) when an agent is lost.
+    on_robot_lost: Literal["park", "remove", "stop"] = "park"
+    # Exit (code 0) once every robot's agent has come and gone (done or lost).
+    exit_when_done: bool = False
 
     def __post_init__(self) -> None:
         name = type(self).__name__

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 
 # Publishers: reliable, and deep enough that a lockstep exchange never loses a message to a
 # slow reader; transient-local, so a reader that matches late (the recorder) still gets the
@@ -12,6 +19,23 @@ QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                  history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 QOS_LIVE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+# The lockstep publishers of the agents (commands, shared bests) also offer a liveliness lease:
+# DDS asserts it while the process lives, so a reader learns within about a lease that a
+# writer is gone (killed, or cut off), far sooner than the ROS graph (swarm_ros.liveliness).
+# Readers keep the default (infinite) requested lease, so any publisher stays compatible.
+LIVELINESS_LEASE = 0.5  # s
+QOS_ALIVE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                       liveliness=LivelinessPolicy.AUTOMATIC,
+                       liveliness_lease_duration=Duration(seconds=LIVELINESS_LEASE))
+# The reader that watches their liveliness (swarm_ros.liveliness): it must request a finite
+# lease to hear of liveliness at all; best effort, depth 1, its messages are never taken.
+WATCH_LEASE = 1.0  # s
+QOS_WATCH = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE,
+                       liveliness=LivelinessPolicy.AUTOMATIC,
+                       liveliness_lease_duration=Duration(seconds=WATCH_LEASE))
 # Latched for late joiners (the recorder, a user's inspection tool).
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST,
@@ -23,6 +47,7 @@ EVALUATION = "/robot_{}/evaluation"
 PARTICLE_BEST = "/pso/particle_{}/best"
 POSES = "/world/poses"
 STATUS = "/world/status"
+DIAGNOSTICS = "/diagnostics"
 RUN_INFO = "/run/info"
 
 

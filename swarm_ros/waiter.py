@@ -1,10 +1,17 @@
-"""A lean wait on a fixed set of subscriptions, for the lockstep hot path.
+"""A lean wait on a fixed set of subscriptions and services, for the lockstep hot path.
 
 rclpy's executors rebuild their wait set on every turn from every entity of the node,
 including each publisher's and subscription's QoS event handlers; on this machine that costs
 more than the message exchange itself. The lockstep loops wait on a few subscriptions known
-in advance, so `Waiter` builds one wait set with just those (and the context's signal guard,
-so Ctrl-C and SIGTERM still end a wait at once) and reuses it.
+in advance, so `Waiter` builds one wait set with just those, the node's service servers (the
+parameter services and `~/get_type_description`, so that ROS tools get their answers), and
+the context's signal guard (so Ctrl-C and SIGTERM still end a wait at once), and reuses it.
+
+The wait set is rclpy's private `_rclpy.WaitSet` (`rclpy.impl.implementation_singleton`):
+rclpy 7 (Jazzy) has no public wait-set class (rclpy's own `wait_for_message` and executors
+use the same private one), and the public alternative, an executor, is the per-turn rebuild
+this module exists to avoid. Taking messages and requests goes through the entities' own
+handles (`Subscription.handle`, `Service.handle`, `Service.send_response`) as the executors do.
 """
 
 from __future__ import annotations
@@ -22,24 +29,29 @@ __all__ = ["Waiter"]
 
 
 class Waiter:
-    """Waits for messages on `subscriptions` of `node` and calls their callbacks."""
+    """Waits for messages on `subscriptions` and requests to `services` of `node` (default:
+    all of the node's, as they are when the Waiter is made) and calls their callbacks."""
 
-    def __init__(self, node: Node, subscriptions: Iterable[Any] | None = None) -> None:
+    def __init__(self, node: Node, subscriptions: Iterable[Any] | None = None,
+                 services: Iterable[Any] | None = None) -> None:
         self.node = node
         self.context = node.context
         self.subscriptions = list(node.subscriptions if subscriptions is None else subscriptions)
+        self.services = list(node.services if services is None else services)
         self._stack = ExitStack()
         self._sigint = SignalHandlerGuardCondition(self.context)
-        for sub in self.subscriptions:
-            self._stack.enter_context(sub.handle)
+        for entity in (*self.subscriptions, *self.services):
+            self._stack.enter_context(entity.handle)
         self._stack.enter_context(self._sigint.handle)
         self._by_pointer = {sub.handle.pointer: sub for sub in self.subscriptions}
-        self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, 0, 0,
+        self._services_by_pointer = {srv.handle.pointer: srv for srv in self.services}
+        self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, len(self.services), 0,
                                         self.context.handle)
 
     def wait(self, timeout_sec: float) -> int:
-        """Wait up to `timeout_sec` for any message; dispatch all that are in; return how many.
+        """Wait up to `timeout_sec` for any message or request; dispatch all that are in.
 
+        Returns how many messages were taken (service requests are answered, not counted).
         Raises ExternalShutdownException when the context is shut down (SIGINT, SIGTERM).
         """
         if not self.context.ok():
@@ -48,6 +60,8 @@ class Waiter:
         ws.clear_entities()
         for sub in self.subscriptions:
             ws.add_subscription(sub.handle)
+        for srv in self.services:
+            ws.add_service(srv.handle)
         ws.add_guard_condition(self._sigint.handle)
         ws.wait(max(0, int(timeout_sec * 1e9)))
         if not self.context.ok():
@@ -59,11 +73,29 @@ class Waiter:
                 while (info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
                     sub.callback(info[0])
                     taken += 1
+            if self.services:
+                for pointer in ws.get_ready_entities("service"):
+                    self._serve(self._services_by_pointer[pointer])
         except RuntimeError:
             if not self.context.ok():  # a signal shut the context down under the take
                 raise ExternalShutdownException from None
             raise
         return taken
+
+    def _serve(self, srv: Any) -> None:
+        """Answer every request waiting at `srv`; a failing callback is logged, not raised:
+        a bad request from a ROS tool must never stop the node."""
+        while True:
+            request, header = srv.handle.service_take_request(srv.srv_type.Request)
+            if header is None:
+                return
+            try:
+                response = srv.callback(request, srv.srv_type.Response())
+                srv.send_response(response, header)
+            except Exception as exc:  # see the docstring
+                self.node.get_logger().error(
+                    f"service {srv.srv_name}: request not answered ({type(exc).__name__}: "
+                    f"{exc})", throttle_duration_sec=2.0)
 
     def close(self) -> None:
         self._stack.close()

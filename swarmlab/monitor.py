@@ -90,41 +90,61 @@ class Monitor:
 
     # --- result -----------------------------------------------------------------------------
     def result(self, config: dict[str, Any], wall: float) -> dict[str, Any]:
+        """What the run did, for result.json; also of a run stopped part way.
+
+        A partial run keeps every evaluation that arrived: PSO's iterations with the number of
+        particles reported, Q-learning's episodes up to the furthest robot (`per_robot` is None
+        for a robot not there yet, `mean_reward` over those that are). `final` is over what
+        arrived of the final tests / final window (`n` of `expected_n`); its `mean` and `std`
+        are None when nothing did, and `per_robot` is None for a robot without any.
+        """
         world, agent, learner = config["world"], config["agent"], config["learner"]
         t_e = agent["evaluation_steps"] * world["control_period"]
         out: dict[str, Any] = {"algorithm": self.algorithm, "robots": self.robots,
                                "config": config}
         if self.algorithm == "pso":
             out["iterations"] = self._pso_curve(t_e, learner)
-            finals = [e.fitness for ev in self.evaluations for e in ev if e.kind == "final"]
-            per_robot = [float(np.mean([e.fitness for e in ev if e.kind == "final"]))
-                         for ev in self.evaluations if any(e.kind == "final" for e in ev)]
+            particles = int(learner["particles"])
+            out["iterations_completed"] = sum(len(b) == particles for b in self.bests.values())
+            finals = [[e.fitness for e in ev if e.kind == "final"] for ev in self.evaluations]
+            expected_n = int(agent["final_evaluations"]) * self.robots
             what = f"mean of {agent['final_evaluations']} final evaluations on each robot"
-            values = finals
             best = [e for ev in self.evaluations for e in ev if e.kind == "final"]
             out["best_position"] = list(best[0].position) if best else []
         else:
-            episodes = min(len(e) for e in self.evaluations)
-            rewards = np.array([[e.fitness for e in ev[:episodes]] for ev in self.evaluations])
-            out["episodes"] = [{"episode": k, "mean_reward": float(rewards[:, k].mean()),
-                                "per_robot": rewards[:, k].tolist()} for k in range(episodes)]
-            first, end = final_window(self.algorithm, episodes)
-            values = rewards[:, first:end].ravel().tolist()
-            per_robot = rewards[:, first:end].mean(axis=1).tolist()
+            counts = [len(e) for e in self.evaluations]
+            episodes = []
+            for k in range(max(counts, default=0)):
+                per = [float(ev[k].fitness) if k < len(ev) else None for ev in self.evaluations]
+                got = [v for v in per if v is not None]
+                episodes.append({"episode": k, "mean_reward": float(np.mean(got)),
+                                 "per_robot": per})
+            out["episodes"] = episodes
+            out["episodes_completed"] = min(counts, default=0)
+            # The window of the planned run (the paper's last fifth / third), however far it got.
+            first, end = final_window(self.algorithm, max(self.expected, default=0))
+            finals = [[e.fitness for e in ev[first:end]] for ev in self.evaluations]
+            expected_n = (end - first) * self.robots
             what = f"mean reward of episodes {first}-{end - 1} of every robot"
-        out["final"] = {"mean": float(np.mean(values)) if values else math.nan,
-                        "std": float(np.std(values)) if values else math.nan,
-                        "n": len(values), "per_robot": per_robot, "what": what}
+        values = [f for fs in finals for f in fs]
+        if len(values) < expected_n:
+            what += f"; partial: {len(values)} of {expected_n}"
+        out["final"] = {"mean": float(np.mean(values)) if values else None,
+                        "std": float(np.std(values)) if values else None,
+                        "n": len(values), "expected_n": expected_n,
+                        "per_robot": [float(np.mean(fs)) if fs else None for fs in finals],
+                        "what": what}
         sim = self.sim_time()
         out.update({"wall_time_s": wall, "sim_time_s": sim,
-                    "real_time_factor": sim / wall if wall else math.nan,
+                    "real_time_factor": sim / wall if wall > 0 else None,
                     "missed_commands": int(self.status.get("misses", 0)),
                     "misses_per_robot": [int(self.status.get(f"misses_robot_{i}", 0))
                                          for i in range(self.robots)],
                     "rejected_commands": {k[len("rejected_"):]: int(v)
                                           for k, v in self.status.items()
                                           if k.startswith("rejected_")},
-                    "evaluations_received": [len(e) for e in self.evaluations]})
+                    "evaluations_received": [len(e) for e in self.evaluations],
+                    "evaluations_expected": [int(n) for n in self.expected]})
         return out
 
     def _pso_curve(self, t_e: float, learner: dict[str, Any]) -> list[dict[str, Any]]:
@@ -133,6 +153,8 @@ class Monitor:
         curve = []
         for t in sorted(self.bests):
             fitness = self.bests[t]
+            if not fitness:
+                continue
             curve.append({
                 "iteration": t, "best_fitness": max(fitness.values()),
                 "particles_reported": len(fitness),
@@ -142,7 +164,10 @@ class Monitor:
 
 
 class Progress:
-    """One status line on stderr: rewritten in place on a terminal, every 10 s otherwise."""
+    """One status line on stderr: rewritten in place on a terminal, every 10 s otherwise.
+
+    A stderr that is gone (the terminal hung up, the reader of the pipe left) turns it off
+    instead of raising: the run must still stop cleanly and write result.json."""
 
     def __init__(self, enabled: bool = True) -> None:
         self.enabled = enabled
@@ -157,16 +182,20 @@ class Progress:
         now = time.monotonic()
         if self.tty:
             if now - self.last >= 0.2:
-                sys.stderr.write("\r\033[K" + line)
-                sys.stderr.flush()
+                self._write("\r\033[K" + line)
                 self.last = now
         elif now - self.last >= 10.0:
-            print(line, file=sys.stderr, flush=True)
+            self._write(line + "\n")
             self.last = now
 
     def done(self, line: str) -> None:
         if not self.enabled:
             return
-        if self.tty:
-            sys.stderr.write("\r\033[K")
-        print(line, file=sys.stderr, flush=True)
+        self._write(("\r\033[K" if self.tty else "") + line + "\n")
+
+    def _write(self, text: str) -> None:
+        try:
+            sys.stderr.write(text)
+            sys.stderr.flush()
+        except OSError:
+            self.enabled = False

@@ -58,12 +58,12 @@ __all__ = [
 class QNetParams:
     """Neural-network Q-learning settings; defaults are the paper's Table III where it has one."""
 
-    hidden: int = 18
-    gamma: float = 0.5
-    alpha0: float = 1.0
+    hidden: int = 18  # hidden units
+    gamma: float = 0.5  # discount factor
+    alpha0: float = 1.0  # initial learning rate
     alpha_decay: float = 1.000001  # alpha <- alpha / alpha_decay per step
     learning_episodes: int = 1000  # alpha = 0 (no learning) from then on
-    temperature0: float = 20.0
+    temperature0: float = 20.0  # initial softmax temperature
     temperature_decay: float = 1.000007  # T <- T / temperature_decay per step
     temperature_min: float = 0.0  # the paper gives no floor; 0 keeps its schedule
     backprop_repeats: int = 4  # gradient steps per control step, same input and target
@@ -76,7 +76,7 @@ class QNetParams:
     # near-wall ones (interference in online backprop); much smaller ones only slow it down.
     learning_rate: float = 0.1
     init_scale: float = 0.5  # initial weights and biases uniform in [-init_scale, init_scale]
-    levels: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    levels: tuple[float, ...] = (-1.0, 0.0, 1.0)  # speed levels per wheel
 
     def __post_init__(self) -> None:
         name = type(self).__name__

@@ -63,10 +63,10 @@ class QTableParams:
     gamma: float = 0.5  # discount factor
     alpha0: float = 1.0  # initial learning rate
     alpha_decay: float = 1.0001  # alpha <- alpha / alpha_decay per step
-    alpha_min: float = 0.3
+    alpha_min: float = 0.3  # floor of the learning rate
     temperature0: float = 20.0  # initial softmax temperature
     temperature_decay: float = 1.0008  # T <- T / temperature_decay per step
-    temperature_min: float = 0.05
+    temperature_min: float = 0.05  # floor of the softmax temperature
     threshold: float = SENSOR_THRESHOLD  # proximity >= threshold is an obstacle bit
     levels: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)  # speed levels per wheel
     schedule: str = "step"  # "step": alpha and T decay every step; "state": per state

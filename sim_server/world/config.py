@@ -15,7 +15,7 @@ __all__ = ["WorldConfig"]
 class WorldConfig:
     """The arena and its sources of uncertainty. Defaults are the paper's set-up."""
 
-    robots: int = 4
+    robots: int = 4  # robots in the arena
     arena_size: float = 1.0  # m, square side; the arena is centred on the origin
     control_period: float = 0.032  # s (a 20 s evaluation = 625 steps)
     physics_substeps: int = 4  # physics steps per control period

@@ -37,6 +37,10 @@ class World(Protocol):
         """Place the robots at `poses` (robots, 3) exactly (tests, pictures)."""
         ...
 
+    def place_robot(self, robot: int, pose: np.ndarray) -> None:
+        """Place robot `robot` at `pose` (x, y, heading) exactly, at rest; the others stay."""
+        ...
+
     def randomise_poses(self, which: np.ndarray | None = None) -> None:
         """Give the robots where `which` (robots,) is true (all if None) a random valid pose:
         uniform inside the arena, clear of walls and other robots, uniform heading."""

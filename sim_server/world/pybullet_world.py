@@ -225,6 +225,18 @@ class PyBulletWorld:
             self._place(i, p[i])
         self._set_pose_cache(p)
 
+    def place_robot(self, robot: int, pose: np.ndarray) -> None:
+        """Place robot `robot` at `pose` (x, y, heading) exactly, at rest; the others stay
+        (e.g. out of the arena and back, for a robot whose agent is gone)."""
+        p = np.asarray(pose, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"pose {p.tolist()}: expected three finite numbers x, y, heading")
+        poses = self._poses.copy()
+        poses[robot] = p
+        poses[robot, 2] = _wrap(p[2:3])[0]
+        self._place(robot, poses[robot])
+        self._set_pose_cache(poses)
+
     def randomise_poses(self, which: np.ndarray | None = None) -> None:
         """Give the robots where `which` (robots,) is true (all if None) a random valid pose:
         x, y uniform where the body plus `config.pose_clearance` is clear of the walls and of

@@ -1,0 +1,111 @@
+"""Which publishers of a few topics are alive: DDS liveliness, polled without an executor.
+
+The ROS graph is no use for noticing a dead process: Fast DDS keeps a killed participant's
+endpoints in the graph until its participant lease (20 s) runs out. Liveliness is per
+writer: our lockstep publishers offer `LIVELINESS_LEASE` (`topics.QOS_ALIVE`), DDS asserts it
+on their behalf while the process lives, and a reader's liveliness-changed status says
+within about a lease when a writer is gone. A writer that is destroyed cleanly (the process
+exits) leaves `alive_count` without entering `not_alive_count`; one whose lease ran out (a
+killed process, a cut link) enters `not_alive_count`.
+
+The lockstep loops wait in `Waiter` on their subscriptions only; this module keeps a wait
+set of its own with just the liveliness event handlers of its watch readers and polls it
+without blocking, so a world step pays nothing unless it asks (at most every `interval`
+wall seconds). (rclpy has no public reusable wait set; the private one is what its own
+executors use.)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Hashable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from rclpy.event_handler import (
+    QoSSubscriptionEventType,
+    SubscriptionEventCallbacks,
+)
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+from swarm_ros.topics import QOS_WATCH
+
+__all__ = ["Liveliness", "LivelinessWatch"]
+
+
+@dataclass(frozen=True)
+class Liveliness:
+    """The writers of one watched topic, as DDS last reported them."""
+
+    alive: int = 0  # writers asserting liveliness
+    not_alive: int = 0  # writers whose lease ran out (killed, unreachable)
+    seen: bool = False  # some writer was alive at some point
+    failed: bool = False  # gone because a lease ran out (not a clean leave)
+
+    @property
+    def gone(self) -> bool:
+        return self.seen and self.alive == 0
+
+
+class LivelinessWatch:
+    """Liveliness of the writers of each watched topic (key -> (message type, topic)).
+
+    Each topic gets a reader of its own that requests `WATCH_LEASE`: only such a reader
+    hears of liveliness, and only writers offering at most that lease (ours: `QOS_ALIVE`)
+    match it, so writers with other QoS (a user's tool) are simply not watched. Its
+    messages are never taken (history depth 1); create the watch after the node's `Waiter`
+    so that the lean wait set does not include these readers.
+    """
+
+    def __init__(self, node: Node, topics: Mapping[Hashable, tuple[Any, str]],
+                 interval: float = 0.05) -> None:
+        self.node, self.interval = node, interval
+        self.state: dict[Hashable, Liveliness] = {k: Liveliness() for k in topics}
+        callbacks = SubscriptionEventCallbacks(liveliness=lambda _info: None,
+                                               incompatible_qos=lambda _info: None)
+        self._handlers: list[tuple[Hashable, Any]] = []
+        for key, (msg_type, topic) in topics.items():
+            sub = node.create_subscription(msg_type, topic, lambda _m: None, QOS_WATCH,
+                                           event_callbacks=callbacks, raw=True)
+            handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
+            handler = next(h for h in handlers if h.event_type ==
+                           QoSSubscriptionEventType.RCL_SUBSCRIPTION_LIVELINESS_CHANGED)
+            self._handlers.append((key, handler))
+        self._wait_set = _rclpy.WaitSet(0, 0, 0, 0, 0, len(self._handlers),
+                                        node.context.handle)
+        self._next = 0.0
+
+    def gone(self) -> list[Hashable]:
+        return [k for k, s in self.state.items() if s.gone]
+
+    def poll(self, force: bool = False) -> list[Hashable]:
+        """Take the pending liveliness events (without blocking); the keys that changed.
+
+        Does nothing until `interval` wall seconds have passed since the last poll, unless
+        `force`.
+        """
+        now = time.monotonic()
+        if not self._handlers or (not force and now < self._next):
+            return []
+        self._next = now + self.interval
+        ws = self._wait_set
+        ws.clear_entities()
+        for _, handler in self._handlers:
+            handler.add_to_wait_set(ws)
+        ws.wait(0)
+        changed = []
+        for key, handler in self._handlers:
+            if not handler.is_ready(ws):
+                continue
+            info = handler.take_data()
+            if info is None:
+                continue
+            old = self.state[key]
+            alive, not_alive = int(info.alive_count), int(info.not_alive_count)
+            failed = alive == 0 and (not_alive > old.not_alive if old.alive else old.failed)
+            new = Liveliness(alive, not_alive, old.seen or alive > 0 or not_alive > 0, failed)
+            if new != old:
+                self.state[key] = new
+                changed.append(key)
+        return changed
