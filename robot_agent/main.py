@@ -200,14 +200,29 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         label = ", ".join(f"{k} {v}" for k, v in checkpoint.label.items())
         log.info(f"resumed from {resume} at {label}")
+    from swarm_msgs.msg import WheelSpeeds
+
+    from swarm_ros.liveliness import others_alive
+
+    holders = others_alive(node, WheelSpeeds, node.wheels_pub.topic_name)
+    if holders:
+        domain = node.context.get_domain_id()
+        print(f"robot_agent: robot {agent_cfg.robot} is already driven on ROS domain {domain} "
+              f"by {', '.join(holders)}: give this agent another --robot, or another "
+              f"ROS_DOMAIN_ID", file=sys.stderr)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
     log.info(f"robot {agent_cfg.robot}/{agent_cfg.robots}: {agent_cfg.algorithm}, "
              f"{learner.total_evaluations} evaluations to run")
     announced = False
     try:
         while rclpy.ok():
             node.waiter.wait(0.5)
-            while node.scans:
-                node.answer(node.scans.popleft())
+            if node.scans:  # in lockstep one at a time; a rejoining agent finds a backlog
+                scan = node.scans[-1]  # answer the newest: the older steps are done
+                node.scans.clear()
+                node.answer(scan)
             if learner.done and not announced:
                 log.info(f"done after {node.answered} steps")
                 announced = True
@@ -220,8 +235,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         # A signal shut the context down while a call was under way: a clean stop.
     finally:
-        if rclpy.ok() and not node.flush():  # the last command and Evaluation reach their readers
-            log.warning("not every subscriber acknowledged the last messages within 2 s")
+        late = node.flush() if rclpy.ok() else []  # the last messages reach their readers
+        if late:
+            log.warning(f"not every subscriber acknowledged the last messages on "
+                        f"{', '.join(late)} within 2 s")
         node.waiter.close()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -1,5 +1,8 @@
 """The agent node: one robot's learner behind its topics.
 
+The node is `agent` in its robot's namespace, `/robot_<i>`, with relative topic names, so
+ROS remapping works as usual (`--ros-args -r __ns:=/other`, `-r wheels:=...`):
+
   /robot_<i>/proximity   in   the world's scan of step k
   /robot_<i>/wheels      out  the command answering step k
   /robot_<i>/evaluation  out  one Evaluation per finished evaluation / episode
@@ -33,16 +36,16 @@ from robot_agent.core.checkpoint import save_checkpoint
 from robot_agent.core.pso_agent import EvaluationResult, PsoAgent, SharedBest, StepOutput
 from robot_agent.core.q_agent import QAgent
 from robot_agent.main import ros_settings
-from robot_agent.settings import AgentConfig, node_name
+from robot_agent.settings import NODE_NAME, AgentConfig, robot_namespace
 from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.topics import (
+    EVALUATION_RELATIVE,
+    PROXIMITY_RELATIVE,
     QOS,
     QOS_ALIVE,
     QOS_LIVE,
-    evaluation_topic,
+    WHEELS_RELATIVE,
     particle_topic,
-    proximity_topic,
-    wheels_topic,
 )
 from swarm_ros.waiter import Waiter
 
@@ -55,16 +58,16 @@ class AgentNode(Node):
     """Answers every scan of its robot with the learner's command."""
 
     def __init__(self, config: AgentConfig, learner: PsoAgent | QAgent) -> None:
-        super().__init__(node_name(config.robot))
+        super().__init__(NODE_NAME, namespace=robot_namespace(config.robot))
         config, learner = ros_settings(self, config, learner)  # declared parameters
         self.config, self.learner = config, learner
         i = config.robot
         self.scans: deque[ProximityScan] = deque()
-        self.wheels_pub = self.create_publisher(WheelSpeeds, wheels_topic(i), QOS_ALIVE)
-        self.eval_pub = self.create_publisher(Evaluation, evaluation_topic(i), QOS)
+        self.wheels_pub = self.create_publisher(WheelSpeeds, WHEELS_RELATIVE, QOS_ALIVE)
+        self.eval_pub = self.create_publisher(Evaluation, EVALUATION_RELATIVE, QOS)
         self.command = WheelSpeeds(robot=i)
         self.command.header.frame_id = f"robot_{i}"
-        self.create_subscription(ProximityScan, proximity_topic(i),
+        self.create_subscription(ProximityScan, PROXIMITY_RELATIVE,
                                  lambda scan: self.scans.append(scan), QOS_LIVE)
         self.best_pubs: dict[int, Any] = {}
         if isinstance(learner, PsoAgent):
@@ -165,16 +168,23 @@ class AgentNode(Node):
         self._saved_label = label
         self.checkpoints += 1
 
-    def flush(self, timeout: float = 2.0) -> bool:
-        """Wait (bounded) until every subscriber acknowledged what this node published."""
+    def flush(self, timeout: float = 2.0) -> list[str]:
+        """Wait (bounded) until every subscriber acknowledged the last command and
+        Evaluation; the topics still unacknowledged after `timeout` wall seconds.
+
+        The personal bests are not waited for: the last ones were needed (and so received)
+        before the final tests began, and a writer that publishes rarely hears the readers'
+        acknowledgements only at its next heartbeat (seconds later).
+        """
         from rclpy.duration import Duration
 
         deadline = time.monotonic() + timeout
-        ok = True
-        for pub in [self.wheels_pub, self.eval_pub, *self.best_pubs.values()]:
+        late = []
+        for pub in (self.wheels_pub, self.eval_pub):
             left = max(0.0, deadline - time.monotonic())
-            ok &= bool(pub.wait_for_all_acked(Duration(seconds=left)))
-        return ok
+            if not pub.wait_for_all_acked(Duration(seconds=left)):
+                late.append(pub.topic_name)
+        return late
 
     def answer(self, scan: ProximityScan) -> None:
         """Answer one scan: evaluations and bests first, then the command.

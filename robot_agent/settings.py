@@ -8,7 +8,10 @@ from typing import Literal
 from robot_agent.core import pso, qnet, qtable
 from swarm_common.config import ConfigError, check_range
 
-__all__ = ["ALGORITHMS", "AgentConfig", "learner_params_class", "node_name"]
+__all__ = ["ALGORITHMS", "NODE_NAME", "AgentConfig", "learner_params_class", "robot_namespace"]
+
+# Robot i's agent is the node `agent` in the namespace `/robot_<i>`: /robot_<i>/agent.
+NODE_NAME = "agent"
 
 Algorithm = Literal["pso", "qlearn-table", "qlearn-nn"]
 ALGORITHMS: tuple[str, ...] = ("pso", "qlearn-table", "qlearn-nn")
@@ -55,5 +58,5 @@ def learner_params_class(algorithm: str) -> type:
             "qlearn-nn": qnet.QNetParams}[algorithm]
 
 
-def node_name(robot: int) -> str:
-    return f"agent_{robot}"
+def robot_namespace(robot: int) -> str:
+    return f"/robot_{robot}"

@@ -156,6 +156,22 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     world = node.world
+    from rosgraph_msgs.msg import Clock
+
+    from swarm_ros.liveliness import others_alive
+
+    holders = others_alive(node, Clock, "/clock")
+    if holders:
+        print(f"sim_server: another world already serves ROS domain "
+              f"{node.context.get_domain_id()} ({', '.join(holders)} publishes /clock): stop "
+              f"it, or start this one with another ROS_DOMAIN_ID", file=sys.stderr)
+        node.destroy_node()
+        world.close()
+        rclpy.try_shutdown()
+        return 2
+    node.get_logger().info(
+        f"serving {world_cfg.robots} robots on ROS domain {node.context.get_domain_id()} "
+        f"({node.server.clock})")
     code = 0
     try:
         if node.server.clock == "lockstep":

@@ -44,6 +44,7 @@ from swarm_ros.topics import (
     DIAGNOSTICS,
     POSES,
     QOS,
+    QOS_ALIVE,
     QOS_LIVE,
     STATUS,
     cmd_vel_topic,
@@ -78,7 +79,8 @@ class WorldServer(Node):
         self.last_command_time = np.full(n, -math.inf)
         self.misses = np.zeros(n, dtype=np.int64)
         self.expected_step: int | None = 0 if server.clock == "lockstep" else None
-        self.clock_pub = self.create_publisher(Clock, "/clock", QOS)
+        # With a liveliness lease: a second world on the domain can tell this one is alive.
+        self.clock_pub = self.create_publisher(Clock, "/clock", QOS_ALIVE)
         self.poses_pub = self.create_publisher(PoseArray, POSES, QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, STATUS, 10)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)

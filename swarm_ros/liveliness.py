@@ -109,3 +109,52 @@ class LivelinessWatch:
                 self.state[key] = new
                 changed.append(key)
         return changed
+
+
+def others_alive(node: Node, msg_type: Any, topic: str, window: float = 2.5) -> list[str]:
+    """The other live writers of `topic` seen within `window` wall seconds of discovery
+    (a fresh participant on localhost discovers the others within about 2 s here).
+
+    For refusing a second world on a domain, or a second agent for a robot. The watch runs
+    in a throwaway context of its own (a second participant): DDS does not report a
+    participant's own writers' liveliness to its readers, so from outside this node's
+    writer counts one and more alive means someone else publishes there. Writers of killed
+    processes linger in the ROS graph but not in liveliness, so a node restarted after a
+    crash is not refused. Returns the graph's names of the other publishers (empty: none).
+    """
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=node.context.get_domain_id())
+    try:
+        probe = rclpy.create_node("liveliness_probe", context=context,
+                                  start_parameter_services=False,
+                                  enable_rosout=False)
+        watch = LivelinessWatch(probe, {0: (msg_type, topic)}, interval=0.0)
+        deadline = time.monotonic() + window
+        most = 0
+        while time.monotonic() < deadline:
+            watch.poll(force=True)
+            most = max(most, watch.state[0].alive)
+            if most > 1:
+                break
+            time.sleep(0.02)
+        me = node.get_fully_qualified_name()
+        names: list[str] = []
+        named_by = time.monotonic() + 1.0  # node names arrive a little after the endpoints
+        while most > 1:
+            infos = probe.get_publishers_info_by_topic(topic)
+            names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
+                     if "_UNKNOWN_" not in i.node_name + i.node_namespace]
+            if len(names) == len(infos) or time.monotonic() > named_by:
+                break
+            time.sleep(0.05)
+        probe.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    if most <= 1:
+        return []
+    if me in names:
+        names.remove(me)  # one of them is this node (the other may have the same name)
+    return names or [f"{most - 1} other node(s)"]

@@ -41,6 +41,10 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+# An agent node lives in its robot's namespace and uses the relative names.
+PROXIMITY_RELATIVE = "proximity"
+WHEELS_RELATIVE = "wheels"
+EVALUATION_RELATIVE = "evaluation"
 PROXIMITY = "/robot_{}/proximity"
 WHEELS = "/robot_{}/wheels"
 EVALUATION = "/robot_{}/evaluation"

@@ -40,7 +40,7 @@ pytestmark = pytest.mark.ros
 CONFIGS = (WorldConfig, ServerConfig, AgentConfig, PsoParams, QTableParams, QNetParams)
 ANSWER = 5.0  # s: every request must be answered this fast, mid-run
 WORLD = "/world_server"
-AGENT = "/agent_0"
+AGENT = "/robot_0/agent"
 
 
 # --- helpers ---------------------------------------------------------------------------------
