@@ -258,3 +258,12 @@ def test_a_missing_params_file_is_refused_at_start(processes, tmp_path) -> None:
                                        str(tmp_path / "none.yaml")], capture=True)
     code, lines = _wait_exit(member)
     assert code == 2 and len(lines) == 1 and "does not exist" in lines[0], lines
+
+
+def test_the_parameters_page_is_current(capsys) -> None:
+    """docs/parameters.md is what the nodes print (regenerate it as the page says)."""
+    page = (Path(__file__).resolve().parents[2] / "docs" / "parameters.md").read_text()
+    for module in (world_main, agent_main):
+        assert module.main(["--describe-params"]) == 0
+        table = capsys.readouterr().out
+        assert table.strip() in page, f"docs/parameters.md lacks {module.__name__}'s table"
