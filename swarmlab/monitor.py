@@ -2,6 +2,11 @@
 
 It runs inside `./swarm run` on the run's domain, in a context of its own, so one process can
 monitor several runs one after the other (tests do).
+
+An agent restarted from a checkpoint publishes again the evaluations it had reported after
+that checkpoint, with the same `evaluation` ids: the monitor keeps one Evaluation per robot
+and (kind, evaluation id), the latest, and counts the ones received again
+(`evaluations_redone`), so counts, completion and results are those of the evaluations run.
 """
 
 from __future__ import annotations
@@ -9,6 +14,8 @@ from __future__ import annotations
 import math
 import sys
 from collections import defaultdict
+from collections.abc import Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -25,23 +32,42 @@ __all__ = ["Monitor", "Progress"]
 
 
 class Monitor:
-    def __init__(self, algorithm: str, robots: int, config: dict[str, Any], domain: int) -> None:
+    """Follows the Evaluations of `robot_ids` (default every robot), the personal bests and
+    the world's status on `domain`; `complete()` once those robots' evaluations are in."""
+
+    def __init__(self, algorithm: str, robots: int, config: dict[str, Any], domain: int,
+                 robot_ids: Sequence[int] | None = None) -> None:
         self.algorithm, self.robots, self.config = algorithm, robots, config
         self.expected = config["expected_evaluations"]
+        self.robot_ids = list(range(robots)) if robot_ids is None else list(robot_ids)
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node("run_monitor", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.evaluations: list[list[Evaluation]] = [[] for _ in range(robots)]
+        # Per robot: (kind, evaluation id) -> its place in `evaluations[robot]`.
+        self._places: list[dict[tuple[str, int], int]] = [{} for _ in range(robots)]
+        self.redone = [0] * robots  # evaluations received again (from a restarted agent)
         self.bests: dict[int, dict[int, float]] = defaultdict(dict)  # iteration -> particle
         self.status: dict[str, str] = {}
-        for i in range(robots):
-            self.node.create_subscription(Evaluation, evaluation_topic(i),
-                                          self.evaluations[i].append, QOS)
+        self._evaluation_subs = {
+            i: self.node.create_subscription(Evaluation, evaluation_topic(i),
+                                             partial(self._on_evaluation, i), QOS)
+            for i in self.robot_ids}
         for j in range(int(config["learner"].get("particles", 0)) if algorithm == "pso" else 0):
             self.node.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
         self.node.create_subscription(DiagnosticStatus, STATUS, self._on_status, 10)
+
+    def _on_evaluation(self, robot: int, msg: Evaluation) -> None:
+        key = (msg.kind, int(msg.evaluation))
+        place = self._places[robot].get(key)
+        if place is None:
+            self._places[robot][key] = len(self.evaluations[robot])
+            self.evaluations[robot].append(msg)
+        else:  # run again by a restarted agent: the latest stands, counted once
+            self.evaluations[robot][place] = msg
+            self.redone[robot] += 1
 
     def _on_best(self, msg: ParticleBest) -> None:
         self.bests[msg.iteration][msg.particle] = msg.fitness
@@ -56,7 +82,24 @@ class Monitor:
             self.executor.spin_once(timeout_sec=0)
 
     def complete(self) -> bool:
-        return all(len(e) >= n for e, n in zip(self.evaluations, self.expected, strict=True))
+        """Every followed robot has its expected evaluations (each counted once)."""
+        return all(self.robot_complete(i) for i in self.robot_ids)
+
+    def robot_complete(self, robot: int) -> bool:
+        return len(self.evaluations[robot]) >= self.expected[robot]
+
+    def matched(self, robots: Sequence[int]) -> bool:
+        """Whether an Evaluation publisher of each of `robots` is matched (from then on,
+        every Evaluation it publishes reaches this monitor, even if it dies right after)."""
+        return all(self._evaluation_subs[i].get_publisher_count() > 0 for i in robots)
+
+    def has_all_up_to(self, robot: int, evaluation: int) -> bool:
+        """Whether every one of `robot`'s evaluations with ids 1..`evaluation` is in."""
+        return sum(int(e.evaluation) <= evaluation for e in self.evaluations[robot]) >= evaluation
+
+    def reported_after(self, robot: int, evaluation: int) -> int:
+        """How many of `robot`'s evaluations received so far have an id above `evaluation`."""
+        return sum(int(e.evaluation) > evaluation for e in self.evaluations[robot])
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -69,9 +112,13 @@ class Monitor:
         ends = [e[-1].end.sec + e[-1].end.nanosec * 1e-9 for e in self.evaluations if e]
         return max([float(self.status.get("time", 0.0)), *ends])
 
+    def received(self) -> int:
+        """Evaluations of the followed robots received so far (each counted once)."""
+        return sum(len(self.evaluations[i]) for i in self.robot_ids)
+
     def progress_line(self, wall: float) -> str:
-        done = sum(len(e) for e in self.evaluations)
-        total = sum(self.expected)
+        done = self.received()
+        total = sum(self.expected[i] for i in self.robot_ids)
         sim = self.sim_time()
         rtf = sim / wall if wall > 0 else 0.0
         if self.algorithm == "pso":
@@ -81,8 +128,9 @@ class Monitor:
             best = max(self.bests[finished[-1]].values()) if finished else math.nan
             head = (f"iteration {len(finished)}/{iterations}  best fitness {best:.3f}")
         else:
-            recent = [e[-1].fitness for e in self.evaluations if e]
-            episode = min((len(e) for e in self.evaluations), default=0)
+            followed = [self.evaluations[i] for i in self.robot_ids]
+            recent = [e[-1].fitness for e in followed if e]
+            episode = min((len(e) for e in followed), default=0)
             head = (f"episode {episode}/{self.expected[0]}  mean reward "
                     f"{np.mean(recent) if recent else math.nan:.3f}")
         return (f"{head}  evaluations {done}/{total}  sim {sim:.0f} s  wall {wall:.0f} s  "
@@ -144,7 +192,12 @@ class Monitor:
                                           for k, v in self.status.items()
                                           if k.startswith("rejected_")},
                     "evaluations_received": [len(e) for e in self.evaluations],
-                    "evaluations_expected": [int(n) for n in self.expected]})
+                    "evaluations_expected": [int(n) for n in self.expected],
+                    # The world's counts: robots lost (their agent gone) and taken back.
+                    "robots_lost": [int(self.status.get(f"lost_robot_{i}", 0))
+                                    for i in range(self.robots)],
+                    "robots_returned": [int(self.status.get(f"returned_robot_{i}", 0))
+                                        for i in range(self.robots)]})
         return out
 
     def _pso_curve(self, t_e: float, learner: dict[str, Any]) -> list[dict[str, Any]]:
@@ -192,6 +245,16 @@ class Progress:
         if not self.enabled:
             return
         self._write(("\r\033[K" if self.tty else "") + line + "\n")
+
+    def note(self, line: str) -> None:
+        """A line of its own (e.g. a restart), also without the progress bar (--quiet); the
+        bar, if any, is redrawn on its next update."""
+        try:
+            sys.stderr.write(("\r\033[K" if self.tty and self.enabled else "") + line + "\n")
+            sys.stderr.flush()
+        except OSError:
+            self.enabled = False
+        self.last = -math.inf
 
     def _write(self, text: str) -> None:
         try:
