@@ -86,6 +86,9 @@ class AgentNode(Node):
             if isinstance(learner, PsoAgent) else []
         self.watch = LivelinessWatch(self, {j: (ParticleBest, particle_topic(j)) for j in others})
         self.once_gone: set[int] = set()  # particles whose owner was gone at some point
+        # A live owner's liveliness reaches a new reader within about a lease: after this,
+        # an owner never seen alive is taken to be gone (e.g. done before we restarted).
+        self._seen_by = time.monotonic() + 2.0
         self.checkpoint_path = (Path(config.checkpoint_dir) / f"robot_{i}.npz"
                                 if config.checkpoint_dir else None)
         self._saved_label: dict[str, int] | None = None
@@ -107,11 +110,15 @@ class AgentNode(Node):
         return [int(j) for j in self.watch.gone()]  # type: ignore[call-overload]
 
     def _worth_waiting(self, particle: int, iteration: int) -> bool:
-        """Wait for `particle`'s best of `iteration`? Not if its owner is gone, nor if it was
-        gone once and has not caught up since (a robot restarted from a checkpoint runs
-        behind the swarm: waiting for it would hold every healthy robot back)."""
-        if self.watch.state[particle].gone:
+        """Wait for `particle`'s best of `iteration`? Not if its owner is gone (or was never
+        seen alive since this agent started), nor if it was gone once and has not caught up
+        since (a robot restarted from a checkpoint runs behind the swarm: waiting for it
+        would hold every healthy robot back)."""
+        state = self.watch.state[particle]
+        if state.gone:
             return False
+        if not state.seen and time.monotonic() > self._seen_by:
+            return False  # never alive since this agent started: its owner left before
         if particle not in self.once_gone:
             return True
         assert isinstance(self.learner, PsoAgent)

@@ -1,29 +1,37 @@
-"""A distributed PSO run across three "hosts" (network namespaces, see tests/ros/netns.py).
+"""One run across three "hosts" (network namespaces, see tests/ros/netns.py), with the lab's
+own commands.
 
-The world and a recorder run on host a, agents 0 and 1 on host b, agents 2 and 3 on host c,
-started with the README's by-hand commands and found by Fast DDS's SUBNET discovery
-(multicast over the bridge; UDPv4 only, see netns.py). The reference is the same run on one
-machine the usual way: every process in this machine's own namespace, LOCALHOST discovery,
-shared memory allowed. The recorder (`--record learning`) writes every `/robot_<i>/evaluation`
-into a bag, read back with rosbags.
+Every host runs the same `python -m swarmlab run` (`./swarm run`) command on one ROS domain,
+found by Fast DDS's SUBNET discovery (multicast over the bridge; UDPv4 only, see netns.py):
+`--part world` (world, recorder, monitor: the run's result.json) on host a, `--part agents
+--robot-ids 0,1` on host b, `--robot-ids 2,3` on host c. The reference is the same command
+with `--part all`, every process in this machine's own namespace (LOCALHOST discovery, shared
+memory allowed): with the lockstep clock the world part gives its numbers, and records its
+Evaluations, to the bit. Then two faults: host c's link cut for 5 s mid-run, and an agent on
+host b SIGKILLed past its first checkpoint and restarted by its part (`--max-restarts 1` on
+every host); either way the run completes. Last, the harness itself: a cut link carries
+nothing, and no process or namespace outlives a test, however it ends.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import select
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any
 
 import pytest
 
-from swarmlab.procs import DomainLease, ProcessGroup, ros_environment
+from robot_agent.core.checkpoint import CheckpointError, load_checkpoint
+from swarmlab import toolchain
+from swarmlab.procs import DomainLease, ros_environment
 from tests.ros.netns import (
     Network,
     Process,
@@ -36,71 +44,21 @@ from tests.ros.netns import (
 
 pytestmark = pytest.mark.ros
 
-ROBOTS, PARTICLES, ITERATIONS, FINALS, SEED = 4, 8, 2, 2, 5
-# Per robot: ceil(8/4) rounds of (candidate + re-evaluation) per iteration, then the finals.
-PER_ROBOT = ITERATIONS * -(-PARTICLES // ROBOTS) * 2 + FINALS
-WORLD = ["sim_server", "--robots", str(ROBOTS), "--seed", str(SEED), "--clock", "lockstep",
-         "--set", "extra_subscribers=0"]  # `--record learning` reads no scans
-DEADLINE = 180.0  # wall seconds per test; a run takes ~6-15 s on a 2-core machine
+ROBOTS = 4
+# Every host's command but for --part, --robot-ids, --out (and --domain, --discovery):
+# per robot 2 iterations x ceil(8/4) rounds x (candidate + re-evaluation) + 2 finals.
+COMMON = ["--robots", str(ROBOTS), "--particles", "8", "--iterations", "2",
+          "--evaluation-steps", "30", "--final-evaluations", "2", "--seed", "5",
+          "--record", "learning", "--quiet"]
+PARTS = {"world": ("a", ["--part", "world"]),
+         "agents01": ("b", ["--part", "agents", "--robot-ids", "0,1"]),
+         "agents23": ("c", ["--part", "agents", "--robot-ids", "2,3"])}
+DEADLINE = 150.0  # wall s per run test; a run in parts takes ~20-35 s on 2 cores, mostly
+# the start-up of the three runners and of their nodes
 CUT_SECONDS = 5.0
-CUT_AT = 5.0  # simulated s: mid-run (the run is 10 evaluations of 31 steps of 32 ms, 9.9 s)
-# Prints one line when the world's /clock reaches argv[1] simulated seconds, then exits.
-# Best effort and volatile: it asks nothing of the world's reliable writer.
-CLOCK_TRIGGER = """\
-import sys, rclpy
-from rclpy.qos import qos_profile_sensor_data
-from rosgraph_msgs.msg import Clock
-target, seen = float(sys.argv[1]), []
-rclpy.init()
-node = rclpy.create_node("clock_trigger")
-node.create_subscription(Clock, "/clock", lambda m: seen.append(m.clock.sec + m.clock.nanosec
-                         * 1e-9), qos_profile_sensor_data)
-print("listening", flush=True)
-while rclpy.ok() and not (seen and seen[-1] >= target):
-    rclpy.spin_once(node, timeout_sec=0.1)
-print(f"reached t = {seen[-1]:.3f} s", flush=True)
-"""
-THREE_HOSTS = {"world": "a", "recorder": "a", "agent_0": "b", "agent_1": "b",
-               "agent_2": "c", "agent_3": "c"}
-
-
-def agent_argv(robot: int) -> list[str]:
-    return ["robot_agent", "--robot", str(robot), "--robots", str(ROBOTS), "--algorithm", "pso",
-            "--seed", str(SEED), "--particles", str(PARTICLES), "--iterations", str(ITERATIONS),
-            "--set", "evaluation_steps=30", "--set", f"final_evaluations={FINALS}",
-            "--exit-when-done"]
-
-
-def recorder_argv(bag: Path) -> list[str]:
-    return ["swarmlab.recorder", "--bag", str(bag), "--robots", str(ROBOTS),
-            "--particles", str(PARTICLES), "--record", "learning"]
-
-
-class Started(Protocol):
-    """A started process: tests.ros.netns.Process or swarmlab.procs.Spawned."""
-
-    @property
-    def name(self) -> str: ...
-
-    @property
-    def log_path(self) -> Path | None: ...
-
-    @property
-    def pid(self) -> int: ...
-
-    @property
-    def popen(self) -> subprocess.Popen[bytes]: ...
-
-
-P = TypeVar("P", bound=Started)
-
-
-@dataclass
-class Run:
-    evaluations: dict[int, list[tuple]]  # robot -> its Evaluations, in order, every field
-    logs: dict[str, str]
-    exit_codes: dict[str, int | None]
-    wall: float
+# For the kill: the restarted agent takes ~5-8 s to start on 2 busy cores, by when the others
+# may be done (without it the world steps fast); it must not wait for agents it never saw.
+KILL = ["--max-restarts", "1"]
 
 
 class Deadline:
@@ -109,21 +67,45 @@ class Deadline:
         self.end = time.monotonic() + seconds
 
     def left(self) -> float:
-        return self.end - time.monotonic()
+        return max(0.0, self.end - time.monotonic())
 
     def check(self, what: str) -> None:
         if self.left() <= 0:
             raise AssertionError(f"the test's {self.seconds:.0f} s deadline passed {what}")
 
 
-def _log(p: Started) -> str:
-    return p.log_path.read_text(errors="replace") if p.log_path and p.log_path.exists() else ""
-
-
 def _wait_for(condition: Callable[[], bool], deadline: Deadline, what: str) -> None:
     while not condition():
         deadline.check(f"waiting for {what}")
         time.sleep(0.02)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def pids(out: Path) -> dict[str, int]:
+    """A part's processes.json ({} while there is none, or while it is being written)."""
+    try:
+        return dict(json.loads((out / "processes.json").read_text()))
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
+def iteration_of(checkpoint: Path) -> int:
+    """The PSO iteration that starts next at the agent's last checkpoint (-1: none yet)."""
+    try:
+        return int(load_checkpoint(checkpoint).label["iteration"])
+    except (OSError, CheckpointError, KeyError):
+        return -1
+
+
+def swarm_run(out: Path, args: Sequence[str]) -> list[str]:
+    return [sys.executable, "-m", "swarmlab", "run", *COMMON, *args, "--out", str(out)]
 
 
 def read_evaluations(bag: Path) -> dict[int, list[tuple]]:
@@ -144,80 +126,44 @@ def read_evaluations(bag: Path) -> dict[int, list[tuple]]:
     return out
 
 
-def run_pso(launch: Callable[[str, list[str]], P], stop: Callable[[P], object], out: Path,
-            deadline: Deadline, during: Callable[[dict[str, P]], None] | None = None) -> Run:
-    """The short PSO run: recorder, world, four agents; until every agent has exited.
-
-    `during(processes)` is called once all are started (e.g. to cut a link). The world is
-    stopped by pid once the agents are done, then the recorder (SIGINT: it closes the bag).
-    """
-    start = time.monotonic()
-    bag = out / "bag"
-    procs: dict[str, P] = {"recorder": launch("recorder", recorder_argv(bag))}
-    procs["world"] = launch("world", WORLD)
-    for i in range(ROBOTS):
-        procs[f"agent_{i}"] = launch(f"agent_{i}", agent_argv(i))
-    agents = [procs[f"agent_{i}"] for i in range(ROBOTS)]
-    if during is not None:
-        during(procs)
-
-    def agents_exited() -> bool:
-        dead = [n for n, p in procs.items() if p.popen.poll() is not None
-                and not n.startswith("agent_")]
-        assert not dead, f"{dead} exited before the agents were done:\n" + "\n".join(
-            f"--- {n}\n{_log(procs[n])[-3000:]}" for n in dead)
-        return all(a.popen.poll() is not None for a in agents)
-
-    try:
-        _wait_for(agents_exited, deadline, "every agent to finish")
-    finally:
-        stop(procs["world"])
-        stop(procs["recorder"])
-        for p in procs.values():
-            stop(p)
-    logs = {n: _log(p) for n, p in procs.items()}
-    codes = {n: p.popen.returncode for n, p in procs.items()}
-    return Run(read_evaluations(bag), logs, codes, time.monotonic() - start)
-
-
-def assert_complete(run: Run) -> None:
-    """Every agent finished cleanly and every expected evaluation arrived."""
-    for i in range(ROBOTS):
-        name = f"agent_{i}"
-        assert run.exit_codes[name] == 0, f"{name} exited {run.exit_codes[name]}:\n" \
-            + run.logs[name][-3000:]
-        assert "done after" in run.logs[name], run.logs[name][-3000:]
-    assert run.exit_codes["recorder"] == 0, run.logs["recorder"][-3000:]
-    counts = {i: len(evs) for i, evs in run.evaluations.items()}
-    assert counts == dict.fromkeys(range(ROBOTS), PER_ROBOT), f"evaluations per robot: {counts}"
-
-
-def differences(a: Run, b: Run) -> int:
-    """How many evaluations (position by position per robot, missing ones included) differ."""
-    n = 0
-    for i in range(ROBOTS):
-        x, y = a.evaluations[i], b.evaluations[i]
-        n += sum(1 for p, q in zip(x, y, strict=False) if p != q) + abs(len(x) - len(y))
-    return n
+def numbers(result: dict[str, Any]) -> dict[str, Any]:
+    """What a run learnt: every iteration's best, the final tests, the swarm's best."""
+    return {k: result[k] for k in ("iterations", "final", "best_position",
+                                   "evaluations_received", "evaluations_expected")}
 
 
 @pytest.fixture(scope="module")
 def lease() -> Iterator[DomainLease]:
+    """This module's domain, shared so that the parts of its runs (`--domain`) may join."""
     with DomainLease() as held:
+        held.share()
         yield held
 
 
 @pytest.fixture(scope="module")
-def one_host(lease: DomainLease, tmp_path_factory: pytest.TempPathFactory) -> Run:
-    """The reference: the same run with every process on this machine, LOCALHOST discovery."""
-    out = tmp_path_factory.mktemp("one_host")
-    group = ProcessGroup(env=ros_environment(lease.domain), log_dir=out / "logs")
+def whole(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The reference: the same command with `--part all` in this machine's own namespace
+    (a leased domain of its own, LOCALHOST discovery); its run folder."""
+    out = tmp_path_factory.mktemp("whole") / "run"
+    deadline = Deadline(DEADLINE)
+    with open(out.parent / "runner.log", "wb") as log:
+        runner = subprocess.Popen(swarm_run(out, []), env=toolchain.environment(),
+                                  stdout=log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL, start_new_session=True)
     try:
-        run = run_pso(group.spawn, lambda p: group.stop(), out, Deadline(DEADLINE))
+        runner.wait(timeout=deadline.left())
+    except subprocess.TimeoutExpired:
+        pass
     finally:
-        group.stop()
-    assert_complete(run)
-    return run
+        if runner.poll() is None:  # its children first: while it lives, the pids are theirs
+            for pid in [*pids(out).values(), runner.pid]:
+                if _alive(pid):
+                    os.kill(pid, signal.SIGKILL)
+        runner.wait()
+    said = (out.parent / "runner.log").read_text(errors="replace")
+    assert runner.returncode == 0, f"--part all exited {runner.returncode}:\n{said[-3000:]}"
+    assert json.loads((out / "result.json").read_text())["status"] == "completed"
+    return out
 
 
 def assert_cleaned_up(net: Network) -> None:
@@ -242,57 +188,127 @@ def network(tmp_path: Path) -> Iterator[Network]:
         assert_cleaned_up(net)
 
 
-def launcher(net: Network, env: dict[str, str]) -> Callable[[str, list[str]], Process]:
-    def launch(name: str, argv: list[str]) -> Process:
-        return net.spawn(THREE_HOSTS[name], name, [sys.executable, "-m", *argv], env)
-    return launch
+def running(parts: dict[str, Process], names: Sequence[str] = tuple(PARTS)) -> bool:
+    """True while the parts `names` run and none failed; else a failure naming the parts
+    that ended, with their logs."""
+    ended = [n for n, p in parts.items() if p.popen.poll() not in (None, 0)
+             or (n in names and p.popen.poll() is not None)]
+    assert not ended, "\n".join(f"{n} ended early (code {parts[n].popen.returncode}):\n"
+                                f"{parts[n].log()[-3000:]}" for n in ended)
+    return True
 
 
-def test_three_hosts_give_the_same_evaluations_as_one(network: Network, lease: DomainLease,
-                                                      one_host: Run, tmp_path: Path) -> None:
-    env = host_environment(ros_environment(lease.domain, localhost_only=False), lease.domain)
-    run = run_pso(launcher(network, env), network.stop, tmp_path, Deadline(DEADLINE))
-    assert_complete(run)
-    print(f"three hosts: {run.wall:.1f} s wall; one host: {one_host.wall:.1f} s")
-    for i in range(ROBOTS):
-        assert run.evaluations[i] == one_host.evaluations[i], f"robot {i}"
+def run_in_parts(net: Network, domain: int, out: Path, deadline: Deadline,
+                 extra: Sequence[str] = (),
+                 during: Callable[[dict[str, Process]], None] | None = None
+                 ) -> dict[str, dict[str, Any]]:
+    """Every part of the run on its host (`PARTS`), each exactly the README's command;
+    `during(parts)` once all are started (e.g. to cut a link). Until every part has ended
+    by itself, exit code 0; their result.json contents. No process of any part is left."""
+    env = host_environment(toolchain.environment(), domain)
+    where = ["--domain", str(domain), "--discovery", "subnet", *extra]
+    parts = {name: net.spawn(host, name, swarm_run(out / name, [*args, *where]), env)
+             for name, (host, args) in PARTS.items()}
+    if during is not None:
+        during(parts)
+
+    def ended() -> bool:
+        bad = [n for n, p in parts.items() if p.popen.poll() not in (None, 0)]
+        assert not bad, "\n".join(f"{n} exited {parts[n].popen.returncode}:\n"
+                                  f"{parts[n].log()[-3000:]}" for n in bad)
+        return all(p.popen.poll() is not None for p in parts.values())
+
+    _wait_for(ended, deadline, "every part of the run to end")
+    results = {n: json.loads((out / n / "result.json").read_text()) for n in PARTS}
+    for n, result in results.items():
+        assert result["status"] == "completed", f"{n}: {result.get('report')}"
+        assert result["domain"] == domain and result["discovery"] == "subnet"
+        assert result["evaluations_received"] == result["evaluations_expected"], n
+        started = [pid for p in result["restarts"] for pid in (p["pid"], p["restarted_pid"])]
+        left = [pid for pid in [*pids(out / n).values(), *started] if _alive(pid)]
+        assert not left, f"{n}: pids {left} left behind"
+    assert results["world"]["final"]["n"] == results["world"]["final"]["expected_n"]
+    for n, robots in (("agents01", [0, 1]), ("agents23", [2, 3])):
+        assert results[n]["robot_ids"] == robots
+        assert results[n]["exit_codes"] == {f"agent_{i}": 0 for i in robots}, n
+    return results
+
+
+def test_three_hosts_give_the_numbers_of_one(network: Network, lease: DomainLease,
+                                             whole: Path, tmp_path: Path) -> None:
+    results = run_in_parts(network, lease.domain, tmp_path, Deadline(DEADLINE))
+    world, reference = results["world"], json.loads((whole / "result.json").read_text())
+    assert world["part"] == "world" and reference["part"] == "all"
+    assert reference["domain"] != lease.domain and reference["discovery"] == "localhost"
+    assert numbers(world) == numbers(reference)  # bit-identical: floats compared exactly
+    assert read_evaluations(tmp_path / "world" / "bag") == read_evaluations(whole / "bag")
+    assert world["missed_commands"] == 0
+    assert set(pids(tmp_path / "world")) == {"world", "recorder"}
+    assert set(pids(tmp_path / "agents23")) == {"agent_2", "agent_3"}
 
 
 def test_a_host_cut_off_for_5_s_still_completes(network: Network, lease: DomainLease,
-                                                one_host: Run, tmp_path: Path,
+                                                whole: Path, tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
-    """Host c (agents 2, 3) loses its link for 5 s mid-run: the run still ends with every
-    evaluation in. How many differ from the uncut run is printed, not asserted: a cut costs
-    robots 2 and 3 commands, and so changes fitness values and what the swarm learns."""
-    env = host_environment(ros_environment(lease.domain, localhost_only=False), lease.domain)
+    """Host c (agents 2, 3) loses its link for 5 s once robot 2's agent has checkpointed
+    iteration 1 (of 2): its robots are lost and come back, the run completes with every
+    evaluation. How far the numbers move from the uncut run is printed, not asserted."""
     deadline = Deadline(DEADLINE)
-    script = tmp_path / "clock_trigger.py"
-    script.write_text(CLOCK_TRIGGER)
-    trigger = network.spawn("a", "clock_trigger", [sys.executable, str(script), str(CUT_AT)],
-                            env)
-    cut_at: list[str] = []
+    checkpoint = tmp_path / "agents23" / "checkpoints" / "robot_2.npz"
+    cut_at: list[float] = []
 
-    def cut_host_c(procs: dict[str, Process]) -> None:
-        def reached() -> bool:
-            done = [n for n, p in procs.items() if p.popen.poll() is not None]
-            assert not done, f"{done} exited before the world reached t = {CUT_AT} s"
-            return "reached" in trigger.log()
-        _wait_for(reached, deadline, f"the world to reach t = {CUT_AT} s")
+    def cut_host_c(parts: dict[str, Process]) -> None:
+        _wait_for(lambda: running(parts) and iteration_of(checkpoint) >= 1, deadline,
+                  "robot 2's checkpoint at iteration 1")
         network.cut("c")
-        cut_at.append(trigger.log().splitlines()[-1].removeprefix("reached "))
-        time.sleep(CUT_SECONDS)
-        network.restore("c")
+        cut_at.append(time.monotonic())
+        try:  # the fault's length, not a synchronisation: the parts must go on meanwhile
+            _wait_for(lambda: running(parts, ["world", "agents23"])  # b's may finish
+                      and time.monotonic() > cut_at[0] + CUT_SECONDS, deadline, "the cut's end")
+        finally:
+            network.restore("c")
 
-    run = run_pso(launcher(network, env), network.stop, tmp_path, deadline, during=cut_host_c)
-    changed = differences(run, one_host)
-    # The swarm's best that each robot's final tests evaluated (the last field: the position).
-    bests = {e[-1] for evs in run.evaluations.values() for e in evs if e[1] == "final"}
+    results = run_in_parts(network, lease.domain, tmp_path, deadline, during=cut_host_c)
+    world = results["world"]
+    assert min(world["robots_lost"][2:] + world["robots_returned"][2:]) >= 1, \
+        f"lost {world['robots_lost']}, returned {world['robots_returned']}"
+    reference = json.loads((whole / "result.json").read_text())
+    same = [k for k, v in numbers(world).items() if v == numbers(reference)[k]]
     with capsys.disabled():  # a report for whoever runs the test, not a pass condition
-        print(f"\n[multihost] host c cut for {CUT_SECONDS:.0f} s at {cut_at[0]}: run took "
-              f"{run.wall:.1f} s wall; {changed} of {ROBOTS * PER_ROBOT} evaluations differ "
-              f"from the uncut run; the final tests evaluated {len(bests)} distinct "
-              f"position(s)")
-    assert_complete(run)
+        print(f"\n[multihost] host c cut for {CUT_SECONDS:.0f} s: the world part took "
+              f"{world['wall_time_s']:.1f} s wall, missed commands {world['misses_per_robot']}"
+              f", lost {world['robots_lost']}, returned {world['robots_returned']}; final "
+              f"{world['final']['mean']:.3f} (uncut {reference['final']['mean']:.3f}); "
+              f"unchanged: {same or 'nothing'}")
+
+
+def test_an_agent_killed_on_host_b_is_restarted_and_the_run_completes(
+        network: Network, lease: DomainLease, tmp_path: Path) -> None:
+    deadline = Deadline(DEADLINE)
+    b = tmp_path / "agents01"
+    killed: list[int] = []
+
+    def kill_agent_1(parts: dict[str, Process]) -> None:
+        _wait_for(lambda: running(parts) and iteration_of(b / "checkpoints" / "robot_1.npz")
+                  >= 1 and "agent_1" in pids(b), deadline, "robot 1's checkpoint at iteration 1")
+        killed.append(pids(b)["agent_1"])
+        os.kill(killed[0], signal.SIGKILL)
+
+    results = run_in_parts(network, lease.domain, tmp_path, deadline,
+                           extra=KILL, during=kill_agent_1)
+    [restart] = results["agents01"]["restarts"]
+    assert restart["process"] == "agent_1" and restart["pid"] == killed[0]
+    assert restart["exit_code"] == -signal.SIGKILL and "SIGKILL" in restart["cause"]
+    assert restart["resumed_from"]["iteration"] >= 1, restart
+    assert restart["restarted_pid"] == pids(b)["agent_1"] != killed[0]
+    assert "resumed from" in Path(restart["log"]).read_text(errors="replace")
+    assert results["agents23"]["restarts"] == []
+    world = results["world"]
+    assert world["restarts"] == [] and world["max_restarts"] == 1
+    assert world["robots_lost"][1] >= 1 and world["robots_returned"][1] >= 1, \
+        f"lost {world['robots_lost']}, returned {world['robots_returned']}"
+    # What the dead agent had reported after its checkpoint came again, counted once.
+    assert world["evaluations_redone"] == restart["evaluations_redone"]
 
 
 # A talker (wall time as Float64, 20 Hz) or a listener (prints each one), best effort: what
@@ -394,6 +410,8 @@ def test_a_killed_run_leaves_nothing_behind_the_next(tmp_path: Path) -> None:
                               start_new_session=True)
     try:
         assert crashed.stdout is not None
+        ready, _, _ = select.select([crashed.stdout], [], [], 30.0)
+        assert ready, "the crashed run did not report within 30 s"
         sleeper, *left = crashed.stdout.readline().split()
         assert set(left) <= set(namespaces()), left
         cmdline = Path(f"/proc/{sleeper}/cmdline")  # past setpriv's prctl, so it is armed
