@@ -17,7 +17,9 @@ from robot_agent.core import pso, qnet, qtable
 from robot_agent.settings import ALGORITHMS, AgentConfig, learner_params_class
 from swarm_common.config import ConfigError
 from swarm_common.params import (
+    OneLineParser,
     build_settings,
+    contradictions,
     describe_table,
     parse_overrides,
     ros_arguments,
@@ -34,8 +36,8 @@ LIVE = ("neighbour_timeout",)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m robot_agent",
-                                description="One robot's learning agent, as a ROS 2 node.")
+    p = OneLineParser(prog="python -m robot_agent",
+                      description="One robot's learning agent, as a ROS 2 node.")
     p.add_argument("--robot", type=int, help="this robot's index, 0-based")
     p.add_argument("--robots", type=int, help="robots in the arena (default 4)")
     p.add_argument("--algorithm", choices=ALGORITHMS, help="default pso")
@@ -77,7 +79,8 @@ def checkpoint_file(path: str, robot: int) -> Path:
 def parse_settings(argv: list[str]) -> tuple[AgentConfig, Any]:
     """(AgentConfig, the learner's Params) from --set and flags (later wins).
 
-    A `--params-file` is only checked here (it exists, is YAML); rcl reads it at start.
+    A `--set` key that contradicts a flag is refused. A `--params-file` is only checked
+    here (`read_params_file`); rcl reads it at start.
     """
     agent, learner, _ = _parse(argv)
     return agent, learner
@@ -93,6 +96,7 @@ def _parse(argv: list[str]) -> tuple[AgentConfig, Any, argparse.Namespace]:
         flags["checkpoint_dir"] = str(Path(args.checkpoint_dir).resolve())
     ros_arguments(args.params_file, [])
     values: dict[str, Any] = parse_overrides(args.set)
+    contradictions(values, {k: (f"--{k.replace('_', '-')}", v) for k, v in flags.items()})
     values.update({k: v for k, v in flags.items() if v is not None})
     algorithm = values.get("algorithm", "pso")
     if algorithm not in ALGORITHMS:

@@ -15,9 +15,12 @@ from typing import TYPE_CHECKING, Any
 
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
+from sim_server.world.khepera import KHEPERA
 from swarm_common.config import ConfigError
 from swarm_common.params import (
+    OneLineParser,
     build_settings,
+    contradictions,
     describe_table,
     parse_overrides,
     ros_arguments,
@@ -36,7 +39,7 @@ LIVE = ("command_timeout", "command_expiry", "poses_every")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="python -m sim_server",
         description="The PyBullet world of Khepera III robots, as a ROS 2 node. ROS arguments "
                     "follow --ros-args (e.g. --ros-args -p command_timeout:=1.5).")
@@ -55,23 +58,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_settings(world: WorldConfig, server: ServerConfig) -> None:
-    """Checks that span both classes."""
+    """Checks that span both classes: one start pose per robot, each robot's body inside
+    the arena, no two bodies overlapping."""
     poses = len(server.initial_poses) // 3
     if server.initial_poses and poses != world.robots:
         raise ConfigError(f"initial_poses holds {poses} poses for {world.robots} robots: "
                           f"give x, y, heading for each robot, or none")
+    limit = world.centre_limit
+    centres = [server.initial_poses[3 * i:3 * i + 2] for i in range(poses)]
+    for i, (x, y) in enumerate(centres):
+        if abs(x) > limit or abs(y) > limit:
+            raise ConfigError(
+                f"initial_poses: robot {i} at x = {x}, y = {y} is outside the "
+                f"{world.arena_size} m arena: expected |x|, |y| <= {limit:.3f} (arena_size / 2 "
+                f"- the robot's radius {KHEPERA.body_radius} m)")
+    for i, (x, y) in enumerate(centres):
+        for j in range(i):
+            gap = ((x - centres[j][0]) ** 2 + (y - centres[j][1]) ** 2) ** 0.5
+            if gap < 2 * KHEPERA.body_radius:
+                raise ConfigError(
+                    f"initial_poses: robots {j} and {i} overlap (centres {gap:.3f} m apart): "
+                    f"expected at least {2 * KHEPERA.body_radius:.3f} m (two radii)")
 
 
 def parse_settings(argv: list[str]) -> tuple[WorldConfig, ServerConfig, argparse.Namespace]:
     """Every setting from --set and flags (later wins); errors name the bad value.
 
-    A `--params-file` is only checked here (it exists, is YAML); rcl reads it at start.
+    A `--set` key that contradicts a flag is refused. A `--params-file` is only checked
+    here (`read_params_file`); rcl reads it at start.
     """
     args = build_parser().parse_args(argv)
     values: dict[str, Any] = parse_overrides(args.set)
-    for key in ("robots", "clock", "seed"):
-        if getattr(args, key) is not None:
-            values[key] = getattr(args, key)
+    flags = {key: getattr(args, key) for key in ("robots", "clock", "seed")}
+    contradictions(values, {k: (f"--{k}", v) for k, v in flags.items()})
+    values.update({k: v for k, v in flags.items() if v is not None})
     world, server = build_settings(values, WorldConfig, ServerConfig)
     check_settings(world, server)
     ros_arguments(args.params_file, [])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -54,3 +55,8 @@ class ServerConfig:
         if len(self.initial_poses) % 3:
             raise ConfigError(f"{name}.initial_poses has {len(self.initial_poses)} values: "
                               f"expected x, y, heading for each robot")
+        bad = [(i, v) for i, v in enumerate(self.initial_poses) if not math.isfinite(v)]
+        if bad:
+            at, value = bad[0]
+            raise ConfigError(f"{name}.initial_poses[{at}] = {value} (robot {at // 3}'s "
+                              f"{('x', 'y', 'heading')[at % 3]}): expected a finite number")

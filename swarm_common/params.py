@@ -8,12 +8,14 @@ description is the field's `metadata["description"]` or else its source comment 
 or the comment lines right above it), the range the field's `check_range` call with constant
 bounds in `__post_init__`. A field without either simply has none.
 
-Parameter files are not read here: they go to rcl (`--ros-args --params-file FILE`), which
-matches node names (`/**`, `world_server`, `/ns/node`, wildcards) the way every ROS tool does.
+Parameter files are only checked here (`swarm_common.params_file`: size, depth, text, layout)
+and then go to rcl (`--ros-args --params-file FILE`), which matches node names (`/**`,
+`world_server`, `/ns/node`, wildcards) the way every ROS tool does.
 """
 
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 import inspect
@@ -26,15 +28,17 @@ import tokenize
 import typing
 from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, NoReturn
 
 import yaml
 
 from swarm_common.config import ConfigError, from_mapping
+from swarm_common.params_file import load_yaml, read_params_file
 
 __all__ = [
-    "FieldSpec", "build_settings", "describe_table", "field_specs", "parse_overrides",
-    "ros_arguments", "split_ros_args", "to_parameters_yaml", "type_name",
+    "FieldSpec", "OneLineParser", "build_settings", "check_ros_args", "contradictions",
+    "describe_table", "field_specs", "parse_overrides", "ros_arguments", "split_ros_args",
+    "to_parameters_yaml", "type_name",
 ]
 
 
@@ -51,15 +55,38 @@ class FieldSpec(NamedTuple):
     interval: str  # the exact range, e.g. "(0.0, 3600.0]"; "" when there is none
 
 
-def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """`key=value` strings to a mapping; values are parsed as YAML scalars (1, 0.5, true)."""
+def parse_overrides(items: Sequence[str], flag: str = "--set") -> dict[str, Any]:
+    """`key=value` strings (the values of `flag`) to a mapping; values are parsed as YAML
+    (1, 0.5, true, [1, 2]) within `load_yaml`'s limits. A key given twice with different
+    values is refused: which one was meant is anyone's guess."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
+        key = key.strip()
         if not sep or not key:
-            raise ConfigError(f"setting {item!r}: expected key=value, e.g. wheel_slip=0.05")
-        out[key.strip()] = yaml.safe_load(value)
+            raise ConfigError(f"{flag} {_short(item)!r}: expected KEY=VALUE, e.g. "
+                              f"wheel_slip=0.05")
+        parsed = load_yaml(value, f"{flag} {_short(item)}")
+        if key in out and out[key] != parsed:
+            raise ConfigError(f"{flag} {key} is given twice ({_short(out[key])}, then "
+                              f"{_short(parsed)}): give it once")
+        out[key] = parsed
     return out
+
+
+def contradictions(values: Mapping[str, Any], flags: Mapping[str, tuple[str, Any]],
+                   flag: str = "--set") -> None:
+    """ConfigError if a `flag KEY=VALUE` (`values`) says otherwise than the flag that sets the
+    same key: `flags` maps a key to (that flag, its value; None if not given)."""
+    for key, (name, given) in flags.items():
+        if given is not None and key in values and values[key] != given:
+            raise ConfigError(f"{flag} {key}={_short(values[key])} contradicts {name} "
+                              f"{_short(given)}: give it once, with {name}")
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = value if isinstance(value, str) else repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def build_settings(values: Mapping[str, Any], *classes: type) -> tuple[Any, ...]:
@@ -96,23 +123,60 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
 
 
 # --- command lines ----------------------------------------------------------------------------
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line: the problem, and where help is, headed
+    like the program's other errors ("sim_server: ..." for `python -m sim_server`)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog.removeprefix('python -m ')}: {message} (see {self.prog} "
+                     f"--help)\n")
+
+
 def ros_arguments(params_file: str | None, ros_args: Sequence[str]) -> list[str]:
     """The ROS arguments of a node: our `--params-file` handed to rcl, then `ros_args`.
 
-    The file is checked here (exists, is YAML) for a one-line error; rcl matches its node
-    names and merges it with the `-p` and `--params-file` arguments of `ros_args`.
+    Every parameters file (ours, and those of `--ros-args --params-file`) and every `-p` is
+    checked here first (`check_ros_args`, `read_params_file`) for a one-line error; rcl
+    matches the files' node names and merges them with the `-p` arguments.
     """
+    check_ros_args(ros_args)
     if params_file is None:
         return list(ros_args)
-    p = Path(params_file)
-    if not p.is_file():
-        raise ConfigError(f"parameters file {str(p)!r} does not exist")
-    try:
-        yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"parameters file {str(p)!r} is not valid YAML: {first}") from exc
-    return ["--ros-args", "--params-file", str(p), *ros_args]
+    read_params_file(params_file)
+    return ["--ros-args", "--params-file", str(Path(params_file)), *ros_args]
+
+
+_ROS_ARGUMENT_VALUES = ("--log-level", "--log-config-file", "-e", "--enclave")
+
+
+def check_ros_args(args: Sequence[str]) -> None:
+    """ConfigError for a `--ros-args` tail that rcl would refuse at start, as far as it can
+    be seen before: a parameters file (`read_params_file`), a `-p`/`-r` without NAME:=VALUE,
+    a `-p` value that is not YAML within `load_yaml`'s limits, an option without its value."""
+    inside = False
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg in ("--params-file", "-p", "--param", "-r", "--remap",
+                                *_ROS_ARGUMENT_VALUES):
+            if i + 1 >= len(args) or args[i + 1] in ("--", "--ros-args"):
+                raise ConfigError(f"--ros-args {arg}: expected a value after it")
+            value = args[i + 1]
+            if arg == "--params-file":
+                read_params_file(value)
+            elif arg in ("-p", "--param", "-r", "--remap"):
+                name, sep, text = value.partition(":=")
+                if not sep or not name:
+                    raise ConfigError(f"--ros-args {arg} {_short(value)!r}: expected "
+                                      f"NAME:=VALUE, e.g. {arg} poses_every:=2")
+                if arg in ("-p", "--param"):
+                    load_yaml(text, f"--ros-args {arg} {_short(value)}")
+            i += 1
+        i += 1
 
 
 # --- what each field is -------------------------------------------------------------------

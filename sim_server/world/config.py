@@ -49,6 +49,11 @@ class WorldConfig:
         return 0.5 * self.arena_size
 
     @property
+    def centre_limit(self) -> float:
+        """The largest |x| or |y| of a robot's centre with its body inside the arena (m)."""
+        return 0.5 * self.arena_size - KHEPERA.body_radius
+
+    @property
     def speed_change_limit(self) -> float:
         """Largest change of a wheel's realised normalised speed per control step (inf: no
         limit): wheel_acceleration * control_period / the full-command rim speed."""
