@@ -101,15 +101,16 @@ class WorldServer(Node):
         # Made after the waiter: its own readers stay out of the lean wait set.
         self.watch = LivelinessWatch(self, {i: (WheelSpeeds, wheels_topic(i)) for i in range(n)})
         self.lost = np.zeros(n, dtype=bool)
+        self.lapses_seen = np.zeros(n, dtype=np.int64)  # writer leases run out, as handled
         self.lost_events = np.zeros(n, dtype=np.int64)
         self.returns = np.zeros(n, dtype=np.int64)
         self.removed_at: dict[int, np.ndarray] = {}  # robot -> pose it left the arena from
         self._misses_reported = 0
 
     # --- commands -------------------------------------------------------------------------
-    def _warn(self, robot: int, reason: str, detail: str) -> None:
+    def _warn(self, robot: int, reason: str, detail: str, topic: str = "wheels") -> None:
         self.get_logger().warning(
-            f"rejected a command on /robot_{robot}/wheels ({reason}): {detail}",
+            f"rejected a command on /robot_{robot}/{topic} ({reason}): {detail}",
             throttle_duration_sec=2.0)
 
     def _on_wheels(self, topic_robot: int, raw: bytes) -> None:
@@ -140,7 +141,7 @@ class WorldServer(Node):
         v, w = msg.linear.x, msg.angular.z
         if not (math.isfinite(v) and math.isfinite(w)):
             self.gate.reject("not_finite", f"cmd_vel linear.x {v}, angular.z {w}")
-            self._warn(robot, "not_finite", f"cmd_vel linear.x {v}, angular.z {w}")
+            self._warn(robot, "not_finite", f"linear.x {v}, angular.z {w}", topic="cmd_vel")
             return
         half = 0.5 * w * KHEPERA.wheel_separation
         left = np.clip((v - half) / KHEPERA.max_speed, -1.0, 1.0)
@@ -237,8 +238,12 @@ class WorldServer(Node):
         for key in self.watch.poll(force):
             state = self.watch.state[key]
             i = int(key)  # type: ignore[call-overload]
-            if state.gone and not self.lost[i]:
-                self._lose(i, state.failed)
+            # A lease that ran out loses the robot even if another writer is alive: an agent
+            # restarted at once is there before its killed predecessor's lease ends.
+            lapsed = state.lapses > self.lapses_seen[i]
+            self.lapses_seen[i] = state.lapses
+            if (state.gone or lapsed) and not self.lost[i]:
+                self._lose(i, state.failed or lapsed)
 
     def _lose(self, i: int, failed: bool) -> None:
         self.lost[i] = True
