@@ -242,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         late = node.flush() if rclpy.ok() else []  # the last messages reach their readers
         if late:
             log.warning(f"not every subscriber acknowledged the last messages on "
-                        f"{', '.join(late)} within 2 s")
+                        f"{', '.join(late)} within 3 s")
         node.waiter.close()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -37,6 +37,7 @@ from robot_agent.core.pso_agent import EvaluationResult, PsoAgent, SharedBest, S
 from robot_agent.core.q_agent import QAgent
 from robot_agent.main import ros_settings
 from robot_agent.settings import NODE_NAME, AgentConfig, robot_namespace
+from swarm_common.config import ConfigError
 from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.topics import (
     EVALUATION_RELATIVE,
@@ -91,6 +92,12 @@ class AgentNode(Node):
         self._seen_by = time.monotonic() + 2.0
         self.checkpoint_path = (Path(config.checkpoint_dir) / f"robot_{i}.npz"
                                 if config.checkpoint_dir else None)
+        if self.checkpoint_path is not None:
+            try:
+                self.checkpoint_path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ConfigError(f"checkpoint_dir = {config.checkpoint_dir!r}: cannot make "
+                                  f"it ({exc.strerror or exc})") from None
         self._saved_label: dict[str, int] | None = None
         self.checkpoints = 0
 
@@ -100,10 +107,13 @@ class AgentNode(Node):
                                              np.asarray(msg.position), msg.fitness,
                                              msg.evaluations))
 
-    def _owners_gone(self) -> list[int]:
-        """Particles (of the ones needed) whose owner's publisher is gone right now."""
-        for j in self.watch.poll(force=True):
-            if self.watch.state[j].gone and j not in self.once_gone:
+    def _owners_gone(self, force: bool = True) -> list[int]:
+        """Particles whose owner's publisher is gone right now; notes the ones that were
+        gone (or whose lease lapsed, e.g. replaced at once by a restarted owner) in
+        `once_gone`."""
+        self.watch.poll(force=force)
+        for j, state in self.watch.state.items():
+            if (state.gone or state.lapses) and j not in self.once_gone:
                 self.once_gone.add(int(j))  # type: ignore[call-overload]
                 self.get_logger().warning(
                     f"the owner of particle {j} is gone: its last known best stands in")
@@ -111,19 +121,15 @@ class AgentNode(Node):
 
     def _worth_waiting(self, particle: int, iteration: int) -> bool:
         """Wait for `particle`'s best of `iteration`? Not if its owner is gone (or was never
-        seen alive since this agent started), nor if it was gone once and has not caught up
-        since (a robot restarted from a checkpoint runs behind the swarm: waiting for it
-        would hold every healthy robot back)."""
+        seen alive since this agent started), nor if it was gone once: a robot restarted
+        from a checkpoint runs behind the swarm, and in lockstep a healthy robot holding its
+        command back would keep it behind; its bests are used as they arrive."""
         state = self.watch.state[particle]
         if state.gone:
             return False
         if not state.seen and time.monotonic() > self._seen_by:
             return False  # never alive since this agent started: its owner left before
-        if particle not in self.once_gone:
-            return True
-        assert isinstance(self.learner, PsoAgent)
-        known = self.learner.received.get(particle, {})
-        return bool(known) and max(known) >= iteration - 1
+        return particle not in self.once_gone
 
     def wait_for_bests(self) -> None:
         """Before an iteration starts: wait (wall-bounded) for the neighbours' bests.
@@ -175,22 +181,26 @@ class AgentNode(Node):
         self._saved_label = label
         self.checkpoints += 1
 
-    def flush(self, timeout: float = 2.0) -> list[str]:
-        """Wait (bounded) until every subscriber acknowledged the last command and
-        Evaluation; the topics still unacknowledged after `timeout` wall seconds.
+    def flush(self, timeout: float = 3.0) -> list[str]:
+        """Before exiting: make sure the last command and Evaluation reached their readers
+        (bounded); the topics still unacknowledged after `timeout` wall seconds.
 
-        The personal bests are not waited for: the last ones were needed (and so received)
-        before the final tests began, and a writer that publishes rarely hears the readers'
-        acknowledgements only at its next heartbeat (seconds later).
+        The command publisher is acknowledged at once (it is busy), then destroyed, so the
+        world sees this robot leave at once instead of waiting `command_timeout` for its
+        next command. An Evaluation is acknowledged only at its publisher's next heartbeat
+        (up to 3 s here). The personal bests are not waited for: the last ones were
+        received before the final tests began.
         """
         from rclpy.duration import Duration
 
         deadline = time.monotonic() + timeout
         late = []
-        for pub in (self.wheels_pub, self.eval_pub):
-            left = max(0.0, deadline - time.monotonic())
-            if not pub.wait_for_all_acked(Duration(seconds=left)):
-                late.append(pub.topic_name)
+        if not self.wheels_pub.wait_for_all_acked(Duration(seconds=min(0.5, timeout))):
+            late.append(self.wheels_pub.topic_name)
+        self.destroy_publisher(self.wheels_pub)
+        left = max(0.0, deadline - time.monotonic())
+        if not self.eval_pub.wait_for_all_acked(Duration(seconds=left)):
+            late.append(self.eval_pub.topic_name)
         return late
 
     def answer(self, scan: ProximityScan) -> None:
@@ -203,7 +213,7 @@ class AgentNode(Node):
             self.wheels_pub.publish(self.command)
             return
         self.last_step = scan.step
-        self.watch.poll()  # keep the neighbours' liveliness current (at most every 50 ms)
+        self._owners_gone(force=False)  # keep the neighbours' liveliness current (50 ms)
         self.wait_for_bests()
         out = self.learner.on_scan(scan.step, np.asarray(scan.proximity, dtype=np.float64))
         self._publish_results(out, scan)
