@@ -214,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         with contextlib.suppress(Exception):  # the context may be going down under us
             node.publish_status(force=True)
         if rclpy.ok():
+            node.flush()  # the last steps reach their readers (the recorder) before we go
             node.get_logger().info(node.summary())
         else:
             print(f"[world_server] {node.summary()}", file=sys.stderr, flush=True)

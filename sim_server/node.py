@@ -383,6 +383,18 @@ class WorldServer(Node):
             if time.monotonic() - next_tick > 1.0:  # fell behind (suspended?): don't sprint
                 next_tick = time.monotonic()
 
+    def flush(self, timeout: float = 2.0) -> None:
+        """Wait (bounded) until the readers acknowledged the last scans, clock and poses."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout
+        for pub in (*self.scan_pubs, self.clock_pub, self.poses_pub):
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(seconds=left)):
+                self.get_logger().warning(
+                    f"not every reader acknowledged the last messages on {pub.topic_name} "
+                    f"within {timeout} s (a reader is gone?)", once=True)
+
     def summary(self) -> str:
         rejected = ", ".join(f"{k} {v}" for k, v in sorted(self.gate.rejected.items())) or "none"
         lost = f"; robots lost {self.lost_events.tolist()}, back {self.returns.tolist()}" \

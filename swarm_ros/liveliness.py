@@ -116,7 +116,7 @@ class LivelinessWatch:
         return changed
 
 
-def others_alive(node: Node, msg_type: Any, topic: str, window: float = 2.5) -> list[str]:
+def others_alive(node: Node, msg_type: Any, topic: str, window: float = 2.0) -> list[str]:
     """The other live writers of `topic` seen within `window` wall seconds of discovery
     (a fresh participant on localhost discovers the others within about 2 s here).
 
@@ -137,13 +137,19 @@ def others_alive(node: Node, msg_type: Any, topic: str, window: float = 2.5) -> 
                                   start_parameter_services=False,
                                   enable_rosout=False)
         watch = LivelinessWatch(probe, {0: (msg_type, topic)}, interval=0.0)
-        deadline = time.monotonic() + window
+        # Discovery between the probe and this node is done when the probe sees a writer of
+        # the topic; the others are discovered alongside. `window` past that (capped at
+        # 10 s in all: a loaded machine discovers slowly), a live other writer has shown.
+        start = time.monotonic()
+        deadline = start + 10.0
         most = 0
         while time.monotonic() < deadline:
             watch.poll(force=True)
             most = max(most, watch.state[0].alive)
             if most > 1:
                 break
+            if probe.count_publishers(topic) and deadline > time.monotonic() + window:
+                deadline = time.monotonic() + window
             time.sleep(0.02)
         me = node.get_fully_qualified_name()
         names: list[str] = []

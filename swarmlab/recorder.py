@@ -18,7 +18,11 @@ time from 0, the same on every machine and at any real-time factor.
 Crash safety: SIGINT and SIGTERM close the bag (exit 0) once what is still in flight has
 arrived (quiet for 0.2 s, at most 1 s). Every `--flush-every` wall seconds the MCAP chunk
 under way is written out, so after a SIGKILL everything up to the last flush can be
-recovered with `./swarm bag repair`.
+recovered with `./swarm bag repair`. Every chunk carries the CRC of its records
+(`swarmlab.bag.writer`), so `./swarm bag verify` can tell an intact bag from a damaged one.
+A write that fails (a full disk) stops the recorder at once with one line saying so (exit
+1); the file then ends where the failed write left it, and `./swarm bag repair --out DIR`
+recovers it onto another disk.
 """
 
 from __future__ import annotations
@@ -143,6 +147,7 @@ class Recorder(Node):
         self.latest = 0  # the latest simulated time seen (ns)
         self.counts: dict[str, int] = {}
         self.total = 0  # messages written
+        self.failed: BagError | None = None  # a write failed (disk full): stop recording
         self._last_flush = time.monotonic()
         self._cpu0, self._wall0 = time.process_time(), time.monotonic()
         run_info = RunInfo(**info)  # header stamp 0: the run's start
@@ -227,16 +232,25 @@ class Recorder(Node):
         self._write(conn, stamp, data)
 
     def _write(self, conn: Any, stamp: int, data: bytes) -> None:
-        self.bag.write(conn, stamp, data)
+        if self.failed is not None:
+            return
+        try:
+            self.bag.write(conn, stamp, data)
+        except BagError as exc:
+            self.failed = exc
+            return
         self.counts[conn.topic] += 1
         self.total += 1
         self.maybe_flush()
 
     def maybe_flush(self) -> None:
         now = time.monotonic()
-        if now - self._last_flush >= self.flush_every:
+        if self.failed is None and now - self._last_flush >= self.flush_every:
             self._last_flush = now
-            self.bag.flush()
+            try:
+                self.bag.flush()
+            except BagError as exc:
+                self.failed = exc
 
     def summary(self) -> str:
         total = sum(self.counts.values())
@@ -265,7 +279,7 @@ def _spin(executor: Any, recorder: Recorder, stop: _Stop, drain: float = 1.0) ->
     the world's last step is still on its way when every process gets SIGINT at once.
     Back in Python every 0.2 s, as the C++ events executor never returns on its own."""
     never: Future = Future()
-    while rclpy.ok() and not stop.now:
+    while rclpy.ok() and not stop.now and recorder.failed is None:
         before = recorder.total
         executor.spin_until_future_complete(never, timeout_sec=0.2)
         if stop.requested is not None:
@@ -317,6 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     rclpy.init(args=["python"], signal_handler_options=SignalHandlerOptions.NO)
     recorder: Recorder | None = None
+    failed: BagError | None = None
     try:
         recorder = Recorder(bag, topics, info, args.flush_every, robots=args.robots)
         if args.executor == "events":
@@ -327,14 +342,25 @@ def main(argv: list[str] | None = None) -> int:
             executor = SingleThreadedExecutor()
         executor.add_node(recorder)
         _spin(executor, recorder, stop)
+        failed = recorder.failed
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except BagError as exc:  # the run info could not be written
+        failed = exc
     finally:
-        bag.close()
+        try:
+            bag.close()
+        except BagError as exc:
+            failed = failed or exc
         if recorder is not None:
             print(f"[recorder] {recorder.summary()}", file=sys.stderr, flush=True)
             recorder.destroy_node()
         rclpy.try_shutdown()
+    if failed is not None:
+        print(f"recorder: {failed}: recording stopped; the bag ends where the failed write "
+              f"left it. Free space, then recover it with ./swarm bag repair {bag_path} "
+              f"(--out DIR writes the recovered bag elsewhere)", file=sys.stderr, flush=True)
+        return 1
     return 0
 
 

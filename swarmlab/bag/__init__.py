@@ -1,12 +1,16 @@
-"""A run's bag: writing it (for the recorder), reading, inspecting, plotting, re-scoring, repair.
+"""A run's bag: writing it (for the recorder), reading, verifying, inspecting, plotting,
+re-scoring, repair.
 
-Pure rosbags + numpy (+ matplotlib for the pictures): no ROS import, so the tools run on any
-machine with the bag alone. The layering runs one way: definitions/writer/reader -> series
--> info/curves/trajectories/export/rescore/repair -> cli.
+Pure rosbags + mcap + numpy (+ matplotlib for the pictures): no ROS import, so the tools run
+on any machine with the bag alone. The layering runs one way: records (the MCAP format) ->
+findings -> summary -> chunk -> scan -> verify -> reader -> series ->
+info/curves/trajectories/export/rescore; definitions -> writer -> repair; all -> cli.
 """
 
-from swarmlab.bag.errors import BagError, BagNotClosedError, MissingDataError
+from swarmlab.bag.errors import BagError, BagNotClosedError, DiskFullError, MissingDataError
 from swarmlab.bag.reader import Bag, open_bag
+from swarmlab.bag.verify import Integrity, verify_bag
 from swarmlab.bag.writer import BagWriter
 
-__all__ = ["Bag", "BagError", "BagNotClosedError", "BagWriter", "MissingDataError", "open_bag"]
+__all__ = ["Bag", "BagError", "BagNotClosedError", "BagWriter", "DiskFullError", "Integrity",
+           "MissingDataError", "open_bag", "verify_bag"]

@@ -1,13 +1,16 @@
 """`./swarm bag ...`: inspect, plot, export, re-score and repair a run's bag.
 
     ./swarm bag info PATH                         what the bag holds, which run, final result
+    ./swarm bag verify PATH                       every CRC and record: intact, or what is damaged
     ./swarm bag curves PATH [PATH ...] -o curves.png   learning curves (several: mean +- std)
     ./swarm bag trajectories PATH -o traj.png [--start S --end S]   ground-truth paths
     ./swarm bag export PATH --csv DIR             one CSV per kind of topic
     ./swarm bag rescore PATH                      recompute every fitness from scans + commands
-    ./swarm bag repair PATH                       recover a bag whose recorder was killed
+    ./swarm bag repair PATH [--out DIR]           a valid bag from every intact chunk
 
-PATH is a bag directory, a run folder holding `bag/`, or the bag's .mcap file.
+PATH is a bag directory, a run folder holding `bag/`, or the bag's .mcap file. Exit codes:
+0 done (verify: intact), 1 a failed check (verify, info: damaged; rescore: a fitness
+differs), 2 an error, told in one line that names the file.
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("info", help="duration, topics, run, final performance")
     p.add_argument("path", help="bag directory, run folder, or .mcap file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    p = sub.add_parser("verify", help="check every CRC and record; say what is damaged")
+    p.add_argument("path", help="bag directory, run folder, or .mcap file")
 
     p = sub.add_parser("curves", help="learning curves (paper's Fig. 4/5 and 7-10) as a PNG")
     p.add_argument("paths", nargs="+", metavar="PATH", help="one or more bags")
@@ -56,22 +62,45 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance", type=float, default=1e-9,
                    help="largest accepted |recorded - recomputed| (default 1e-9)")
 
-    p = sub.add_parser("repair", help="recover a bag whose recorder was killed")
+    p = sub.add_parser("repair", help="a valid bag from every intact chunk of a damaged one")
     p.add_argument("path")
+    p.add_argument("--out", metavar="DIR",
+                   help="write the recovered bag to DIR (new) and leave the original as it is "
+                        "(default: in place, the original kept as <name>.mcap.damaged)")
     p.add_argument("--force", action="store_true", help="rewrite even a readable bag")
 
 
 def _info(args: argparse.Namespace) -> int:
-    from swarmlab.bag.info import format_summary, summarise
+    from swarmlab.bag.info import format_summary, summarise, summarise_scan
     from swarmlab.bag.reader import open_bag
+    from swarmlab.bag.verify import DAMAGED, UNREADABLE, verify_bag
 
-    with open_bag(args.path) as bag:
-        summary = summarise(bag)
+    integrity = verify_bag(args.path)
+    if integrity.verdict == UNREADABLE:
+        raise BagError(integrity.why)
+    try:
+        with open_bag(args.path) as bag:
+            summary = summarise(bag)
+    except BagError as exc:
+        if integrity.verdict != DAMAGED:
+            raise
+        summary = summarise_scan(integrity, str(exc))
+    summary.integrity = integrity.summary_line()
     if args.json:
         print(json.dumps(dataclasses.asdict(summary), indent=2))
     else:
         print(format_summary(summary))
-    return 0
+    return integrity.exit_code
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from swarmlab.bag.verify import UNREADABLE, verify_bag
+
+    integrity = verify_bag(args.path)
+    if integrity.verdict == UNREADABLE:
+        raise BagError(integrity.report())
+    print(integrity.report())
+    return integrity.exit_code
 
 
 def _curves(args: argparse.Namespace) -> int:
@@ -120,20 +149,18 @@ def _rescore(args: argparse.Namespace) -> int:
 def _repair(args: argparse.Namespace) -> int:
     from swarmlab.bag.repair import repair_bag
 
-    report = repair_bag(args.path, force=args.force)
-    if not report.repaired:
-        print(f"{report.path}: the bag is complete and readable; nothing to repair "
-              f"(--force rewrites it anyway)")
-        return 0
-    total = sum(report.messages.values())
-    print(f"{report.path}: recovered {total} messages on {len(report.messages)} topics from "
-          f"{report.chunks} chunks; dropped a cut-off tail of {report.dropped_bytes} bytes; "
-          f"the original is kept as {report.backup}")
+    report = repair_bag(args.path, force=args.force, out=args.out)
+    print(report.format())
     return 0
 
 
-_COMMANDS = {"info": _info, "curves": _curves, "trajectories": _trajectories,
-             "export": _export, "rescore": _rescore, "repair": _repair}
+_COMMANDS = {"info": _info, "verify": _verify, "curves": _curves,
+             "trajectories": _trajectories, "export": _export, "rescore": _rescore,
+             "repair": _repair}
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
 
 
 def bag_main(args: argparse.Namespace) -> int:
@@ -144,7 +171,17 @@ def bag_main(args: argparse.Namespace) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except (BagError, OSError) as exc:
-        print(f"./swarm bag {args.bag_command}: {exc}", file=sys.stderr)
+        message = _one_line(str(exc))
+        paths = [str(p) for p in getattr(args, "paths", None) or [getattr(args, "path", "")]]
+        if not any(p and p in message for p in paths) and paths[0]:
+            message = f"{', '.join(paths)}: {message}"
+        print(f"./swarm bag {args.bag_command}: {message}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # never a traceback: a damaged bag can surprise any decoder
+        paths = getattr(args, "paths", None) or [getattr(args, "path", "")]
+        print(f"./swarm bag {args.bag_command}: {', '.join(map(str, paths))}: "
+              f"{type(exc).__name__}: {_one_line(str(exc))}; the bag may be damaged: "
+              f"./swarm bag verify {paths[0]}", file=sys.stderr)
         return 2
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["BagError", "BagNotClosedError", "MissingDataError"]
+__all__ = ["BagError", "BagNotClosedError", "DiskFullError", "MissingDataError"]
 
 
 class BagError(Exception):
@@ -15,3 +15,7 @@ class BagNotClosedError(BagError):
 
 class MissingDataError(BagError):
     """The bag lacks the topics a command needs (e.g. recorded with `--record learning`)."""
+
+
+class DiskFullError(BagError):
+    """A bag could not be written: the disk is full (ENOSPC)."""

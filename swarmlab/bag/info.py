@@ -11,8 +11,9 @@ import numpy as np
 from robot_agent.core.q_agent import final_window
 from swarmlab.bag.reader import Bag
 from swarmlab.bag.series import load_evaluations
+from swarmlab.bag.verify import Integrity
 
-__all__ = ["BagSummary", "final_performance", "format_summary", "summarise"]
+__all__ = ["BagSummary", "final_performance", "format_summary", "summarise", "summarise_scan"]
 
 
 def final_performance(evaluations: list[Any], algorithm: str) -> dict[str, Any] | None:
@@ -54,6 +55,9 @@ class BagSummary:
     evaluations: dict[str, int] = field(default_factory=dict)
     final: dict[str, Any] | None = None
     result_final: dict[str, Any] | None = None
+    integrity: str = ""  # the verify verdict in one line
+    unread: str = ""  # why the bag could not be read as a whole (then: the intact chunks)
+    chunks: str = ""  # "K of N chunks" when only the intact chunks were counted
 
 
 def summarise(bag: Bag) -> BagSummary:
@@ -79,8 +83,42 @@ def summarise(bag: Bag) -> BagSummary:
         result.get("final") if result else None)
 
 
+def summarise_scan(integrity: Integrity, unread: str) -> BagSummary:
+    """What the intact chunks of a bag hold, from `verify_bag` alone (for a bag that cannot
+    be read as a whole)."""
+    scan = integrity.scan
+    assert scan is not None and integrity.file is not None
+    intact = [c for c in scan.chunks if c.readable]
+    counts: dict[int, int] = {}
+    for c in intact:
+        for cid, n in (c.counts or {}).items():
+            counts[cid] = counts.get(cid, 0) + n
+    topics = []
+    for cid, d in sorted(scan.channels.items()):
+        schema = scan.schemas.get(d.schema)
+        topics.append((d.name, schema.name if schema else "?", counts.get(cid, 0)))
+    times = [t for c in intact if c.counts for t in (c.start_ns, c.end_ns) if t is not None]
+    start, end = (min(times) * 1e-9, max(times) * 1e-9) if times else (math.nan, math.nan)
+    return BagSummary(str(integrity.bag_dir), scan.size, end - start, start, end,
+                      sum(counts.values()), topics, unread=unread,
+                      chunks=f"{len(intact)} of {len(scan.chunks)} chunks")
+
+
 def format_summary(s: BagSummary) -> str:
     lines = [f"bag:         {s.path}  ({s.size_bytes / 1e6:.2f} MB, MCAP)"]
+    if s.integrity:
+        lines.append(f"integrity:   {s.integrity}")
+    if s.unread:
+        lines.append(f"readable:    {s.messages} messages in the intact {s.chunks}, t = "
+                     f"{s.start_s:.2f} - {s.end_s:.2f} s")
+        width = max((len(t[0]) for t in s.topics), default=10)
+        lines.append("topics (in the intact chunks):")
+        for name, msgtype, count in s.topics:
+            lines.append(f"  {name:<{width}}  {msgtype:<38} {count:>9}")
+        lines.append(f"not read:    the run, its evaluations and final performance (the bag "
+                     f"cannot be read as a whole); ./swarm bag repair {s.path} salvages the "
+                     f"intact chunks")
+        return "\n".join(lines)
     if s.run:
         r = s.run
         lines.append(f"run:         {r['run_id']}  algorithm {r['algorithm']}"

@@ -3,6 +3,11 @@
 `open_bag(PATH)` takes a bag directory, the run folder around it (`RUN_DIR` with `bag/`), or
 the .mcap file, and gives a `Bag`: its topics, decoded messages in time order, the run's
 `RunInfo` and configuration, and `result.json` when the run folder has one.
+
+A damaged bag gives a `BagError` naming the file and the damage, never a reader's own
+exception: the summary's CRC is checked before rosbags trusts its chunk index (a damaged
+index could make it skip messages silently), and a chunk that fails its CRC while being
+read is named by `swarmlab.bag.verify`.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
 
 from swarmlab.bag.errors import BagError, BagNotClosedError
+from swarmlab.bag.scan import summary_problem
+from swarmlab.bag.verify import DAMAGED, file_contents, metadata_problem, verify_bag
 
 __all__ = ["CONTROL_PERIOD", "Bag", "TopicSummary", "open_bag", "resolve_bag", "stamp_ns"]
 
@@ -102,14 +109,32 @@ class Bag:
     def raw(self, *, msgtypes: Iterable[str] = (), topics: Iterable[str] = (),
             start_ns: int | None = None, end_ns: int | None = None
             ) -> Iterator[tuple[str, str, int, bytes]]:
-        """(topic, msgtype, log time ns, CDR bytes) of the chosen topics, in time order."""
+        """(topic, msgtype, log time ns, CDR bytes) of the chosen topics, in time order.
+        BagError naming the damaged chunk if one of them cannot be read."""
         types, names = set(msgtypes), set(topics)
         conns = [c for c in self.reader.connections
                  if c.msgtype in types or c.topic in names]
         if not conns:
             return
-        for conn, t, data in self.reader.messages(conns, start=start_ns, stop=end_ns):
+        messages = self.reader.messages(conns, start=start_ns, stop=end_ns)
+        while True:
+            try:
+                conn, t, data = next(messages)
+            except StopIteration:
+                return
+            except Exception as exc:  # rosbags' ReaderError, or a codec's, on a damaged chunk
+                raise BagError(self.damage(exc)) from None
             yield conn.topic, conn.msgtype, t, data
+
+    def damage(self, exc: BaseException) -> str:
+        """One line on why reading failed: the first damaged chunk, as verify finds it."""
+        integrity = verify_bag(self.path)
+        what = " ".join(f"{type(exc).__name__}: {exc}".split())
+        if integrity.verdict == DAMAGED and integrity.lines():
+            return (f"cannot read {self.path}: {integrity.lines()[0]} ({what}). See ./swarm "
+                    f"bag verify {self.path}; ./swarm bag repair {self.path} salvages the "
+                    f"intact chunks")
+        return f"cannot read {self.path}: {what}. Check it with ./swarm bag verify {self.path}"
 
     def messages(self, *, msgtypes: Iterable[str] = (), topics: Iterable[str] = (),
                  start_ns: int | None = None, end_ns: int | None = None
@@ -118,7 +143,14 @@ class Bag:
         deserialize = self.reader.typestore.deserialize_cdr
         for topic, msgtype, t, data in self.raw(msgtypes=msgtypes, topics=topics,
                                                  start_ns=start_ns, end_ns=end_ns):
-            yield topic, t, deserialize(data, msgtype)
+            try:
+                message = deserialize(data, msgtype)
+            except Exception as exc:  # a payload that is not the CDR of its type
+                raise BagError(f"{self.path}: the {msgtype} message on {topic} at t = "
+                               f"{t * 1e-9:.3f} s does not decode ({type(exc).__name__}: "
+                               f"{exc}); the bag may be damaged: ./swarm bag verify "
+                               f"{self.path}") from None
+            yield topic, t, message
 
     @property
     def run_info(self) -> Any:
@@ -162,14 +194,25 @@ class Bag:
 def open_bag(path: Path | str) -> Iterator[Bag]:
     """Open a bag for reading with rosbags' AnyReader (types from the bag's definitions)."""
     bag_dir = resolve_bag(path)
+    for file in sorted(bag_dir.glob("*.mcap")):
+        try:
+            problem, scan = summary_problem(file)
+        except OSError as exc:
+            raise BagError(f"cannot read {file}: {exc}") from None
+        meta = None if problem else metadata_problem(bag_dir, file, file_contents(scan, True))
+        if problem or meta:
+            what = problem or (meta.text() if meta else "")
+            raise BagError(f"cannot open the bag {bag_dir}: {file.name}: {what}. See "
+                           f"./swarm bag verify {bag_dir}; ./swarm bag repair {bag_dir} "
+                           f"salvages the intact chunks")
     try:
         reader = AnyReader([bag_dir])
         reader.open()
-    except AnyReaderError as exc:
-        hint = ""
-        if "magic" in str(exc).lower() or "truncated" in str(exc).lower():
-            hint = f" The MCAP file looks cut off: try ./swarm bag repair {bag_dir}"
-        raise BagError(f"cannot open the bag {bag_dir}: {exc}.{hint}") from None
+    except Exception as exc:  # AnyReaderError, or what a damaged file makes rosbags raise
+        what = " ".join(str(exc).split()) if isinstance(exc, AnyReaderError) else \
+            f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        raise BagError(f"cannot open the bag {bag_dir}: {what}. Check it with ./swarm bag "
+                       f"verify {bag_dir}") from None
     try:
         yield Bag(bag_dir, reader)
     finally:

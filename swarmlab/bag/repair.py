@@ -1,131 +1,99 @@
-"""`./swarm bag repair`: a valid bag from an MCAP file cut off without its summary and footer.
+"""`./swarm bag repair`: a valid bag from every intact chunk of a damaged or cut-off one.
 
-A recorder killed with SIGKILL leaves `bag.mcap` as far as its last flush (header, complete
-chunks holding the schemas, channels and messages, each followed by its message indexes,
-maybe half a record at the end) and no metadata.yaml; rosbags refuses such a file. Repair
-reads every complete record from the start, stops at the first cut-off one, and writes the
-recovered messages, unchanged and at their log times, into a new MCAP file with a summary,
-footer and metadata.yaml. The cut-off original is kept beside it as `<name>.mcap.truncated`.
+A recorder killed with SIGKILL leaves `bag.mcap` as far as its last flush (no summary, no
+footer, maybe half a record at the end) and no metadata.yaml; a disk fault or a bad copy
+leaves damaged bytes anywhere. Repair checks the file (`swarmlab.bag.verify`) and copies
+the messages of every chunk that is intact (its records match their CRC; in files written
+without CRCs, that decode), before and after any damaged one, unchanged and at their log
+times, into a new MCAP file with a summary, footer, CRCs and metadata.yaml. The definitions
+come from the chunks, else from the summary. It reports exactly what it dropped: each
+damaged chunk with its topics, counts (where its message index or the chunk index tells)
+and time range, bytes that do not parse, and a cut-off tail. What it cannot recover: the
+messages of a damaged chunk (one chunk is up to a second or 1 MiB of a run), messages after
+the last flush of a killed recorder, and messages of a channel whose definition is lost.
+
+In place (the default) the original stays beside the new file as `<name>.mcap.truncated`
+(cut off) or `<name>.mcap.damaged`; `--out DIR` writes a new bag to DIR and leaves the
+original untouched. On a full disk it removes what it wrote and says so.
 """
 
 from __future__ import annotations
 
+import errno
 import shutil
-import struct
 import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass, field
-from io import BytesIO
 from pathlib import Path
-from typing import BinaryIO
 
-from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import decompress
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
+from swarmlab.bag.chunk import chunk_messages
 from swarmlab.bag.definitions import lab_typestore
-from swarmlab.bag.errors import BagError
+from swarmlab.bag.errors import BagError, DiskFullError
+from swarmlab.bag.findings import ChunkCheck
+from swarmlab.bag.records import RecordError
+from swarmlab.bag.verify import DAMAGED, UNREADABLE, Integrity, verify_bag
 from swarmlab.bag.writer import BagWriter
 
-__all__ = ["RepairReport", "repair_bag", "scan_mcap"]
+__all__ = ["DroppedChunk", "RepairReport", "repair_bag"]
 
-MAGIC = b"\x89MCAP0\r\n"
-_SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END, _FOOTER = 0x03, 0x04, 0x05, 0x06, 0x0F, 0x02
+
+@dataclass(frozen=True)
+class DroppedChunk:
+    index: int
+    offset: int
+    why: str
+    start_ns: int | None
+    end_ns: int | None
+    counts: dict[str, int] | None  # topic -> messages, None if unknown
+    counts_from: str
 
 
 @dataclass
 class RepairReport:
-    path: Path
+    path: Path  # the bag written (or checked)
     repaired: bool  # False: the bag was fine, nothing was rewritten
     messages: dict[str, int] = field(default_factory=dict)  # topic -> messages recovered
-    chunks: int = 0
-    dropped_bytes: int = 0  # the cut-off tail that held no complete record
+    chunks: int = 0  # chunks recovered
+    chunks_total: int = 0
+    dropped: list[DroppedChunk] = field(default_factory=list)
+    dropped_bytes: int = 0  # bytes in no chunk: a cut-off tail, or ones that do not parse
+    undefined: dict[int, int] = field(default_factory=dict)  # channel -> messages, no def
+    fixed: list[str] = field(default_factory=list)  # the other problems the rewrite removes
     backup: Path | None = None
+    source: Path | None = None
+    verdict: str = ""
 
-
-@dataclass
-class _Scan:
-    schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # name, enc, data
-    channels: dict[int, tuple[int, str, dict[str, str]]] = field(default_factory=dict)
-    chunks: int = 0
-    end: int = 0  # file offset after the last complete record
-
-
-def _string(b: BinaryIO) -> str:
-    (n,) = struct.unpack("<I", b.read(4))
-    return b.read(n).decode()
-
-
-def _records(data: BinaryIO, size: int) -> Iterator[tuple[int, bytes, int]]:
-    """(opcode, body, offset after it) of every complete record up to `size`."""
-    while True:
-        head = data.read(9)
-        if len(head) < 9:
-            return
-        op, length = head[0], struct.unpack("<Q", head[1:])[0]
-        if data.tell() + length > size:
-            return
-        body = data.read(length)
-        if len(body) < length:
-            return
-        yield op, body, data.tell()
-
-
-def _parse(op: int, body: bytes, scan: _Scan) -> tuple[int, int, bytes] | None:
-    """Schemas and channels into `scan`; a message as (channel, log time, data)."""
-    b = BytesIO(body)
-    if op == _SCHEMA:
-        (sid,) = struct.unpack("<H", b.read(2))
-        name, encoding = _string(b), _string(b)
-        scan.schemas[sid] = (name, encoding, _string(b))
-    elif op == _CHANNEL:
-        cid, sid = struct.unpack("<HH", b.read(4))
-        topic, _encoding = _string(b), _string(b)
-        (meta_len,) = struct.unpack("<I", b.read(4))
-        end, meta = b.tell() + meta_len, {}
-        while b.tell() < end:
-            key = _string(b)
-            meta[key] = _string(b)
-        scan.channels[cid] = (sid, topic, meta)
-    elif op == _MESSAGE:
-        cid, _seq, log_time, _pub = struct.unpack("<HIQQ", b.read(22))
-        return cid, log_time, b.read()
-    return None
-
-
-def scan_mcap(path: Path, scan: _Scan | None = None) -> Iterator[tuple[int, int, bytes]]:
-    """Every complete message of an MCAP file, (channel, log time, data), in file order;
-    `scan` collects the schemas and channels seen so far and where the readable part ends."""
-    scan = scan if scan is not None else _Scan()
-    size = path.stat().st_size
-    with path.open("rb") as f:
-        if f.read(8) != MAGIC:
-            raise BagError(f"{path} is not an MCAP file (bad magic): nothing to repair")
-        scan.end = 8
-        for op, body, after in _records(f, size):
-            if op in (_DATA_END, _FOOTER):
-                break
-            if op == _CHUNK:
-                try:
-                    start = struct.unpack("<QQQI", body[:28])
-                    b = BytesIO(body[28:])
-                    compression = _string(b)
-                    (n,) = struct.unpack("<Q", b.read(8))
-                    records = decompress(b.read(n), compression, start[2], start[3])
-                except Exception:  # a damaged chunk: what came before it is all we have
-                    break
-                scan.chunks += 1
-                inner = BytesIO(records)
-                for iop, ibody, _ in _records(inner, len(records)):
-                    msg = _parse(iop, ibody, scan)
-                    if msg is not None:
-                        yield msg
-            else:
-                msg = _parse(op, body, scan)
-                if msg is not None:
-                    yield msg
-            scan.end = after
+    def format(self) -> str:
+        """The text of `./swarm bag repair`."""
+        if not self.repaired:
+            if self.verdict == DAMAGED:
+                return f"{self.path}: nothing written"
+            note = (" (written without CRCs: --force rewrites it with them)"
+                    if self.verdict == "not verifiable" else " (--force rewrites it anyway)")
+            return f"{self.path}: the bag is complete and readable; nothing to repair{note}"
+        total = sum(self.messages.values())
+        where = (f"the original is kept as {self.backup}" if self.backup
+                 else f"the original {self.source} is untouched")
+        lines = [f"{self.path}: recovered {total} messages on {len(self.messages)} topics from "
+                 f"{self.chunks} of {self.chunks_total} chunks; {where}"]
+        for d in self.dropped:
+            span = "t = ?" if d.start_ns is None or d.end_ns is None else \
+                f"t = {d.start_ns * 1e-9:.3f} - {d.end_ns * 1e-9:.3f} s"
+            held = ("messages unknown" if d.counts is None else ", ".join(
+                f"{t} {n}" for t, n in sorted(d.counts.items())) + f" (from its "
+                f"{d.counts_from})")
+            lines.append(f"  dropped chunk {d.index} at byte {d.offset} ({span}): {d.why}; "
+                         f"it held {held}")
+        for cid, n in sorted(self.undefined.items()):
+            lines.append(f"  dropped {n} messages of channel {cid}: its definition is lost")
+        if self.dropped_bytes:
+            lines.append(f"  dropped {self.dropped_bytes} bytes that belong to no complete "
+                         f"chunk (a cut-off tail, or bytes that do not parse)")
+        if self.fixed:
+            lines.append(f"  rebuilt: {'; '.join(self.fixed)}")
+        return "\n".join(lines)
 
 
 def _rihs01(name: str, encoding: str, text: str) -> str:
@@ -142,60 +110,145 @@ def _rihs01(name: str, encoding: str, text: str) -> str:
             types = get_types_from_msg(text, name)
         store.register(types)
         return store.hash_rihs01(name)
-    except Exception:
-        return lab_typestore().hash_rihs01(name)  # our own and the standard types
+    except Exception:  # a definition rosbags cannot parse: ours, if it is one of ours
+        try:
+            return lab_typestore().hash_rihs01(name)
+        except Exception:
+            return ""
 
 
-def _is_readable(bag_dir: Path) -> bool:
-    if not (bag_dir / "metadata.yaml").exists():
-        return False
+def _backup_name(file: Path, suffix: str) -> Path:
+    candidate, n = file.with_name(f"{file.name}.{suffix}"), 1
+    while candidate.exists():
+        candidate, n = file.with_name(f"{file.name}.{suffix}.{n}"), n + 1
+    return candidate
+
+
+def _disk_full(file: Path, exc: Exception) -> DiskFullError:
+    what = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    return DiskFullError(f"{file}: disk full: write the recovered bag elsewhere with --out DIR "
+                         f"({what}; the bag is unchanged, what was written is removed)")
+
+
+def _write(integrity: Integrity, target: Path, report: RepairReport) -> None:
+    """Every readable chunk's messages into a new bag at `target` (must not exist)."""
+    scan, file = integrity.scan, integrity.file
+    assert scan is not None and file is not None
+    out = BagWriter(target)
     try:
-        with AnyReader([bag_dir]):
-            return True
-    except (AnyReaderError, OSError, KeyError, ValueError):
-        return False
-
-
-def repair_bag(path: Path | str, force: bool = False) -> RepairReport:
-    """Make the bag at `path` readable again (see the module docstring)."""
-    bag_dir = Path(path)
-    if bag_dir.is_file():
-        bag_dir = bag_dir.parent
-    if (bag_dir / "bag").is_dir() and not any(bag_dir.glob("*.mcap")):
-        bag_dir = bag_dir / "bag"
-    files = sorted(bag_dir.glob("*.mcap"))
-    if len(files) != 1:
-        raise BagError(f"{bag_dir}: expected one .mcap file to repair, found "
-                       f"{[f.name for f in files]}")
-    mcap = files[0]
-    if not force and _is_readable(bag_dir):
-        return RepairReport(bag_dir, repaired=False)
-    scan = _Scan()
-    report = RepairReport(bag_dir, repaired=True)
-    tmp_root = Path(tempfile.mkdtemp(prefix=f".{bag_dir.name}.repair-", dir=bag_dir.parent))
-    try:
-        out = BagWriter(tmp_root / mcap.stem)
         connections = {}
-        for cid, log_time, data in scan_mcap(mcap, scan):
-            if cid not in connections:
-                if cid not in scan.channels or scan.channels[cid][0] not in scan.schemas:
-                    continue  # a message without its definition cannot be decoded
-                sid, topic, meta = scan.channels[cid]
-                name, encoding, text = scan.schemas[sid]
-                qos = parse_qos(meta.get("offered_qos_profiles", ""))
-                connections[cid] = out.add_topic(topic, name, qos, msgdef=text,
-                                                 rihs01=_rihs01(name, encoding, text))
-            out.write(connections[cid], log_time, data)
-            topic = connections[cid].topic
-            report.messages[topic] = report.messages.get(topic, 0) + 1
+        for check in scan.chunks:
+            if not check.readable:
+                continue
+            try:
+                messages = chunk_messages(file, check)
+            except (RecordError, OSError) as exc:
+                raise BagError(f"cannot read {file} again: {exc}") from None
+            for cid, log_time, data in messages:
+                if cid not in connections:
+                    channel = scan.channels.get(cid)
+                    schema = scan.schemas.get(channel.schema) if channel else None
+                    if channel is None or schema is None:
+                        report.undefined[cid] = report.undefined.get(cid, 0) + 1
+                        continue
+                    meta = dict(channel.metadata)
+                    try:
+                        qos = parse_qos(meta.get("offered_qos_profiles", ""))
+                    except Exception:  # a garbled QoS text (no CRC in older bags): drop it
+                        qos = []
+                    rihs01 = meta.get("topic_type_hash") or _rihs01(
+                        schema.name, schema.encoding, schema.text)
+                    connections[cid] = out.add_topic(channel.name, schema.name, qos,
+                                                     msgdef=schema.text, rihs01=rihs01)
+                out.write(connections[cid], log_time, data)
+                topic = connections[cid].topic
+                report.messages[topic] = report.messages.get(topic, 0) + 1
+            report.chunks += 1
         out.close()
-        report.chunks = scan.chunks
-        report.dropped_bytes = mcap.stat().st_size - scan.end
-        backup = mcap.with_name(mcap.name + ".truncated")
-        mcap.replace(backup)
+    finally:
+        out.abort()  # after a failure: the caller removes what was written
+
+
+def _write_or_clean(integrity: Integrity, target: Path, report: RepairReport,
+                    clean: Path) -> None:
+    """`_write`; if it fails, remove `clean` (what it wrote) and say why in one BagError."""
+    file = integrity.file
+    assert file is not None
+    try:
+        _write(integrity, target, report)
+    except BaseException as exc:
+        shutil.rmtree(clean, ignore_errors=True)
+        if isinstance(exc, DiskFullError) or (isinstance(exc, OSError)
+                                              and exc.errno == errno.ENOSPC):
+            raise _disk_full(file, exc) from None
+        if isinstance(exc, OSError):
+            raise BagError(f"{file}: cannot write the recovered bag to {target}: {exc}"
+                           ) from None
+        raise
+
+
+def _dropped(integrity: Integrity, check: ChunkCheck) -> DroppedChunk:
+    counts = None if check.counts is None else {
+        integrity.topic(cid): n for cid, n in check.counts.items()}
+    return DroppedChunk(check.index, check.offset, check.why, check.start_ns, check.end_ns,
+                        counts, check.counts_from)
+
+
+def repair_bag(path: Path | str, force: bool = False, out: Path | str | None = None
+               ) -> RepairReport:
+    """Rebuild the bag at `path` from its intact chunks (see the module docstring): in place,
+    or into the new bag directory `out`. BagError (DiskFullError on a full disk) if it
+    cannot; the bag at `path` is then as it was."""
+    integrity = verify_bag(path)
+    if integrity.verdict == UNREADABLE:
+        raise BagError(f"{integrity.why}: nothing to repair")
+    bag_dir, file, scan = integrity.bag_dir, integrity.file, integrity.scan
+    assert bag_dir is not None and file is not None and scan is not None
+    report = RepairReport(Path(out) if out is not None else bag_dir, repaired=False,
+                          source=file, verdict=integrity.verdict)
+    if integrity.verdict != DAMAGED and not force:
+        report.path = bag_dir
+        return report
+    report.chunks_total = len(scan.chunks)
+    report.dropped = [_dropped(integrity, c) for c in integrity.damaged_chunks]
+    report.dropped_bytes = scan.tail + scan.skipped
+    report.fixed = sorted({p.where.split(" after ")[0] for p in integrity.problems
+                           if p.chunk is None and not p.where.startswith(("chunk", "end"))})
+    if not any(c.readable for c in scan.chunks):
+        problem = integrity.lines()[0] if integrity.lines() else "no chunk in it"
+        raise BagError(f"{file}: no intact chunk to recover ({problem})")
+    if out is not None:
+        target = Path(out)
+        if target.exists():
+            raise BagError(f"--out {target} exists already: choose a new directory")
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BagError(f"--out {target}: cannot create its folder: {exc}") from None
+        _write_or_clean(integrity, target, report, target)
+        report.repaired = True
+        return report
+    try:
+        tmp_root = Path(tempfile.mkdtemp(prefix=f".{bag_dir.name}.repair-", dir=bag_dir.parent))
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            raise _disk_full(file, exc) from None
+        raise BagError(f"cannot write beside {bag_dir}: {exc}") from None
+    try:
+        _write_or_clean(integrity, tmp_root / file.stem, report, tmp_root)
+        only_cut = all(p.where.startswith(("end of file", "metadata.yaml", "footer"))
+                       or (p.chunk is not None and any(c.offset == p.chunk and c.status ==
+                                                       "cut off" for c in scan.chunks))
+                       for p in integrity.problems)
+        backup = _backup_name(file, "truncated" if only_cut else "damaged")
+        file.replace(backup)
         report.backup = backup
-        (tmp_root / mcap.stem / mcap.name).replace(mcap)
-        (tmp_root / mcap.stem / "metadata.yaml").replace(bag_dir / "metadata.yaml")
+        (tmp_root / file.stem / file.name).replace(file)
+        meta = bag_dir / "metadata.yaml"
+        if meta.exists() and any(p.where == "metadata.yaml" for p in integrity.problems):
+            meta.replace(_backup_name(meta, "damaged"))
+        (tmp_root / file.stem / "metadata.yaml").replace(meta)
     finally:
         shutil.rmtree(tmp_root, ignore_errors=True)
+    report.repaired = True
     return report

@@ -2,21 +2,28 @@
 
 Each step, robot i gets a random float32 scan, its learner answers, and the bag gets the
 scan, the command (float32, as WheelSpeeds carries it) and every finished Evaluation, all
-stamped as the nodes stamp them (step x 32 ms; an Evaluation's start/end from its steps).
+stamped as the nodes stamp them (step x 32 ms; an Evaluation's start/end from its steps);
+with `poses`, also a made-up /world/poses per step. `LegacyBagWriter` writes the way older
+lab versions did (rosbags' own MCAP writer: every CRC 0).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rosbags.interfaces import Connection, Qos
+from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.rosbag2.storage_mcap import McapWriter
 
 from robot_agent.core import pso, qtable
 from robot_agent.core.pso_agent import PsoAgent
 from robot_agent.core.q_agent import QAgent
-from swarmlab.bag.definitions import lab_typestore
+from swarmlab.bag.definitions import lab_typestore, message_definition
 from swarmlab.bag.writer import BagWriter, offered_qos
 
 PERIOD_NS = 32_000_000
@@ -28,6 +35,49 @@ def _time(store: Any, ns: int) -> Any:
 
 def _header(store: Any, ns: int, frame: str = "") -> Any:
     return store.types["std_msgs/msg/Header"](stamp=_time(store, ns), frame_id=frame)
+
+
+class LegacyBagWriter:
+    """BagWriter's interface over rosbags' MCAP writer, as the lab wrote bags before CRCs."""
+
+    def __init__(self, path: Path | str, compress: bool = True) -> None:
+        self.path = Path(path)
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._writer.open()
+        assert isinstance(self._writer.storage, McapWriter)
+        self._storage = self._writer.storage
+
+    @property
+    def file(self) -> Path:
+        return self._storage.path
+
+    def add_topic(self, topic: str, msgtype: str, qos: Sequence[Qos] = ()) -> Connection:
+        msgdef, rihs01 = message_definition(msgtype)
+        return self._writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01,
+                                           offered_qos_profiles=list(qos))
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        self._writer.write(connection, timestamp, data)
+
+    @property
+    def message_count(self) -> int:
+        return sum(self._writer.counts.values())
+
+    def flush(self) -> None:
+        if self._storage.chunk.msgs:
+            self._storage.close_chunk()
+        self._storage.bio.flush()
+
+    def close(self) -> None:
+        self._writer.close()
+
+    def __enter__(self) -> LegacyBagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def make_learners(algorithm: str, robots: int, seed: int = 3) -> list[Any]:
@@ -45,12 +95,14 @@ def make_learners(algorithm: str, robots: int, seed: int = 3) -> list[Any]:
 
 
 def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3,
-              flush_every: int = 0, on_flush: Callable[[BagWriter, int], None] | None = None,
-              tamper: float = 0.0) -> dict[str, Any]:
+              flush_every: int = 0, on_flush: Callable[[Any, int], None] | None = None,
+              tamper: float = 0.0, poses: bool = False, legacy: bool = False,
+              compress: bool = True) -> dict[str, Any]:
     """Write the bag; returns what went in (steps, evaluations per robot, the learners).
 
     `flush_every` steps the bag is flushed and `on_flush(bag, step)` called (e.g. to copy
-    the file as a SIGKILL would leave it); `tamper` is added to the first Evaluation's fitness.
+    the file as a SIGKILL would leave it); `tamper` is added to the first Evaluation's fitness;
+    `legacy` writes it as older lab versions did (no CRCs).
     """
     store = lab_typestore()
     t = store.types
@@ -59,9 +111,12 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
     control = "cd" if algorithm == "pso-cd" else "cc"
     world = np.random.default_rng(seed + 100)
     evaluations = [0] * robots
-    with BagWriter(path) as bag:
+    writer = LegacyBagWriter(path, compress) if legacy else BagWriter(path, compress=compress)
+    with writer as bag:
         conns = {"info": bag.add_topic("/run/info", "swarm_msgs/msg/RunInfo",
                                        [offered_qos(1, True)])}
+        if poses:
+            conns["poses"] = bag.add_topic("/world/poses", "geometry_msgs/msg/PoseArray")
         for i in range(robots):
             conns[f"scan{i}"] = bag.add_topic(f"/robot_{i}/proximity",
                                               "swarm_msgs/msg/ProximityScan")
@@ -115,9 +170,27 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
                     left=out.left, right=out.right, evaluation=out.evaluation)
                 bag.write(conns[f"wheels{i}"], ns,
                           store.serialize_cdr(cmd, "swarm_msgs/msg/WheelSpeeds"))
+            if poses:
+                bag.write(conns["poses"], ns, store.serialize_cdr(
+                    _poses(store, ns, step, robots), "geometry_msgs/msg/PoseArray"))
             step += 1
             if flush_every and step % flush_every == 0:
                 bag.flush()
                 if on_flush is not None:
                     on_flush(bag, step)
     return {"steps": step, "evaluations": evaluations, "learners": learners}
+
+
+def _poses(store: Any, ns: int, step: int, robots: int) -> Any:
+    """Robots on circles in the arena, one lap per 200 steps."""
+    t = store.types
+    out = []
+    for i in range(robots):
+        angle = 2 * math.pi * (step / 200 + i / robots)
+        heading = angle + math.pi / 2
+        out.append(t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=0.3 * math.cos(angle),
+                                                  y=0.3 * math.sin(angle), z=0.0),
+            orientation=t["geometry_msgs/msg/Quaternion"](
+                x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2))))
+    return t["geometry_msgs/msg/PoseArray"](header=_header(store, ns, "arena"), poses=out)

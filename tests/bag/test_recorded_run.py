@@ -15,6 +15,7 @@ from swarmlab.bag.errors import BagNotClosedError
 from swarmlab.bag.reader import open_bag, resolve_bag
 from swarmlab.bag.repair import repair_bag
 from swarmlab.bag.rescore import rescore
+from swarmlab.bag.verify import DAMAGED, INTACT, verify_bag
 from swarmlab.cli import main as swarm
 from tests.bag.conftest import RecordedRun
 
@@ -61,6 +62,11 @@ def test_bag_opens_with_rosbags_alone(recorded_run: RecordedRun) -> None:
     assert topic == "/run/info" and t == 0
     assert (info.run_id, info.seed, info.algorithm, info.robots) == ("test-run", 1, "pso", 2)
     assert "control: cd" in info.config_yaml
+    for bag in (recorded_run.bag, recorded_run.learning_bag):  # every CRC written and right
+        integrity = verify_bag(bag)
+        assert integrity.verdict == INTACT, integrity.report()
+        assert all(c.crc for c in integrity.chunks) and integrity.scan is not None
+        assert integrity.scan.data_crc == integrity.scan.summary_crc == "ok"
     meta = yaml.safe_load((recorded_run.bag / "metadata.yaml").read_text())
     info_meta = meta["rosbag2_bagfile_information"]
     assert info_meta["version"] == 9 and info_meta["storage_identifier"] == "mcap"
@@ -126,7 +132,10 @@ def test_sigkill_leaves_a_recoverable_bag(recorded_run: RecordedRun) -> None:
     if not (killed / "metadata.yaml").exists():  # not repaired yet by an earlier test
         with pytest.raises(BagNotClosedError):
             resolve_bag(killed)
+        cut = verify_bag(killed)
+        assert cut.verdict == DAMAGED and "cut off" in cut.report()
         assert repair_bag(killed).repaired
+    assert verify_bag(killed).verdict == INTACT
     counts, decoded, raw = _read(killed, cache=False)
     _, _, full = _read(recorded_run.bag)
     assert decoded[0][0] == "/run/info"

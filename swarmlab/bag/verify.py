@@ -1,0 +1,277 @@
+"""`./swarm bag verify`: is a bag intact, and if not, what exactly is damaged.
+
+A bag is *intact* when its MCAP file passes every check of `swarmlab.bag.scan` (every
+chunk's CRC, every record, the data section and summary CRCs, the indexes against the
+chunks) and its metadata.yaml agrees with the file. A file written without CRCs (older lab
+versions, rosbags' own writer) that passes the structural checks is *not verifiable*. A
+*damaged* bag is told chunk by chunk: index, byte offset, time range, and what it held
+(topics and counts, from its records, its message index or the chunk index). An
+*unreadable* one is not an MCAP file at all (or not there).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from swarmlab.bag.errors import BagError
+from swarmlab.bag.findings import CUT, ChunkCheck, FileScan, Problem
+from swarmlab.bag.scan import scan_mcap
+
+__all__ = ["DAMAGED", "INTACT", "UNREADABLE", "UNVERIFIABLE", "Contents", "Integrity",
+           "file_contents", "locate_mcap", "metadata_problem", "verify_bag"]
+
+INTACT, UNVERIFIABLE, DAMAGED, UNREADABLE = "intact", "not verifiable", "damaged", "unreadable"
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml: 20x faster
+EXIT_CODES = {INTACT: 0, UNVERIFIABLE: 0, DAMAGED: 1, UNREADABLE: 2}
+
+
+def locate_mcap(path: Path | str) -> tuple[Path, Path]:
+    """(bag directory, its .mcap file) for a bag directory, a run folder with bag/, or the
+    .mcap file itself; BagError if there is none, or several."""
+    p = Path(path)
+    if p.is_file():
+        if p.suffix != ".mcap":
+            raise BagError(f"{path}: not an .mcap file (expected a bag directory, a run folder "
+                           f"with bag/ in it, or an .mcap file)")
+        return p.parent, p
+    if p.is_dir() and not any(p.glob("*.mcap")) and (p / "bag").is_dir():
+        p = p / "bag"
+    if not p.is_dir():
+        raise BagError(f"{path}: no such bag (expected a bag directory, a run folder with bag/ "
+                       f"in it, or an .mcap file)")
+    files = sorted(f for f in p.glob("*.mcap") if f.is_file())
+    if not files:
+        raise BagError(f"{p}: not a bag (no .mcap file in it)")
+    if len(files) > 1:
+        raise BagError(f"{p}: expected one .mcap file, found {[f.name for f in files]}")
+    return p, files[0]
+
+
+def _seconds(ns: int | None) -> str:
+    return "?" if ns is None else f"{ns * 1e-9:.3f}"
+
+
+@dataclass
+class Integrity:
+    """What `verify_bag` found: the verdict, every chunk, every problem."""
+
+    bag_dir: Path | None
+    file: Path | None
+    verdict: str
+    scan: FileScan | None = None
+    problems: list[Problem] = field(default_factory=list)
+    why: str = ""  # for an unreadable bag
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_CODES[self.verdict]
+
+    @property
+    def chunks(self) -> list[ChunkCheck]:
+        return self.scan.chunks if self.scan else []
+
+    @property
+    def damaged_chunks(self) -> list[ChunkCheck]:
+        return [c for c in self.chunks if not c.readable]
+
+    def topic(self, channel: int) -> str:
+        d = self.scan.channels.get(channel) if self.scan else None
+        return d.name if d else f"channel {channel}"
+
+    def held(self, check: ChunkCheck) -> str:
+        """What a chunk held: 'topic n, ...' (from where), or that it is unknown."""
+        if check.counts is None:
+            return "messages unknown"
+        parts = [f"{self.topic(cid)} {n}" for cid, n in sorted(
+            check.counts.items(), key=lambda kv: self.topic(kv[0]))]
+        return (", ".join(parts) or "no messages") + f" (from its {check.counts_from})"
+
+    def chunk_text(self, check: ChunkCheck) -> str:
+        span = f"t = {_seconds(check.start_ns)} - {_seconds(check.end_ns)} s"
+        cut = " cut off" if check.status == CUT else ""
+        return (f"chunk {check.index} at byte {check.offset} ({span}){cut}: {check.why}; it "
+                f"held {self.held(check)}")
+
+    def lines(self) -> list[str]:
+        """The problems, one line each (damaged chunks first)."""
+        lines = [self.chunk_text(c) for c in self.damaged_chunks]
+        for p in self.problems:
+            if p.chunk is None or not any(c.offset == p.chunk for c in self.damaged_chunks):
+                lines.append(p.text())
+        return lines
+
+    def summary_line(self) -> str:
+        """One line for `bag info`: verified / damaged / not verifiable."""
+        if self.verdict == UNREADABLE:
+            return f"unreadable: {self.why}"
+        n = len(self.chunks)
+        if self.verdict == INTACT:
+            return f"verified ({n} chunk{'' if n == 1 else 's'}, CRCs ok)"
+        if self.verdict == UNVERIFIABLE:
+            return "not verifiable: written without CRCs (older lab version)"
+        lines = self.lines()
+        first = lines[0]
+        if self.damaged_chunks:  # in short: which chunk, when, how much
+            c = self.damaged_chunks[0]
+            held = c.message_count
+            first = (f"chunk {c.index} at byte {c.offset} (t = {_seconds(c.start_ns)} - "
+                     f"{_seconds(c.end_ns)} s){' cut off' if c.status == CUT else ''}: "
+                     f"{c.why.split(' (')[0]}; "
+                     + (f"{held} messages on {len(c.counts or {})} topics lost"
+                        if held is not None else "its messages are lost"))
+        more = (f"; {len(lines) - 1} more: see ./swarm bag verify {self.bag_dir}"
+                if len(lines) > 1 else f"; see ./swarm bag verify {self.bag_dir}")
+        return f"damaged: {first}{more}"
+
+    def salvage_line(self) -> str:
+        chunks = self.chunks
+        kept = [c for c in chunks if c.readable]
+        known = self.scan.channels if self.scan else {}
+        counts = [(cid in known, n) for c in kept for cid, n in (c.counts or {}).items()]
+        total = sum(n for ok, n in counts if ok)
+        undefined = sum(n for ok, n in counts if not ok)
+        lost = [c for c in chunks if not c.readable]
+        text = (f"salvage: ./swarm bag repair {self.bag_dir} keeps {len(kept)} of {len(chunks)} "
+                f"chunks ({total} messages"
+                + (f"; not {undefined} whose channel is not defined" if undefined else "")
+                + ")")
+        if lost:
+            held = [c.message_count for c in lost]
+            n = "an unknown number of" if None in held else str(sum(k or 0 for k in held))
+            spans = ", ".join(f"{_seconds(c.start_ns)} - {_seconds(c.end_ns)} s" for c in lost)
+            text += f" and drops {n} messages (t = {spans})"
+        return text
+
+    def report(self) -> str:
+        """The text of `./swarm bag verify`."""
+        where = self.file or self.bag_dir
+        if self.verdict == UNREADABLE:
+            return f"{where}: unreadable: {self.why}"
+        scan = self.scan
+        assert scan is not None
+        messages = sum(c.message_count or 0 for c in scan.chunks)
+        crcs = f"data section CRC {scan.data_crc}, summary CRC {scan.summary_crc}"
+        if self.verdict == INTACT:
+            return (f"{where}: intact: {len(scan.chunks)} chunk"
+                    f"{'' if len(scan.chunks) == 1 else 's'} verified (CRCs ok), "
+                    f"{messages} messages; {crcs}; metadata.yaml agrees")
+        if self.verdict == UNVERIFIABLE:
+            return (f"{where}: not verifiable: written without CRCs (older lab version); its "
+                    f"{len(scan.chunks)} chunks and {messages} messages are well-formed "
+                    f"({crcs}). ./swarm bag repair --force rewrites it with CRCs")
+        lines = self.lines()
+        out = [f"{where}: damaged ({len(lines)} problem{'s' if len(lines) > 1 else ''}; chunks "
+               f"are numbered from 0 in file order)"]
+        out += [f"  {line}" for line in lines]
+        out.append(self.salvage_line())
+        return "\n".join(out)
+
+
+@dataclass(frozen=True)
+class Contents:
+    """What an MCAP file holds, as metadata.yaml must describe it."""
+
+    topics: dict[str, tuple[str, int]]  # topic -> (type, messages)
+    total: int
+    start_ns: int
+    duration_ns: int
+
+
+def file_contents(scan: FileScan, from_summary: bool = False) -> Contents | None:
+    """From every chunk (all must be readable), or from the statistics of a summary scan;
+    None if the file does not tell."""
+    counts: dict[int, int] = {}
+    if from_summary:
+        if scan.statistics is None:
+            return None
+        counts = dict(scan.statistics.channel_message_counts)
+        start, end = scan.statistics.start_ns, scan.statistics.end_ns
+    else:
+        if not all(c.readable for c in scan.chunks) or scan.tail:
+            return None
+        times = []
+        for c in scan.chunks:
+            for cid, n in (c.counts or {}).items():
+                counts[cid] = counts.get(cid, 0) + n
+            if c.counts:
+                times += [c.start_ns or 0, c.end_ns or 0]
+        start, end = (min(times), max(times)) if times else (0, 0)
+    topics = {}
+    for cid, d in scan.channels.items():
+        schema = scan.schemas.get(d.schema)
+        topics[d.name] = (schema.name if schema else "?", counts.get(cid, 0))
+    total = sum(counts.values())
+    return Contents(topics, total, start if total else 0, end - start if total else 0)
+
+
+def metadata_problem(bag_dir: Path, file: Path, contents: Contents | None) -> Problem | None:
+    """metadata.yaml: there, parses, names the file, and agrees with `contents`."""
+    path = bag_dir / "metadata.yaml"
+    where = "metadata.yaml"
+    if not path.exists():
+        return Problem(where, "missing (the recorder did not close the bag, or it was "
+                       "deleted); ./swarm bag repair writes it anew")
+    try:
+        loaded = yaml.load(path.read_text(), Loader=_YAML_LOADER)
+        info: dict[str, Any] = loaded["rosbag2_bagfile_information"]
+        files = [Path(str(f)).name for f in info["relative_file_paths"]]
+        topics = {t["topic_metadata"]["name"]: (t["topic_metadata"]["type"],
+                                                int(t["message_count"]))
+                  for t in info["topics_with_message_count"]}
+        total, start = int(info["message_count"]), int(
+            info["starting_time"]["nanoseconds_since_epoch"])
+        duration = int(info["duration"]["nanoseconds"])
+        storage = info["storage_identifier"]
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        return Problem(where, f"does not parse: {' '.join(str(exc).split())[:200]}")
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        return Problem(where, f"is not rosbag2 metadata ({type(exc).__name__}: {exc})")
+    wrong = []
+    if storage != "mcap" or file.name not in files:
+        wrong.append(f"it names {storage} files {files}, not {file.name}")
+    if contents is not None:
+        if topics != contents.topics:
+            bad = sorted(t for t in set(topics) | set(contents.topics)
+                         if topics.get(t) != contents.topics.get(t))
+            wrong.append(f"topics, types or counts differ for {', '.join(bad[:4])}"
+                         + (" ..." if len(bad) > 4 else ""))
+        if total != contents.total:
+            wrong.append(f"message_count {total}, the file holds {contents.total}")
+        elif (start, duration) != (contents.start_ns, contents.duration_ns):
+            wrong.append("starting_time or duration differ from the file's messages")
+    if wrong:
+        return Problem(where, "disagrees with the MCAP file: " + "; ".join(wrong)
+                       + "; ./swarm bag repair writes it anew")
+    return None
+
+
+def verify_bag(path: Path | str) -> Integrity:
+    """Check the bag at `path` (bag directory, run folder or .mcap file). Never raises for a
+    damaged or missing bag: that is the verdict."""
+    try:
+        bag_dir, file = locate_mcap(path)
+    except BagError as exc:
+        return Integrity(None, None, UNREADABLE, why=str(exc))
+    try:
+        scan = scan_mcap(file)
+    except OSError as exc:
+        return Integrity(bag_dir, file, UNREADABLE, why=f"cannot read {file}: {exc}")
+    if scan.unreadable:
+        return Integrity(bag_dir, file, UNREADABLE, scan, why=scan.unreadable)
+    problems = list(scan.problems)
+    meta = metadata_problem(bag_dir, file, file_contents(scan))
+    if meta is not None:
+        problems.append(meta)
+    if problems:
+        verdict = DAMAGED
+    elif scan.chunks and all(c.crc for c in scan.chunks):
+        verdict = INTACT
+    elif not scan.chunks and scan.summary_crc == "ok":
+        verdict = INTACT
+    else:
+        verdict = UNVERIFIABLE
+    return Integrity(bag_dir, file, verdict, scan, problems)
