@@ -41,6 +41,7 @@ from tests.ros.netns import (
     namespaces,
     network_or_skip,
 )
+from tests.ros.runs import alive as _alive
 
 pytestmark = pytest.mark.ros
 
@@ -78,14 +79,6 @@ def _wait_for(condition: Callable[[], bool], deadline: Deadline, what: str) -> N
     while not condition():
         deadline.check(f"waiting for {what}")
         time.sleep(0.02)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
 
 
 def pids(out: Path) -> dict[str, int]:

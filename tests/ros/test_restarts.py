@@ -15,8 +15,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from swarm_msgs.msg import Evaluation
 from robot_agent.core.checkpoint import CheckpointError, load_checkpoint
 from swarmlab import toolchain
 from swarmlab.monitor import Monitor
+from tests.ros.runs import alive, pids, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -41,34 +41,6 @@ SHORT = {
 
 
 # --- helpers (tests/ros/test_parts.py uses them too) -------------------------------------------
-def wait_for(condition: Callable[[], bool], timeout: float, what: str,
-             runner: subprocess.Popen[bytes] | None = None) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if runner is not None and runner.poll() is not None:
-            _, err = runner.communicate()
-            pytest.fail(f"the run ended (code {runner.returncode}) before {what}:\n"
-                        f"{err.decode(errors='replace')}")
-        if time.monotonic() > deadline:
-            pytest.fail(f"no {what} within {timeout:.0f} s")
-        time.sleep(0.05)
-
-
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
-def pids(out: Path) -> dict[str, int]:
-    try:
-        return json.loads((out / "processes.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):  # not there yet, or being written
-        return {}
-
-
 @contextmanager
 def swarm_run(out: Path, args: list[str],
               seen: set[int] | None = None) -> Iterator[subprocess.Popen[bytes]]:

@@ -15,7 +15,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -27,6 +26,8 @@ from swarm_msgs.msg import Evaluation
 from swarmlab import procs, toolchain
 from swarmlab.monitor import Monitor
 from swarmlab.run import RunSpec, check
+from tests.ros.runs import alive as _alive
+from tests.ros.runs import wait_for as _wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -39,27 +40,6 @@ START_TIMEOUT = 90.0  # start-up of 3-4 Python processes on a busy 2-core machin
 STOP_TIMEOUT = 30.0  # ProcessGroup.stop: at most 5 + 2 + 2 s, plus writing result.json
 
 _PR_SET_CHILD_SUBREAPER = 36
-
-
-def _wait_for(condition: Callable[[], bool], timeout: float, what: str,
-              runner: subprocess.Popen[bytes] | None = None) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if runner is not None and runner.poll() is not None:
-            _, err = runner.communicate()
-            pytest.fail(f"the run ended (code {runner.returncode}) before {what}:\n"
-                        f"{err.decode(errors='replace')}")
-        if time.monotonic() > deadline:
-            pytest.fail(f"no {what} within {timeout:.0f} s")
-        time.sleep(0.05)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
 
 
 def _pids(out: Path) -> dict[str, int]:
