@@ -39,6 +39,7 @@ from robot_agent.main import ros_settings
 from robot_agent.settings import NODE_NAME, AgentConfig, robot_namespace
 from swarm_common.config import ConfigError
 from swarm_ros.liveliness import LivelinessWatch
+from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
     EVALUATION_RELATIVE,
     PROXIMITY_RELATIVE,
@@ -107,20 +108,18 @@ class AgentNode(Node):
                                              np.asarray(msg.position), msg.fitness,
                                              msg.evaluations))
 
-    def _owners_gone(self, force: bool = True) -> list[int]:
-        """Particles whose owner's publisher is gone right now; notes the ones that were
-        gone (or whose lease lapsed, e.g. replaced at once by a restarted owner) in
-        `once_gone`."""
+    def _note_owners_gone(self, force: bool = True) -> None:
+        """Poll the owners' liveliness; note in `once_gone` the particles whose owner was
+        gone (or whose lease lapsed, e.g. replaced at once by a restarted owner)."""
         self.watch.poll(force=force)
         for j, state in self.watch.state.items():
             if (state.gone or state.lapses) and j not in self.once_gone:
                 self.once_gone.add(int(j))  # type: ignore[call-overload]
                 self.get_logger().warning(
                     f"the owner of particle {j} is gone: its last known best stands in")
-        return [int(j) for j in self.watch.gone()]  # type: ignore[call-overload]
 
-    def _worth_waiting(self, particle: int, iteration: int) -> bool:
-        """Wait for `particle`'s best of `iteration`? Not if its owner is gone (or was never
+    def _worth_waiting(self, particle: int) -> bool:
+        """Wait for `particle`'s best? Not if its owner is gone (or was never
         seen alive since this agent started), nor if it was gone once: a robot restarted
         from a checkpoint runs behind the swarm, and in lockstep a healthy robot holding its
         command back would keep it behind; its bests are used as they arrive."""
@@ -145,11 +144,10 @@ class AgentNode(Node):
         if not missing:
             return
         assert isinstance(self.learner, PsoAgent)
-        task = self.learner.tasks[self.learner.task_index]
         deadline = time.monotonic() + self.config.neighbour_timeout
         while missing:
-            self._owners_gone()
-            if not any(self._worth_waiting(j, task.iteration - 1) for j in missing):
+            self._note_owners_gone()
+            if not any(self._worth_waiting(j) for j in missing):
                 break
             left = deadline - time.monotonic()
             if left <= 0:
@@ -191,17 +189,9 @@ class AgentNode(Node):
         (up to 3 s here). The personal bests are not waited for: the last ones were
         received before the final tests began.
         """
-        from rclpy.duration import Duration
-
-        deadline = time.monotonic() + timeout
-        late = []
-        if not self.wheels_pub.wait_for_all_acked(Duration(seconds=min(0.5, timeout))):
-            late.append(self.wheels_pub.topic_name)
+        late = wait_acked([self.wheels_pub], min(0.5, timeout))
         self.destroy_publisher(self.wheels_pub)
-        left = max(0.0, deadline - time.monotonic())
-        if not self.eval_pub.wait_for_all_acked(Duration(seconds=left)):
-            late.append(self.eval_pub.topic_name)
-        return late
+        return late + wait_acked([self.eval_pub], timeout)
 
     def answer(self, scan: ProximityScan) -> None:
         """Answer one scan: evaluations and bests first, then the command.
@@ -213,7 +203,7 @@ class AgentNode(Node):
             self.wheels_pub.publish(self.command)
             return
         self.last_step = scan.step
-        self._owners_gone(force=False)  # keep the neighbours' liveliness current (50 ms)
+        self._note_owners_gone(force=False)  # keep the neighbours' liveliness current (50 ms)
         self.wait_for_bests()
         out = self.learner.on_scan(scan.step, np.asarray(scan.proximity, dtype=np.float64))
         self._publish_results(out, scan)

@@ -40,6 +40,7 @@ from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
 from sim_server.world.khepera import KHEPERA
 from swarm_ros.liveliness import LivelinessWatch
+from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
     DIAGNOSTICS,
     POSES,
@@ -243,7 +244,7 @@ class WorldServer(Node):
             lapsed = state.lapses > self.lapses_seen[i]
             self.lapses_seen[i] = state.lapses
             if (state.gone or lapsed) and not self.lost[i]:
-                self._lose(i, state.failed or lapsed)
+                self._lose(i, failed=lapsed)  # gone without a lapse: it left cleanly
 
     def _lose(self, i: int, failed: bool) -> None:
         self.lost[i] = True
@@ -385,15 +386,11 @@ class WorldServer(Node):
 
     def flush(self, timeout: float = 2.0) -> None:
         """Wait (bounded) until the readers acknowledged the last scans, clock and poses."""
-        from rclpy.duration import Duration
-
-        deadline = time.monotonic() + timeout
-        for pub in (*self.scan_pubs, self.clock_pub, self.poses_pub):
-            left = max(0.0, deadline - time.monotonic())
-            if not pub.wait_for_all_acked(Duration(seconds=left)):
-                self.get_logger().warning(
-                    f"not every reader acknowledged the last messages on {pub.topic_name} "
-                    f"within {timeout} s (a reader is gone?)", once=True)
+        late = wait_acked((*self.scan_pubs, self.clock_pub, self.poses_pub), timeout)
+        if late:
+            self.get_logger().warning(
+                f"not every reader acknowledged the last messages on {', '.join(late)} "
+                f"within {timeout} s (a reader is gone?)")
 
     def summary(self) -> str:
         rejected = ", ".join(f"{k} {v}" for k, v in sorted(self.gate.rejected.items())) or "none"

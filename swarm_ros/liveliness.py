@@ -41,7 +41,6 @@ class Liveliness:
     alive: int = 0  # writers asserting liveliness
     not_alive: int = 0  # writers whose lease ran out (killed, unreachable)
     seen: bool = False  # some writer was alive at some point
-    failed: bool = False  # gone because a lease ran out (not a clean leave)
     # Leases that ran out so far (only grows): a writer can fail while another is alive, e.g.
     # an agent restarted at once, whose new writer shows up before the old one's lease ends.
     lapses: int = 0
@@ -79,9 +78,6 @@ class LivelinessWatch:
                                         node.context.handle)
         self._next = 0.0
 
-    def gone(self) -> list[Hashable]:
-        return [k for k, s in self.state.items() if s.gone]
-
     def poll(self, force: bool = False) -> list[Hashable]:
         """Take the pending liveliness events (without blocking); the keys that changed.
 
@@ -106,10 +102,8 @@ class LivelinessWatch:
                 continue
             old = self.state[key]
             alive, not_alive = int(info.alive_count), int(info.not_alive_count)
-            failed = alive == 0 and (not_alive > old.not_alive if old.alive else old.failed)
             lapses = old.lapses + max(0, not_alive - old.not_alive)
-            new = Liveliness(alive, not_alive, old.seen or alive > 0 or not_alive > 0, failed,
-                             lapses)
+            new = Liveliness(alive, not_alive, old.seen or alive > 0 or not_alive > 0, lapses)
             if new != old:
                 self.state[key] = new
                 changed.append(key)

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import signal
-from collections.abc import Sequence
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import rclpy
+from rclpy.duration import Duration
 
-__all__ = ["init_node_process"]
+__all__ = ["init_node_process", "wait_acked"]
 
 
 def init_node_process(ros_args: Sequence[str]) -> None:
@@ -19,3 +22,15 @@ def init_node_process(ros_args: Sequence[str]) -> None:
     """
     signal.signal(signal.SIGINT, lambda *_: None)
     rclpy.init(args=["python", *ros_args])
+
+
+def wait_acked(publishers: Iterable[Any], timeout: float) -> list[str]:
+    """Before a node exits: wait (`timeout` wall seconds in all) until every reader has
+    acknowledged what `publishers` sent; the topics still unacknowledged."""
+    deadline = time.monotonic() + timeout
+    late = []
+    for pub in publishers:
+        left = max(0.0, deadline - time.monotonic())
+        if not pub.wait_for_all_acked(Duration(seconds=left)):
+            late.append(pub.topic_name)
+    return late
