@@ -53,8 +53,6 @@ from swarm_ros.waiter import Waiter
 
 __all__ = ["AgentNode"]
 
-_CONTROL_PERIOD_NS = 32_000_000
-
 
 class AgentNode(Node):
     """Answers every scan of its robot with the learner's command."""
@@ -82,6 +80,10 @@ class AgentNode(Node):
                                              self._on_best, QOS)
         self.answered = 0
         self.last_step = -1
+        # Stamps (sec, nanosec) of the scans an Evaluation may name: its first step's (kept
+        # from the scan that opened it) and the latest two (Q-learning ends one scan back).
+        self._opened: tuple[int, tuple[int, int]] = (-1, (0, 0))
+        self._previous: tuple[int, tuple[int, int]] = (-1, (0, 0))
         self.waiter = Waiter(self)  # a lean wait on the scan (and best) subscriptions
         # Made after the waiter: the watch's own readers stay out of the lean wait set.
         others = [j for j in range(learner.params.particles) if j not in learner.block] \
@@ -203,10 +205,14 @@ class AgentNode(Node):
             self.wheels_pub.publish(self.command)
             return
         self.last_step = scan.step
+        stamped = (scan.step, (scan.header.stamp.sec, scan.header.stamp.nanosec))
+        if scan.step == self.learner.start_step:
+            self._opened = stamped
         self._note_owners_gone(force=False)  # keep the neighbours' liveliness current (50 ms)
         self.wait_for_bests()
         out = self.learner.on_scan(scan.step, np.asarray(scan.proximity, dtype=np.float64))
         self._publish_results(out, scan)
+        self._previous = stamped
         cmd = self.command
         cmd.header.stamp = scan.header.stamp
         cmd.step = scan.step
@@ -229,10 +235,15 @@ class AgentNode(Node):
         msg = Evaluation(robot=self.config.robot, algorithm=self.config.algorithm, kind=r.kind,
                          evaluation=r.evaluation, iteration=r.iteration, particle=r.particle,
                          fitness=r.fitness, f_v=r.f_v, f_i=r.f_i, steps=r.steps,
+                         first_step=r.start_step, last_step=r.end_step,
                          position=r.position.tolist())
         msg.header.stamp = scan.header.stamp
         msg.header.frame_id = f"robot_{self.config.robot}"
-        for stamp, step in ((msg.start, r.start_step), (msg.end, r.end_step + 1)):
-            ns = step * _CONTROL_PERIOD_NS
-            stamp.sec, stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+        now = (scan.step, (scan.header.stamp.sec, scan.header.stamp.nanosec))
+        for stamp, step in ((msg.start, r.start_step), (msg.end, r.end_step)):
+            # The world's own stamps: no control period is assumed here. A step not among
+            # the remembered scans (none in lockstep) takes the answering scan's stamp.
+            known = next((s for k, s in (self._opened, self._previous, now) if k == step),
+                         now[1])
+            stamp.sec, stamp.nanosec = known
         return msg

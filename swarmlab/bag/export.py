@@ -45,8 +45,13 @@ def _wheels(t: int, m: Any) -> Iterable[list[Any]]:
 
 def _evaluation(t: int, m: Any) -> Iterable[list[Any]]:
     yield [_t(t), m.robot, m.algorithm, m.kind, m.evaluation, m.iteration, m.particle,
-           repr(m.fitness), repr(m.f_v), repr(m.f_i), m.steps, _t(stamp_ns(m.start)),
-           _t(stamp_ns(m.end)), *_weights(m.position)]
+           repr(m.fitness), repr(m.f_v), repr(m.f_i), m.steps,
+           *(_evaluation_steps(m) if hasattr(m, "first_step") else ("", "")),
+           _t(stamp_ns(m.start)), _t(stamp_ns(m.end)), *_weights(m.position)]
+
+
+def _evaluation_steps(m: Any) -> tuple[int, int]:
+    return int(m.first_step), int(m.last_step)  # empty in bags of older lab versions
 
 
 def _best(t: int, m: Any) -> Iterable[list[Any]]:
@@ -71,7 +76,8 @@ TABLES: dict[str, tuple[str, list[str], Rows]] = {
                                 "config_yaml", "versions_yaml"], _run_info),
     "evaluations.csv": ("swarm_msgs/msg/Evaluation",
                         ["time_s", "robot", "algorithm", "kind", "evaluation", "iteration",
-                         "particle", "fitness", "f_v", "f_i", "steps", "start_s", "end_s", *_W],
+                         "particle", "fitness", "f_v", "f_i", "steps", "first_step", "last_step",
+                         "start_s", "end_s", *_W],
                         _evaluation),
     "particle_bests.csv": ("swarm_msgs/msg/ParticleBest",
                            ["time_s", "particle", "iteration", "fitness", "evaluations", *_W],

@@ -22,15 +22,13 @@ from typing import Any
 import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
 
+from sim_server.world.config import WorldConfig
 from swarmlab.bag.errors import BagError, BagNotClosedError
 from swarmlab.bag.scan import summary_problem
 from swarmlab.bag.verify import DAMAGED, file_contents, metadata_problem, verify_bag
 
-__all__ = ["CONTROL_PERIOD", "Bag", "TopicSummary", "open_bag", "resolve_bag", "stamp_ns"]
+__all__ = ["Bag", "TopicSummary", "open_bag", "resolve_bag", "stamp_ns"]
 
-# The agents stamp an Evaluation's start/end as step x 32 ms (robot_agent.node), whatever the
-# world's period; the step indices of rescore come back from the stamps with the same factor.
-CONTROL_PERIOD = 0.032
 RUN_INFO = "swarm_msgs/msg/RunInfo"
 
 
@@ -176,6 +174,15 @@ class Bag:
         """config[section][key] of the run, or `default`."""
         value = self.config.get(section, {})
         return value.get(key, default) if isinstance(value, dict) else default
+
+    @property
+    def control_period(self) -> float:
+        """The world's control period in seconds, from the run's recorded configuration (the
+        world's default when the bag does not say)."""
+        value = self.setting("world", "control_period", None)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
+            return float(value)
+        return WorldConfig().control_period
 
     @property
     def result(self) -> dict[str, Any] | None:

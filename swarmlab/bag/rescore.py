@@ -1,10 +1,11 @@
 """Re-scoring: every evaluation's fitness again, from the recorded scans and commands alone.
 
-Which steps an evaluation scores comes from its start/end stamps (step x 32 ms, as the agent
-stamps them): steps k in [start, end). PSO (Eq. 1-3, `robot_agent.core.fitness`) scores
-scan k with the command answering scan k; Q-learning rewards the action answering scan k
-with the proximities of scan k + 1, and an episode's fitness is its mean reward. Sums run in
-step order, as on board, so an agent that scores what it sends agrees to the last bits.
+Which steps an evaluation scores comes from its first and last step (inclusive; bags of older
+lab versions give them through their stamps, see `series.load_evaluations`). PSO (Eq. 1-3,
+`robot_agent.core.fitness`) scores scan k with the command answering scan k; Q-learning
+rewards the action answering scan k with the proximities of scan k + 1, and an episode's
+fitness is its mean reward. Sums run in step order, as on board, so an agent that scores
+what it sends agrees to the last bits.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarmlab.bag.errors import MissingDataError
-from swarmlab.bag.reader import CONTROL_PERIOD, Bag
+from swarmlab.bag.reader import Bag
 from swarmlab.bag.series import (
     EvaluationRecord,
     StepSeries,
@@ -25,7 +26,6 @@ from swarmlab.bag.series import (
 
 __all__ = ["RescoreReport", "Rescored", "format_report", "rescore"]
 
-_PERIOD_NS = round(CONTROL_PERIOD * 1e9)
 _FLOAT32_EPS = float(np.finfo(np.float32).eps)
 
 
@@ -74,10 +74,10 @@ def _rows(series: StepSeries, index: dict[int, int], steps: range) -> np.ndarray
 
 def _rescore_one(e: EvaluationRecord, scans: StepSeries, scan_index: dict[int, int],
                  wheels: StepSeries, wheel_index: dict[int, int]) -> Rescored | str:
-    start, end = round(e.start_ns / _PERIOD_NS), round(e.end_ns / _PERIOD_NS)
+    start, end = e.first_step, e.last_step + 1
     steps = range(start, end)
     if len(steps) != e.steps:
-        return f"stamps span {len(steps)} steps, the Evaluation says {e.steps}"
+        return f"steps {start}-{end - 1} are {len(steps)} steps, the Evaluation says {e.steps}"
     commands = _rows(wheels, wheel_index, steps)
     if e.algorithm == "pso":
         proximity = _rows(scans, scan_index, steps)

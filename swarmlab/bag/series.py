@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,14 +33,13 @@ class EvaluationRecord:
     f_v: float
     f_i: float
     steps: int
-    start_ns: int
+    first_step: int  # the first and last control step scored, inclusive
+    last_step: int
+    start_ns: int  # the stamps of those steps' scans
     end_ns: int
     stamp_ns: int
     position: tuple[float, ...]
-
-    @property
-    def duration_s(self) -> float:
-        return (self.end_ns - self.start_ns) * 1e-9
+    duration_s: float  # steps x the run's control period: the evaluation time it took
 
 
 @dataclass(frozen=True)
@@ -76,14 +76,28 @@ class PoseSeries:
     heading: np.ndarray
 
 
+# Lab versions before Evaluation carried its steps stamped start/end as step x 32 ms whatever
+# the world's period (start = first step, end = last step + 1): what their steps decode with.
+_LEGACY_STAMP_NS = 32_000_000
+
+
+def _steps(m: Any) -> tuple[int, int]:
+    if hasattr(m, "first_step"):
+        return int(m.first_step), int(m.last_step)
+    return (round(stamp_ns(m.start) / _LEGACY_STAMP_NS),
+            round(stamp_ns(m.end) / _LEGACY_STAMP_NS) - 1)
+
+
 def load_evaluations(bag: Bag) -> list[EvaluationRecord]:
     out = []
+    period = bag.control_period
     for _, _, m in bag.messages(msgtypes=[EVALUATION]):
+        first, last = _steps(m)
         out.append(EvaluationRecord(
             int(m.robot), str(m.algorithm), str(m.kind), int(m.evaluation), int(m.iteration),
             int(m.particle), float(m.fitness), float(m.f_v), float(m.f_i), int(m.steps),
-            stamp_ns(m.start), stamp_ns(m.end), stamp_ns(m.header.stamp),
-            tuple(float(v) for v in m.position)))
+            first, last, stamp_ns(m.start), stamp_ns(m.end), stamp_ns(m.header.stamp),
+            tuple(float(v) for v in m.position), int(m.steps) * period))
     return out
 
 

@@ -152,8 +152,9 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
                         header=_header(store, ns, f"robot_{i}"), robot=i, algorithm=name,
                         kind=r.kind, evaluation=r.evaluation, iteration=r.iteration,
                         particle=r.particle, fitness=fitness, f_v=r.f_v, f_i=r.f_i,
-                        steps=r.steps, start=_time(store, r.start_step * PERIOD_NS),
-                        end=_time(store, (r.end_step + 1) * PERIOD_NS),
+                        steps=r.steps, first_step=r.start_step, last_step=r.end_step,
+                        start=_time(store, r.start_step * PERIOD_NS),
+                        end=_time(store, r.end_step * PERIOD_NS),
                         position=np.asarray(r.position, dtype=np.float64))
                     bag.write(conns[f"eval{i}"], ns,
                               store.serialize_cdr(ev, "swarm_msgs/msg/Evaluation"))

@@ -41,7 +41,6 @@ pytestmark = pytest.mark.ros
 
 QUIET = ["--set", "sensor_noise=false", "--set", "wheel_slip=0.0"]
 SPIN = ["--left", "-0.4", "--right", "0.4"]  # turning on the spot: never pushes anyone
-CONTROL_PERIOD = 0.032  # s, one world step
 
 
 # --- what the world reports --------------------------------------------------------------------
@@ -322,7 +321,7 @@ def _collect_evaluations(probe: Probe, robots: int) -> list[list[Evaluation]]:
 
 def _end_step(evaluation: Evaluation) -> int:
     """The world step that followed the evaluation's last one."""
-    return round(_seconds(evaluation.end) / CONTROL_PERIOD)
+    return int(evaluation.last_step) + 1
 
 
 # --- 5: a swarm that is done ends on its own ---------------------------------------------------

@@ -22,7 +22,12 @@ float64 f_v
 float64 f_i
 # Number of control steps in the evaluation.
 uint32 steps
-# Simulated start and end time of the evaluation.
+# The first and last control step k scored (inclusive): the scans answered with the
+# evaluated commands (Q-learning judges the action of step k on scan k + 1). In a lockstep
+# run last_step - first_step + 1 == steps.
+uint64 first_step
+uint64 last_step
+# Simulated times of the scans of first_step and last_step (the world's stamps).
 builtin_interfaces/Time start
 builtin_interfaces/Time end
 # The controller that was evaluated (20 Braitenberg weights); empty for Q-learning.
