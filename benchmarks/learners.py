@@ -20,7 +20,7 @@ import numpy as np
 
 from robot_agent.core import pso, qnet, qtable
 from robot_agent.core.pso_agent import PsoAgent
-from robot_agent.core.q_agent import QAgent
+from robot_agent.core.q_agent import QAgent, q_agent
 from swarm_common.rng import generator
 
 
@@ -44,9 +44,9 @@ def main(argv: list[str] | None = None) -> int:
         ("pso cc", lambda: PsoAgent(0, 4, params, "cc", generator(1, "bench", 0))),
         ("pso cd", lambda: PsoAgent(0, 4, params, "cd", generator(1, "bench", 4))),
         ("pso dd", lambda: PsoAgent(0, 4, params, "dd", generator(1, "bench", 1))),
-        ("qlearn-table", lambda: QAgent("qlearn-table", qtable.QTableParams(),
+        ("qlearn-table", lambda: q_agent("qlearn-table", qtable.QTableParams(),
                                         generator(1, "bench", 2), episodes=10**6)),
-        ("qlearn-nn", lambda: QAgent("qlearn-nn", qnet.QNetParams(), generator(1, "bench", 3),
+        ("qlearn-nn", lambda: q_agent("qlearn-nn", qnet.QNetParams(), generator(1, "bench", 3),
                                      episodes=10**6)),
     ]
     print(f"{'learner':14s} {'steps/s':>10s} {'us/step':>8s} {'cpu us':>8s}")

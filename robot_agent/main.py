@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from robot_agent.core import pso, qnet, qtable
-from robot_agent.settings import ALGORITHMS, AgentConfig, learner_params_class
+from robot_agent.core.learner import AgentContext, learner, learners
+from robot_agent.settings import AgentConfig, learner_params_class
 from swarm_common.config import ConfigError
 from swarm_common.params import (
     OneLineParser,
@@ -40,12 +40,14 @@ def build_parser() -> argparse.ArgumentParser:
                       description="One robot's learning agent, as a ROS 2 node.")
     p.add_argument("--robot", type=int, help="this robot's index, 0-based")
     p.add_argument("--robots", type=int, help="robots in the arena (default 4)")
-    p.add_argument("--algorithm", choices=ALGORITHMS, help="default pso")
-    p.add_argument("--control", choices=["cc", "cd", "dd"], help="PSO controller (default cc)")
+    p.add_argument("--algorithm", help="the learner: an installed plug-in, see ./swarm "
+                   "learners (default pso)")
+    p.add_argument("--control", help="PSO controller: cc, cd or dd (default cc)")
     p.add_argument("--seed", type=int, help="run seed (default 0)")
     p.add_argument("--iterations", type=int, help="PSO iterations (default 30)")
     p.add_argument("--particles", type=int, help="PSO particles (default 20)")
-    p.add_argument("--episodes", type=int, help="Q-learning episodes (default: the paper's)")
+    p.add_argument("--episodes", type=int, help="Q-learning episodes (default: the paper's, "
+                   "1000 table, 1500 network)")
     p.add_argument("--params-file", help="ROS 2 parameters YAML, read by rcl like --ros-args "
                    "--params-file (sections /**, the node's name; wins over --set)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -86,10 +88,14 @@ def parse_settings(argv: list[str]) -> tuple[AgentConfig, Any]:
     return agent, learner
 
 
+# Flags that set a learner's setting (only for a learner that has it).
+_LEARNER_FLAGS = ("control", "iterations", "particles", "episodes")
+
+
 def _parse(argv: list[str]) -> tuple[AgentConfig, Any, argparse.Namespace]:
     args = build_parser().parse_args(argv)
-    flags = {k: getattr(args, k) for k in ("robot", "robots", "algorithm", "control", "seed",
-                                           "iterations", "particles", "episodes")}
+    flags = {k: getattr(args, k) for k in ("robot", "robots", "algorithm", "seed",
+                                           *_LEARNER_FLAGS)}
     if args.exit_when_done:
         flags["exit_when_done"] = True
     if args.checkpoint_dir:
@@ -99,15 +105,19 @@ def _parse(argv: list[str]) -> tuple[AgentConfig, Any, argparse.Namespace]:
     contradictions(values, {k: (f"--{k.replace('_', '-')}", v) for k, v in flags.items()})
     values.update({k: v for k, v in flags.items() if v is not None})
     algorithm = values.get("algorithm", "pso")
-    if algorithm not in ALGORITHMS:
-        raise ConfigError(f"algorithm = {algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
-    agent, learner = build_settings(values, AgentConfig, learner_params_class(algorithm))
-    return agent, learner, args
+    spec = learner(str(algorithm))
+    for key in _LEARNER_FLAGS:
+        if flags[key] is not None and key not in spec.setting_names():
+            raise ConfigError(f"--{key} {flags[key]}: the learner {spec.name!r} has no setting "
+                              f"{key!r} (its settings: {', '.join(spec.setting_names())})")
+    agent, params = build_settings(values, AgentConfig, spec.settings)
+    return agent, params, args
 
 
-def ros_settings(node: Node, config: AgentConfig, learner: Any) -> tuple[AgentConfig, Any]:
-    """The agent node's settings and learner with its ROS parameter overrides, declared as
-    parameters. Called by `AgentNode.__init__` before anything uses them.
+def ros_settings(node: Node, config: AgentConfig, params: Any,
+                 learner: Any) -> tuple[AgentConfig, Any, Any]:
+    """The agent node's settings, learner settings and learner with its ROS parameter
+    overrides, declared as parameters. Called by `AgentNode.__init__` before anything uses them.
 
     Raises ConfigError for an unknown key or a bad value, and for a `robot` other than the
     one the node is named for; a learner whose settings changed is built anew.
@@ -115,28 +125,26 @@ def ros_settings(node: Node, config: AgentConfig, learner: Any) -> tuple[AgentCo
     from swarm_ros.parameters import declare_settings, parameter_overrides, with_overrides
 
     overrides = parameter_overrides(node)
-    algorithm = overrides.get("algorithm", config.algorithm)
-    if algorithm not in ALGORITHMS:
-        raise ConfigError(f"algorithm = {algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
-    new_config, params = with_overrides(overrides, (config, learner.params),
-                                        (AgentConfig, learner_params_class(algorithm)))
+    algorithm = str(overrides.get("algorithm", config.algorithm))
+    settings = learner_params_class(algorithm)  # ConfigError naming the installed learners
+    new_config, new_params = with_overrides(overrides, (config, params), (AgentConfig, settings))
     if new_config.robot != config.robot:
         raise ConfigError(
             f"robot = {new_config.robot} from ROS parameters, but this node "
             f"({node.get_fully_qualified_name()}) drives robot {config.robot}: choose the "
             f"robot with --robot")
-    if (new_config, params) != (config, learner.params):
-        learner = build_learner(new_config, params)
-    declare_settings(node, {"config": new_config}, live=LIVE, fixed=(params,))
-    return new_config, learner
+    if (new_config, new_params) != (config, params):
+        learner = build_learner(new_config, new_params)
+    declare_settings(node, {"config": new_config}, live=LIVE, fixed=(new_params,))
+    return new_config, new_params, learner
 
 
 def describe() -> str:
     """The markdown table of an agent's parameters (its own, then each learner's)."""
     return describe_table(
-        [("agent", (AgentConfig,)), ("agent (pso)", (pso.PsoParams,)),
-         ("agent (qlearn-table)", (qtable.QTableParams,)),
-         ("agent (qlearn-nn)", (qnet.QNetParams,))], {"agent": LIVE})
+        [("agent", (AgentConfig,)),
+         *((f"agent ({name})", (spec.settings,)) for name, spec in learners().items())],
+        {"agent": LIVE})
 
 
 def _one_line(exc: BaseException) -> str:
@@ -145,16 +153,12 @@ def _one_line(exc: BaseException) -> str:
 
 
 def build_learner(agent: AgentConfig, params: Any) -> Any:
-    from robot_agent.core.pso_agent import PsoAgent
-    from robot_agent.core.q_agent import QAgent
+    """A fresh learner of `agent.algorithm` with its settings `params`."""
     from swarm_common.rng import generator
 
     rng = generator(agent.seed, f"agent.{agent.algorithm}", agent.robot)
-    if agent.algorithm == "pso":
-        return PsoAgent(agent.robot, agent.robots, params, agent.control, rng,
-                        agent.evaluation_steps, agent.final_evaluations)
-    return QAgent(agent.algorithm, params, rng, agent.episode_count,  # type: ignore[arg-type]
-                  agent.evaluation_steps)
+    context = AgentContext(agent.robot, agent.robots, agent.seed, agent.evaluation_steps, rng)
+    return learner(agent.algorithm).build(context, params)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -184,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     try:
-        node = AgentNode(agent_cfg, learner)
+        node = AgentNode(agent_cfg, params, learner)
     except ConfigError as exc:
         print(f"robot_agent: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
@@ -192,9 +196,17 @@ def main(argv: list[str] | None = None) -> int:
     agent_cfg, learner = node.config, node.learner  # with the ROS parameters applied
     log = node.get_logger()
     if resume is not None:
-        from robot_agent.core.checkpoint import CheckpointError, load_checkpoint, restore
+        from robot_agent.core.checkpoint import (
+            Checkpointable,
+            CheckpointError,
+            load_checkpoint,
+            restore,
+        )
 
         try:
+            if not isinstance(learner, Checkpointable):
+                raise CheckpointError(f"the learner {agent_cfg.algorithm!r} does not take "
+                                      f"checkpoints (no Checkpointable methods)")
             checkpoint = load_checkpoint(resume)
             restore(learner, checkpoint)
         except (CheckpointError, OSError) as exc:

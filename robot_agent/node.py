@@ -17,8 +17,10 @@ agent in turn does not wait for the bests of a particle whose owner is gone (see
 point (PSO: each iteration boundary; Q-learning: each episode start) into
 `checkpoint_dir/robot_<i>.npz`, atomically; `python -m robot_agent --resume` restores it.
 
-The learner is a pure core (`core.pso_agent.PsoAgent`, `core.q_agent.QAgent`); the node turns
-messages into arrays, calls it, and turns its output back into messages.
+The learner is a pure core, any `core.learner.Learner` (an installed plug-in: PSO, the two
+Q-learners, or yours); the node turns messages into arrays, calls it, and turns its output
+back into messages. A learner that also speaks `core.learner.Sharing` gets a topic per
+channel it owns and subscriptions to those it hears.
 """
 
 from __future__ import annotations
@@ -32,9 +34,8 @@ import numpy as np
 from rclpy.node import Node
 from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
 
-from robot_agent.core.checkpoint import save_checkpoint
-from robot_agent.core.pso_agent import EvaluationResult, PsoAgent, SharedBest, StepOutput
-from robot_agent.core.q_agent import QAgent
+from robot_agent.core.checkpoint import Checkpointable, save_checkpoint
+from robot_agent.core.learner import EvaluationResult, Learner, SharedBest, Sharing, StepOutput
 from robot_agent.main import ros_settings
 from robot_agent.settings import NODE_NAME, AgentConfig, robot_namespace
 from swarm_common.config import ConfigError
@@ -57,10 +58,10 @@ __all__ = ["AgentNode"]
 class AgentNode(Node):
     """Answers every scan of its robot with the learner's command."""
 
-    def __init__(self, config: AgentConfig, learner: PsoAgent | QAgent) -> None:
+    def __init__(self, config: AgentConfig, params: Any, learner: Learner) -> None:
         super().__init__(NODE_NAME, namespace=robot_namespace(config.robot))
-        config, learner = ros_settings(self, config, learner)  # declared parameters
-        self.config, self.learner = config, learner
+        config, params, learner = ros_settings(self, config, params, learner)  # parameters
+        self.config, self.params, self.learner = config, params, learner
         i = config.robot
         self.scans: deque[ProximityScan] = deque()
         self.wheels_pub = self.create_publisher(WheelSpeeds, WHEELS_RELATIVE, QOS_ALIVE)
@@ -69,26 +70,24 @@ class AgentNode(Node):
         self.command.header.frame_id = f"robot_{i}"
         self.create_subscription(ProximityScan, PROXIMITY_RELATIVE,
                                  lambda scan: self.scans.append(scan), QOS_LIVE)
+        self.sharing: Sharing | None = learner if isinstance(learner, Sharing) else None
         self.best_pubs: dict[int, Any] = {}
-        if isinstance(learner, PsoAgent):
-            for j in learner.block:
+        heard: list[int] = []
+        if self.sharing is not None:
+            for j in self.sharing.owned_channels():
                 self.best_pubs[j] = self.create_publisher(ParticleBest, particle_topic(j),
                                                           QOS_ALIVE)
-            for j in range(learner.params.particles):
-                if j not in learner.block:
-                    self.create_subscription(ParticleBest, particle_topic(j),
-                                             self._on_best, QOS)
+            heard = [int(j) for j in self.sharing.heard_channels()]
+            for j in heard:
+                self.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
         self.answered = 0
         self.last_step = -1
-        # Stamps (sec, nanosec) of the scans an Evaluation may name: its first step's (kept
-        # from the scan that opened it) and the latest two (Q-learning ends one scan back).
-        self._opened: tuple[int, tuple[int, int]] = (-1, (0, 0))
-        self._previous: tuple[int, tuple[int, int]] = (-1, (0, 0))
+        # Stamps (sec, nanosec) by step of the scans since the last Evaluation ended: an
+        # Evaluation carries the stamps of its first and last step's scans.
+        self._stamps: dict[int, tuple[int, int]] = {}
         self.waiter = Waiter(self)  # a lean wait on the scan (and best) subscriptions
         # Made after the waiter: the watch's own readers stay out of the lean wait set.
-        others = [j for j in range(learner.params.particles) if j not in learner.block] \
-            if isinstance(learner, PsoAgent) else []
-        self.watch = LivelinessWatch(self, {j: (ParticleBest, particle_topic(j)) for j in others})
+        self.watch = LivelinessWatch(self, {j: (ParticleBest, particle_topic(j)) for j in heard})
         self.once_gone: set[int] = set()  # particles whose owner was gone at some point
         # A live owner's liveliness reaches a new reader within about a lease: after this,
         # an owner never seen alive is taken to be gone (e.g. done before we restarted).
@@ -105,8 +104,8 @@ class AgentNode(Node):
         self.checkpoints = 0
 
     def _on_best(self, msg: ParticleBest) -> None:
-        assert isinstance(self.learner, PsoAgent)
-        self.learner.receive_best(SharedBest(msg.particle, msg.iteration,
+        assert self.sharing is not None
+        self.sharing.receive_best(SharedBest(msg.particle, msg.iteration,
                                              np.asarray(msg.position), msg.fitness,
                                              msg.evaluations))
 
@@ -142,10 +141,11 @@ class AgentNode(Node):
         the ring goes on with the last known best. `neighbour_timeout` bounds the wait for
         an owner that is alive but silent.
         """
-        missing = self.learner.missing_bests()
+        sharing = self.sharing
+        missing = sharing.missing_bests() if sharing is not None else []
         if not missing:
             return
-        assert isinstance(self.learner, PsoAgent)
+        assert sharing is not None
         deadline = time.monotonic() + self.config.neighbour_timeout
         while missing:
             self._note_owners_gone()
@@ -159,14 +159,15 @@ class AgentNode(Node):
                     f"with the last known ones")
                 break
             self.waiter.wait(min(0.05, left))
-            missing = self.learner.missing_bests()
+            missing = sharing.missing_bests()
         if missing:
-            self.learner.proceed_without_missing()
+            sharing.proceed_without_missing()
 
     def save_checkpoint(self) -> None:
         """At a safe point of the learner, once per safe point: write its checkpoint."""
         learner = self.learner
-        if self.checkpoint_path is None or not learner.at_safe_point():
+        if (self.checkpoint_path is None or not isinstance(learner, Checkpointable)
+                or not learner.at_safe_point()):
             return
         label = learner.safe_point_label()
         if label == self._saved_label:
@@ -205,14 +206,12 @@ class AgentNode(Node):
             self.wheels_pub.publish(self.command)
             return
         self.last_step = scan.step
-        stamped = (scan.step, (scan.header.stamp.sec, scan.header.stamp.nanosec))
-        if scan.step == self.learner.start_step:
-            self._opened = stamped
-        self._note_owners_gone(force=False)  # keep the neighbours' liveliness current (50 ms)
-        self.wait_for_bests()
+        self._remember_stamp(scan)
+        if self.sharing is not None:
+            self._note_owners_gone(force=False)  # keep the neighbours' liveliness current
+            self.wait_for_bests()
         out = self.learner.on_scan(scan.step, np.asarray(scan.proximity, dtype=np.float64))
         self._publish_results(out, scan)
-        self._previous = stamped
         cmd = self.command
         cmd.header.stamp = scan.header.stamp
         cmd.step = scan.step
@@ -230,6 +229,17 @@ class AgentNode(Node):
             self.best_pubs[best.particle].publish(msg)
         for result in out.finished:
             self.eval_pub.publish(self._evaluation_message(result, scan))
+        if out.finished:  # the next Evaluation starts after this one's last step
+            last = max(r.end_step for r in out.finished)
+            self._stamps = {k: s for k, s in self._stamps.items() if k > last}
+
+    _STAMPS_KEPT = 100_000  # steps; a learner that never ends an evaluation stays bounded
+
+    def _remember_stamp(self, scan: ProximityScan) -> None:
+        stamps = self._stamps
+        stamps[int(scan.step)] = (scan.header.stamp.sec, scan.header.stamp.nanosec)
+        if len(stamps) > self._STAMPS_KEPT:
+            del stamps[min(stamps)]
 
     def _evaluation_message(self, r: EvaluationResult, scan: ProximityScan) -> Evaluation:
         msg = Evaluation(robot=self.config.robot, algorithm=self.config.algorithm, kind=r.kind,
@@ -239,11 +249,9 @@ class AgentNode(Node):
                          position=r.position.tolist())
         msg.header.stamp = scan.header.stamp
         msg.header.frame_id = f"robot_{self.config.robot}"
-        now = (scan.step, (scan.header.stamp.sec, scan.header.stamp.nanosec))
+        now = (scan.header.stamp.sec, scan.header.stamp.nanosec)
         for stamp, step in ((msg.start, r.start_step), (msg.end, r.end_step)):
-            # The world's own stamps: no control period is assumed here. A step not among
-            # the remembered scans (none in lockstep) takes the answering scan's stamp.
-            known = next((s for k, s in (self._opened, self._previous, now) if k == step),
-                         now[1])
-            stamp.sec, stamp.nanosec = known
+            # The world's own stamps: no control period is assumed here. A step whose scan
+            # never came (none in lockstep) takes the answering scan's stamp.
+            stamp.sec, stamp.nanosec = self._stamps.get(step, now)
         return msg

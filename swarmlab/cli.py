@@ -45,6 +45,12 @@ def _cmd_bag(args: argparse.Namespace) -> int:
     return bag_main(args)
 
 
+def _cmd_learners(args: argparse.Namespace) -> int:
+    from swarmlab.learners import list_learners
+
+    return list_learners(args)
+
+
 def _cmd_repro(args: argparse.Namespace) -> int:
     from swarmlab.repro import repro_main
 
@@ -87,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
     p.add_argument("--wait", type=float, default=2.0, help="seconds of discovery (default 2)")
     p.set_defaults(handler=_cmd_topics)
+
+    p = sub.add_parser("learners", help="the installed learners (plug-ins), with their "
+                       "settings and defaults")
+    p.add_argument("names", nargs="*", help="only these learners")
+    p.add_argument("--brief", action="store_true", help="one line per learner")
+    p.set_defaults(handler=_cmd_learners)
 
     from swarmlab.bag.cli import add_bag_arguments
     from swarmlab.repro import add_repro_arguments

@@ -25,7 +25,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from swarm_msgs.msg import Evaluation, ParticleBest
 
-from robot_agent.core.q_agent import final_window
+from robot_agent.core.learner import learner
 from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic
 
 __all__ = ["Monitor", "Progress"]
@@ -38,6 +38,8 @@ class Monitor:
     def __init__(self, algorithm: str, robots: int, config: dict[str, Any], domain: int,
                  robot_ids: Sequence[int] | None = None) -> None:
         self.algorithm, self.robots, self.config = algorithm, robots, config
+        self.spec = learner(algorithm)
+        self.settings = self.spec.settings_from(config["learner"])
         self.expected = config["expected_evaluations"]
         self.robot_ids = list(range(robots)) if robot_ids is None else list(robot_ids)
         self.context = Context()
@@ -55,7 +57,7 @@ class Monitor:
             i: self.node.create_subscription(Evaluation, evaluation_topic(i),
                                              partial(self._on_evaluation, i), QOS)
             for i in self.robot_ids}
-        for j in range(int(config["learner"].get("particles", 0)) if algorithm == "pso" else 0):
+        for j in range(self.spec.channels(self.settings)):
             self.node.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
         self.node.create_subscription(DiagnosticStatus, STATUS, self._on_status, 10)
 
@@ -121,17 +123,17 @@ class Monitor:
         total = sum(self.expected[i] for i in self.robot_ids)
         sim = self.sim_time()
         rtf = sim / wall if wall > 0 else 0.0
-        if self.algorithm == "pso":
-            iterations = int(self.config["learner"]["iterations"])
-            finished = [t for t in sorted(self.bests)
-                        if len(self.bests[t]) == int(self.config["learner"]["particles"])]
+        if self.spec.curve == "shared-best":
+            channels = self.spec.channels(self.settings)
+            iterations = getattr(self.settings, "iterations", "?")
+            finished = [t for t in sorted(self.bests) if len(self.bests[t]) == channels]
             best = max(self.bests[finished[-1]].values()) if finished else math.nan
             head = (f"iteration {len(finished)}/{iterations}  best fitness {best:.3f}")
         else:
             followed = [self.evaluations[i] for i in self.robot_ids]
             recent = [e[-1].fitness for e in followed if e]
             episode = min((len(e) for e in followed), default=0)
-            head = (f"episode {episode}/{self.expected[0]}  mean reward "
+            head = (f"evaluation {episode}/{self.expected[0]}  mean fitness "
                     f"{np.mean(recent) if recent else math.nan:.3f}")
         return (f"{head}  evaluations {done}/{total}  sim {sim:.0f} s  wall {wall:.0f} s  "
                 f"x{rtf:.1f} real time")
@@ -146,41 +148,36 @@ class Monitor:
         arrived of the final tests / final window (`n` of `expected_n`); its `mean` and `std`
         are None when nothing did, and `per_robot` is None for a robot without any.
         """
-        world, agent, learner = config["world"], config["agent"], config["learner"]
+        world, agent = config["world"], config["agent"]
         t_e = agent["evaluation_steps"] * world["control_period"]
         out: dict[str, Any] = {"algorithm": self.algorithm, "robots": self.robots,
                                "config": config}
-        if self.algorithm == "pso":
-            out["iterations"] = self._pso_curve(t_e, learner)
-            particles = int(learner["particles"])
-            out["iterations_completed"] = sum(len(b) == particles for b in self.bests.values())
-            finals = [[e.fitness for e in ev if e.kind == "final"] for ev in self.evaluations]
-            expected_n = int(agent["final_evaluations"]) * self.robots
-            what = f"mean of {agent['final_evaluations']} final evaluations on each robot"
+        if self.spec.curve == "shared-best":
+            out["iterations"] = self._shared_best_curve(t_e)
+            channels = self.spec.channels(self.settings)
+            out["iterations_completed"] = sum(len(b) == channels for b in self.bests.values())
             best = [e for ev in self.evaluations for e in ev if e.kind == "final"]
             out["best_position"] = list(best[0].position) if best else []
-        else:
-            counts = [len(e) for e in self.evaluations]
-            episodes = []
+        counts = [len(e) for e in self.evaluations]
+        if self.spec.curve == "mean":  # one row per evaluation index: the robots' fitness
+            rows = []
             for k in range(max(counts, default=0)):
                 per = [float(ev[k].fitness) if k < len(ev) else None for ev in self.evaluations]
                 got = [v for v in per if v is not None]
-                episodes.append({"episode": k, "mean_reward": float(np.mean(got)),
-                                 "per_robot": per})
-            out["episodes"] = episodes
+                rows.append({"episode": k, "mean_reward": float(np.mean(got)),
+                             "per_robot": per})
+            out["episodes"] = rows
             out["episodes_completed"] = min(counts, default=0)
-            # The window of the planned run (the paper's last fifth / third), however far it got.
-            first, end = final_window(self.algorithm, max(self.expected, default=0))
-            finals = [[e.fitness for e in ev[first:end]] for ev in self.evaluations]
-            expected_n = (end - first) * self.robots
-            what = f"mean reward of episodes {first}-{end - 1} of every robot"
-        values = [f for fs in finals for f in fs]
-        if len(values) < expected_n:
-            what += f"; partial: {len(values)} of {expected_n}"
+        final = self.spec.final(self.evaluations, self.settings, self.expected)
+        per_robot = [self.spec.final([ev], self.settings, [n]).values
+                     for ev, n in zip(self.evaluations, self.expected, strict=True)]
+        values = final.values
+        what = final.what + (f"; partial: {len(values)} of {final.expected_n}"
+                             if final.partial else "")
         out["final"] = {"mean": float(np.mean(values)) if values else None,
                         "std": float(np.std(values)) if values else None,
-                        "n": len(values), "expected_n": expected_n,
-                        "per_robot": [float(np.mean(fs)) if fs else None for fs in finals],
+                        "n": len(values), "expected_n": final.expected_n,
+                        "per_robot": [float(np.mean(fs)) if fs else None for fs in per_robot],
                         "what": what}
         sim = self.sim_time()
         out.update({"wall_time_s": wall, "sim_time_s": sim,
@@ -200,8 +197,10 @@ class Monitor:
                                         for i in range(self.robots)]})
         return out
 
-    def _pso_curve(self, t_e: float, learner: dict[str, Any]) -> list[dict[str, Any]]:
-        p, n_re = int(learner["particles"]), int(learner["reevaluations"])
+    def _shared_best_curve(self, t_e: float) -> list[dict[str, Any]]:
+        # Each channel's individual is evaluated 1 + reevaluations times per iteration.
+        p = self.spec.channels(self.settings)
+        n_re = int(getattr(self.settings, "reevaluations", 0))
         per_robot = math.ceil(p / self.robots)
         curve = []
         for t in sorted(self.bests):

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from robot_agent.core.checkpoint import Checkpoint, CheckpointError, load_checkpoint
+from robot_agent.core.learner import learner
 from swarm_common.config import ConfigError
 from swarmlab.monitor import Monitor
 from swarmlab.procs import DOMAIN_IDS, ProcessGroup, Restarts, Spawned, exit_cause
@@ -222,11 +223,14 @@ class LocalAgents:
 
 
 def _reported(checkpoint: Checkpoint) -> int:
-    """The id of the last Evaluation the agent had reported when `checkpoint` was taken
-    (PSO: its evaluation counter; Q-learning: the episodes finished, ids 1..e)."""
-    if checkpoint.algorithm == "pso":
-        return int(checkpoint.state.scalars["evaluation"])
-    return int(checkpoint.label["episode"])
+    """The id of the last Evaluation the agent had reported when `checkpoint` was taken."""
+    return checkpoint.reported
+
+
+def channels(algorithm: str, config: dict[str, Any]) -> int:
+    """The exchange channels (/pso/particle_<j>/best) of a run's learner."""
+    spec = learner(algorithm)
+    return spec.channels(spec.settings_from(config["learner"]))
 
 
 def agents_result(monitor: Monitor, spec: RunSpec, config: dict[str, Any], wall: float,
@@ -246,7 +250,7 @@ def start_part(spec: RunSpec, out: Path, config: dict[str, Any], part: RunPart,
     if part.name != "agents" and spec.record:
         group.spawn("recorder", [
             "swarmlab.recorder", "--bag", str(out / "bag"), "--robots", str(spec.robots),
-            "--particles", str(config["learner"].get("particles", 0)), "--record", spec.record,
+            "--particles", str(channels(spec.algorithm, config)), "--record", spec.record,
             "--info", str(out / "run_info.yaml")])
     # With restarts, the world steps only once the monitor hears every agent (here or
     # elsewhere): an agent killed early has reported all it did to the monitor that writes

@@ -71,16 +71,14 @@ class RecordedTopic:
     transient_local: bool = True
 
 
-def recorded_topics(robots: int, particles: int, record: str,
-                    algorithm: str = "pso") -> list[RecordedTopic]:
+def recorded_topics(robots: int, particles: int, record: str) -> list[RecordedTopic]:
     """The topics of a run, in recording order (without /run/info, which the recorder writes)."""
     if record not in ("all", "learning"):
         raise ValueError(f"record = {record!r}: expected 'all' or 'learning'")
     out = [RecordedTopic(t.evaluation_topic(i), "swarm_msgs/msg/Evaluation")
            for i in range(robots)]
-    if algorithm == "pso":
-        out += [RecordedTopic(t.particle_topic(j), "swarm_msgs/msg/ParticleBest")
-                for j in range(particles)]
+    out += [RecordedTopic(t.particle_topic(j), "swarm_msgs/msg/ParticleBest")
+            for j in range(particles)]  # the learner's exchange channels (PSO: particles)
     out.append(RecordedTopic(t.STATUS, _STATUS, depth=10, transient_local=False))
     if record == "all":
         out += [RecordedTopic(t.proximity_topic(i), "swarm_msgs/msg/ProximityScan")
@@ -293,7 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 description="Record a run's topics into a ROS 2 bag (MCAP).")
     p.add_argument("--bag", required=True, help="bag directory to create (must not exist)")
     p.add_argument("--robots", type=int, required=True, help="robots in the run")
-    p.add_argument("--particles", type=int, default=0, help="PSO particles (0: none)")
+    p.add_argument("--particles", type=int, default=0,
+                   help="exchange channels /pso/particle_<j>/best to record (PSO: its "
+                        "particles; 0: none)")
     p.add_argument("--record", choices=["all", "learning"], default="all",
                    help="topic set (default all)")
     p.add_argument("--info", help="run_info.yaml with the RunInfo fields")
@@ -314,8 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     bag_path = Path(args.bag)
     try:
         info = load_run_info(Path(args.info) if args.info else None, args.robots, bag_path)
-        algorithm = info["algorithm"] or ("pso" if args.particles else "")
-        topics = recorded_topics(args.robots, args.particles, args.record, algorithm)
+        topics = recorded_topics(args.robots, args.particles, args.record)
         bag = BagWriter(bag_path, compress=not args.no_compress)
     except BagError as exc:
         print(f"recorder: {exc}", file=sys.stderr)

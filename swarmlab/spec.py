@@ -49,7 +49,8 @@ class RunSpec:
     def world_argv(self) -> list[str]:
         # The recorder of all topics reads the scans too: the world waits for it (unless
         # the world's settings say how many readers to wait for).
-        own = any(a.partition("=")[0].strip() == "extra_subscribers" for a in self.world_args)
+        own = any(a.removeprefix("--set=").partition("=")[0].strip() == "extra_subscribers"
+                  for a in self.world_args)
         extra = ["--set", "extra_subscribers=1"] if self.record == "all" and not own else []
         return ["--robots", str(self.robots), "--seed", str(self.seed), *extra,
                 *self.world_args]
@@ -58,9 +59,11 @@ class RunSpec:
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     # Errors of the run's flags in one line (the parser is `./swarm`'s subparser).
     p.error = types.MethodType(OneLineParser.error, p)  # type: ignore[method-assign]
-    p.add_argument("--algorithm", default="pso", choices=["pso", "qlearn-table", "qlearn-nn"])
+    p.add_argument("--algorithm", default="pso",
+                   help="the learner: pso (default), qlearn-table, qlearn-nn or any installed "
+                        "plug-in (./swarm learners)")
     p.add_argument("--robots", type=int, default=4, help="robots in the arena (default 4)")
-    p.add_argument("--control", choices=["cc", "cd", "dd"], default="cc",
+    p.add_argument("--control", choices=["cc", "cd", "dd"],
                    help="PSO controller discretisation (default cc)")
     p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     p.add_argument("--iterations", type=int, help="PSO iterations (default 30)")
@@ -110,11 +113,10 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         agent_args += ["--set", f"final_evaluations={args.final_evaluations}"]
     if args.evaluation_steps is not None:
         agent_args += ["--set", f"evaluation_steps={args.evaluation_steps}"]
-    for item in args.agent_set:
-        agent_args += ["--set", item]
-    world_args: list[str] = []
-    for item in args.world_set:
-        world_args += ["--set", item]
+    # --set=ITEM, not --set ITEM: an ITEM that begins with "-" is the node's to refuse (an
+    # unknown setting), not its argument parser's (an option without a value)
+    agent_args += [f"--set={item}" for item in args.agent_set]
+    world_args = [f"--set={item}" for item in args.world_set]
     return RunSpec(args.algorithm, args.robots, args.seed, world_args, agent_args,
                    None if args.no_record else args.record)
 

@@ -200,19 +200,81 @@ def _setup_msgs(force: bool) -> bool:
     return True
 
 
+def _project_metadata() -> dict[str, str]:
+    """This project's installed metadata, as `pip install -e .` would write it without a
+    build back-end: METADATA and the entry points of pyproject.toml (file name -> text)."""
+    text = (ROOT / "pyproject.toml").read_text()
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10: the few keys needed, read line by line
+        tomllib = None  # type: ignore[assignment]
+    groups: dict[str, dict[str, str]] = {}
+    if tomllib is not None:
+        project = tomllib.loads(text)["project"]
+        name, version = project["name"], project["version"]
+        groups = project.get("entry-points", {})
+    else:
+        name = version = ""
+        section = ""
+        for line in text.splitlines():
+            line = line.split("#")[0].strip()
+            if line.startswith("["):
+                section = line.strip("[]")
+            elif "=" in line:
+                key, value = (s.strip().strip('"') for s in line.split("=", 1))
+                if section == "project" and key in ("name", "version"):
+                    name, version = (value, version) if key == "name" else (name, value)
+                elif section.startswith("project.entry-points."):
+                    group = section.removeprefix("project.entry-points.").strip('"')
+                    groups.setdefault(group, {})[key] = value
+    points = "".join(f"[{g}]\n" + "".join(f"{k} = {v}\n" for k, v in eps.items()) + "\n"
+                     for g, eps in groups.items())
+    return {"METADATA": f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n",
+            "entry_points.txt": points, "INSTALLER": "swarm-setup\n"}
+
+
+def _metadata_dir(files: dict[str, str]) -> Path:
+    fields = dict(line.split(": ", 1) for line in files["METADATA"].splitlines())
+    name, version = fields["Name"].replace("-", "_"), fields["Version"]
+    return _site_packages(venv_dir()) / f"{name}-{version}.dist-info"
+
+
+def _metadata_current(files: dict[str, str]) -> bool:
+    info = _metadata_dir(files)
+    return all((info / f).is_file() and (info / f).read_text() == v for f, v in files.items())
+
+
+def _setup_metadata() -> bool:
+    """Write (or update) the project's dist-info in the venv; whether anything changed."""
+    files = _project_metadata()
+    if _metadata_current(files):
+        return False
+    info = _metadata_dir(files)
+    prefix = info.name.split("-")[0]
+    for old in _site_packages(venv_dir()).glob(f"{prefix}-*.dist-info"):
+        shutil.rmtree(old)
+    info.mkdir(parents=True)
+    for f, v in files.items():
+        (info / f).write_text(v)
+    _log(f"registered the project's entry points ({info.name})")
+    return True
+
+
 def setup(force: bool = False) -> bool:
     """Make the venv and the message build current; return whether anything was done."""
     check_python()
     did_venv = _setup_venv(force)
     did_msgs = _setup_msgs(force or did_venv)
-    return did_venv or did_msgs
+    did_meta = _setup_metadata()
+    return did_venv or did_msgs or did_meta
 
 
 def is_current() -> bool:
     """Whether `setup()` would do nothing (cheap: hashes a few small files)."""
-    return _current(venv_dir() / ".swarm-stamp", _venv_fingerprint()) and _current(
-        workspace_dir() / "install" / ".swarm-stamp", _msgs_fingerprint()
-    )
+    if not _current(venv_dir() / ".swarm-stamp", _venv_fingerprint()) or not _current(
+            workspace_dir() / "install" / ".swarm-stamp", _msgs_fingerprint()):
+        return False
+    return _metadata_current(_project_metadata())
 
 
 def environment(base: dict[str, str] | None = None) -> dict[str, str]:

@@ -45,7 +45,7 @@ import io
 import json
 import os
 from pathlib import Path
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -68,7 +68,7 @@ __all__ = [
 ]
 
 FORMAT = "swarm-learner-checkpoint"
-VERSION = 1
+VERSION = 2  # 2: meta.reported
 _KINDS = "biuf"  # bool, signed and unsigned integers, floats: nothing that needs pickle
 
 
@@ -95,16 +95,23 @@ class Checkpoint:
     rng: dict[str, Any]  # the generator's `bit_generator.state`
     state: LearnerState
     source: str = "<memory>"
+    reported: int = 0  # `agent.last_reported()`: the id of the last Evaluation reported
 
 
+@runtime_checkable
 class Checkpointable(Protocol):
-    """What `PsoAgent` and `QAgent` offer for checkpoints (their block "checkpoint")."""
+    """What a learner offers for checkpoints (optional; `PsoAgent` and `QAgent` do, in their
+    block "checkpoint")."""
 
     rng: np.random.Generator
 
     def at_safe_point(self) -> bool: ...
 
     def safe_point_label(self) -> dict[str, int]: ...
+
+    def last_reported(self) -> int:
+        """At a safe point: the evaluation id of the last Evaluation reported (0: none)."""
+        ...
 
     def checkpoint_settings(self) -> dict[str, object]: ...
 
@@ -148,7 +155,8 @@ def capture(agent: Checkpointable) -> Checkpoint:
         algorithm=str(settings["algorithm"]), settings=settings,
         label=_json(agent.safe_point_label()), rng=_json(agent.rng.bit_generator.state),
         state=LearnerState(_json(scalars), {k: np.array(v) for k, v in arrays.items()},
-                           {k: np.array(v) for k, v in lists.items()}))
+                           {k: np.array(v) for k, v in lists.items()}),
+        reported=int(agent.last_reported()))
 
 
 def _flatten(settings: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -250,7 +258,7 @@ def encode(checkpoint: Checkpoint) -> bytes:
             layout[f"{kind}s"][name] = {"dtype": a.dtype.str, "shape": list(a.shape)}
     meta = {"format": FORMAT, "version": VERSION, "algorithm": checkpoint.algorithm,
             "settings": checkpoint.settings, "label": checkpoint.label, "rng": checkpoint.rng,
-            "scalars": checkpoint.state.scalars, **layout}
+            "scalars": checkpoint.state.scalars, "reported": checkpoint.reported, **layout}
     text = json.dumps(_plain(meta), sort_keys=True)
     entries["meta"] = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
     buffer = io.BytesIO()
@@ -291,7 +299,7 @@ def _meta(entries: dict[str, np.ndarray], where: str) -> dict[str, Any]:
                               f"expected {VERSION}; written by another version of the lab "
                               "(restore with that version, or start afresh)")
     expected = {"algorithm": str, "settings": dict, "label": dict, "rng": dict,
-                "scalars": dict, "arrays": dict, "lists": dict}
+                "scalars": dict, "arrays": dict, "lists": dict, "reported": int}
     for key, kind in expected.items():
         if not isinstance(meta.get(key), kind):
             raise CheckpointError(f"{where}: meta.{key} = {meta.get(key)!r}, expected a "
@@ -326,7 +334,8 @@ def decode(data: bytes, source: str = "<memory>") -> Checkpoint:
     if not all(isinstance(v, int) for v in label.values()):
         raise CheckpointError(f"{where}: meta.label = {label!r}, expected integers")
     return Checkpoint(meta["algorithm"], meta["settings"], label, meta["rng"],
-                      LearnerState(meta["scalars"], state["arrays"], state["lists"]), source)
+                      LearnerState(meta["scalars"], state["arrays"], state["lists"]), source,
+                      meta["reported"])
 
 
 def save_checkpoint(agent: Checkpointable, path: str | os.PathLike[str]) -> Checkpoint:

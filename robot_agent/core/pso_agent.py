@@ -21,18 +21,28 @@ which neighbours' bests it still needs (the node waits for them, bounded, then c
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 
 from robot_agent.core import pso
-from robot_agent.core.controller import Control, braitenberg
+from robot_agent.core.controller import CONTROLS, Control, braitenberg
 from robot_agent.core.fitness import FitnessAccumulator
+from robot_agent.core.learner import (
+    AgentContext,
+    EvaluationResult,
+    FinalPerformance,
+    LearnerSpec,
+    SharedBest,
+    StepOutput,
+)
+from swarm_common.config import ConfigError, check_range
 
-__all__ = ["EvaluationResult", "PsoAgent", "SharedBest", "Task"]
+__all__ = ["SPEC", "PsoAgent", "PsoSettings", "Task"]
 
-Kind = Literal["candidate", "reevaluation", "final", "idle", "episode"]
+Kind = Literal["candidate", "reevaluation", "final", "idle"]
 
 
 @dataclass(frozen=True)
@@ -45,36 +55,18 @@ class Task:
 
 
 @dataclass(frozen=True)
-class EvaluationResult:
-    kind: Kind
-    iteration: int
-    particle: int
-    evaluation: int
-    fitness: float
-    f_v: float
-    f_i: float
-    steps: int
-    start_step: int
-    end_step: int
-    position: np.ndarray
+class PsoSettings(pso.PsoParams):
+    """The PSO learner's settings: the swarm's (Table I) and the on-board schedule's."""
 
+    control: Control = "cc"  # the Braitenberg discretisation (CC, CD, DD; Section IV-A)
+    final_evaluations: int = 40  # tests of the swarm's best at the end, on every robot
 
-@dataclass(frozen=True)
-class SharedBest:
-    particle: int
-    iteration: int
-    position: np.ndarray
-    fitness: float
-    evaluations: int
-
-
-@dataclass
-class StepOutput:
-    left: float
-    right: float
-    evaluation: int
-    finished: list[EvaluationResult] = field(default_factory=list)
-    share: list[SharedBest] = field(default_factory=list)
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.control not in CONTROLS:
+            raise ConfigError(f"{type(self).__name__}.control = {self.control!r}: expected "
+                              f"one of {', '.join(CONTROLS)}")
+        check_range(type(self).__name__, "final_evaluations", self.final_evaluations, 0, 10**6)
 
 
 class PsoAgent:
@@ -124,7 +116,13 @@ class PsoAgent:
         """Evaluations this agent reports (idle slots are not evaluations)."""
         return sum(t.kind != "idle" for t in self.tasks)
 
-    # --- neighbours -------------------------------------------------------------------------
+    # --- neighbours (the learner.Sharing protocol) ------------------------------------------
+    def owned_channels(self) -> Sequence[int]:
+        return self.block
+
+    def heard_channels(self) -> Sequence[int]:
+        return [j for j in range(self.params.particles) if j not in self.block]
+
     def receive_best(self, best: SharedBest) -> None:
         """A personal best shared by another robot (ignored if it is one of ours)."""
         if best.particle in self.block or not 0 <= best.particle < self.params.particles:
@@ -252,6 +250,10 @@ class PsoAgent:
                              "false): no safe point label")
         return {"iteration": self.tasks[self.task_index].iteration}
 
+    def last_reported(self) -> int:
+        """The id of the last Evaluation reported (the counter: idle slots have none)."""
+        return self.evaluation
+
     def checkpoint_settings(self) -> dict[str, object]:
         """What the agent was built from (its generator aside); a checkpoint restores only
         into an agent built the same."""
@@ -319,3 +321,24 @@ class PsoAgent:
         self.best_position = best[0].copy() if len(best) else None
         self.step_in_task, self.done = -1, False
         self.fitness.reset()
+
+
+def _build(context: AgentContext, settings: PsoSettings) -> PsoAgent:
+    return PsoAgent(context.robot, context.robots, settings, settings.control, context.rng,
+                    context.evaluation_steps, settings.final_evaluations)
+
+
+def _final(per_robot: Sequence[Sequence[Any]], settings: PsoSettings,
+           expected: Sequence[int]) -> FinalPerformance:
+    values = [float(e.fitness) for evs in per_robot for e in evs if e.kind == "final"]
+    return FinalPerformance(values, settings.final_evaluations * len(per_robot),
+                            f"mean of {settings.final_evaluations} final evaluations of the "
+                            f"swarm's best on each robot")
+
+
+SPEC = LearnerSpec(
+    name="pso",
+    summary="distributed noise-resistant PSO of the 20 Braitenberg weights (the paper's "
+            "Section III; ring neighbourhood, personal bests shared over ROS)",
+    settings=PsoSettings, build=_build, final=_final, curve="shared-best", scoring="evaluation",
+    channels=lambda s: int(s.particles), learning_kinds=("candidate", "reevaluation"))

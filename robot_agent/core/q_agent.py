@@ -12,16 +12,26 @@ and f_i the means of the two factors.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
 from robot_agent.core import qnet, qtable
 from robot_agent.core.controller import PROXIMITY_SENSORS
-from robot_agent.core.pso_agent import EvaluationResult, StepOutput
+from robot_agent.core.learner import (
+    AgentContext,
+    EvaluationResult,
+    FinalPerformance,
+    LearnerSpec,
+    StepOutput,
+)
 from robot_agent.core.softmax import float_max
+from swarm_common.config import check_range
 
-__all__ = ["QAgent", "final_window", "warm_up"]
+__all__ = ["QNET_SPEC", "QTABLE_SPEC", "QAgent", "QNetAgent", "QNetSettings", "QTableAgent",
+           "QTableSettings", "final_window", "q_agent", "warm_up"]
 
 Algorithm = Literal["qlearn-table", "qlearn-nn"]
 _EMPTY = np.zeros(0)
@@ -55,19 +65,16 @@ def warm_up(algorithm: Algorithm) -> None:
 
 
 class QAgent:
-    """The Q-learning schedule of one robot: `episodes` episodes, then it stands still."""
+    """The Q-learning schedule of one robot, `episodes` episodes, then it stands still; the
+    learner itself (state, action choice, update) is a subclass: `QTableAgent`, `QNetAgent`."""
 
-    def __init__(self, algorithm: Algorithm, params: qtable.QTableParams | qnet.QNetParams,
+    algorithm: Algorithm
+
+    def __init__(self, params: qtable.QTableParams | qnet.QNetParams,
                  rng: np.random.Generator, episodes: int, episode_steps: int = 625) -> None:
-        warm_up(algorithm)
-        self.algorithm, self.params, self.rng = algorithm, params, rng
+        warm_up(self.algorithm)
+        self.params, self.rng = params, rng
         self.episodes, self.episode_steps = episodes, episode_steps
-        if algorithm == "qlearn-table":
-            assert isinstance(params, qtable.QTableParams)
-            self.table = qtable.init(params)
-        else:
-            assert isinstance(params, qnet.QNetParams)
-            self.net = qnet.init(rng, params)
         self.levels = params.levels
         self.episode = 0  # episodes started so far; the id of the one under way
         self.step_in_episode = -1  # -1: the settling step comes next
@@ -83,39 +90,36 @@ class QAgent:
     def total_evaluations(self) -> int:
         return self.episodes
 
-    def missing_bests(self) -> list[int]:
-        return []  # no communication: the robots are only each other's obstacles
-
+    # --- the learner proper (the subclasses) ------------------------------------------------
     def _observe(self, proximity: np.ndarray) -> Any:
-        if self.algorithm == "qlearn-table":
-            assert isinstance(self.params, qtable.QTableParams)
-            return int(qtable.encode_state(proximity, self.params.threshold))
-        return proximity
+        """The learner's state of a scan."""
+        raise NotImplementedError
+
+    def _update(self, reward: float, observed: Any) -> None:
+        """Eq. 9 for the previous (state, action) with `reward` and the new state."""
+        raise NotImplementedError
+
+    def _act(self, observed: Any) -> int:
+        raise NotImplementedError
+
+    def _end_episode(self) -> None:
+        """At the end of an episode (the network's schedules advance per episode)."""
+
+    def _learner_state(self) -> Any:
+        """The object whose arrays are the learner's state (checkpoints)."""
+        raise NotImplementedError
 
     def _learn(self, proximity: np.ndarray, observed: Any) -> None:
         """Reward and Eq. 9 update of the previous action, now that its consequence is seen."""
         i_max = float_max(proximity) if proximity.ndim == 1 else float(proximity.max())
         reward = self.prev_speed * (1.0 - i_max)
-        if self.algorithm == "qlearn-table":
-            assert isinstance(self.params, qtable.QTableParams)
-            qtable.update(self.table, self.params, self.prev_state, self.prev_action, reward,
-                          observed)
-        else:
-            assert isinstance(self.params, qnet.QNetParams)
-            qnet.update(self.net, self.params, self.prev_state, self.prev_action, reward,
-                        observed)
+        self._update(reward, observed)
         sums = self.sums  # sums += (reward, speed, i_max), in float arithmetic
         total_reward, total_speed, total_i_max = sums.tolist()
         sums[0] = total_reward + reward
         sums[1] = total_speed + self.prev_speed
         sums[2] = total_i_max + i_max
         self.count += 1
-
-    def _act(self, observed: Any) -> int:
-        if self.algorithm == "qlearn-table":
-            return int(qtable.act(self.rng, self.table, observed))
-        assert isinstance(self.params, qnet.QNetParams)
-        return int(qnet.act(self.rng, self.net, self.params, observed))
 
     def on_scan(self, step: int, proximity: np.ndarray) -> StepOutput:
         """The command answering scan `step`, and the episode that finished with it."""
@@ -152,9 +156,7 @@ class QAgent:
         return StepOutput(float(left), float(right), self.episode)
 
     def _finish(self, step: int) -> EvaluationResult:
-        if self.algorithm == "qlearn-nn":
-            assert isinstance(self.params, qnet.QNetParams)
-            qnet.end_episode(self.net, self.params)
+        self._end_episode()
         self.prev_state = None
         reward, f_v, f_i = self.sums / max(self.count, 1)
         return EvaluationResult("episode", self.episode - 1, -1, self.episode, float(reward),
@@ -177,6 +179,10 @@ class QAgent:
                              "false): no safe point label")
         return {"episode": self.episode - 1}
 
+    def last_reported(self) -> int:
+        """Episodes 1..e are reported once episode e + 1 has begun."""
+        return self.episode - 1
+
     def checkpoint_settings(self) -> dict[str, object]:
         """What the agent was built from (its generator aside); a checkpoint restores only
         into an agent built the same."""
@@ -191,8 +197,7 @@ class QAgent:
         scalars = {"episode": self.episode, "start_step": self.start_step,
                    "prev_action": self.prev_action, "prev_speed": self.prev_speed,
                    "count": self.count}
-        learner = self.table if self.algorithm == "qlearn-table" else self.net
-        arrays = {name: np.array(value) for name, value in vars(learner).items()}
+        arrays = {name: np.array(value) for name, value in vars(self._learner_state()).items()}
         arrays["sums"] = self.sums.copy()
         return scalars, arrays, {}
 
@@ -204,10 +209,125 @@ class QAgent:
         if not 1 <= episode <= self.episodes or label != {"episode": episode - 1}:
             raise ValueError(f"episode = {episode}, label {label}: expected an episode in "
                              f"1..{self.episodes} and the label {{'episode': {episode - 1}}}")
-        learner = self.table if self.algorithm == "qlearn-table" else self.net
+        learner = self._learner_state()
         for name, value in arrays.items():
             np.copyto(self.sums if name == "sums" else getattr(learner, name), value)
         self.episode, self.start_step = episode, int(scalars["start_step"])
         self.prev_action, self.count = int(scalars["prev_action"]), int(scalars["count"])
         self.prev_speed = float(scalars["prev_speed"])
         self.step_in_episode, self.prev_state, self.done = 0, None, False
+
+
+class QTableAgent(QAgent):
+    """The tabular Q-learner (the paper's Section IV-B): 2^9 binarised scans x 9 actions."""
+
+    algorithm: Algorithm = "qlearn-table"
+
+    def __init__(self, params: qtable.QTableParams, rng: np.random.Generator, episodes: int,
+                 episode_steps: int = 625) -> None:
+        super().__init__(params, rng, episodes, episode_steps)
+        self.table_params = params
+        self.table = qtable.init(params)
+
+    def _observe(self, proximity: np.ndarray) -> Any:
+        return int(qtable.encode_state(proximity, self.table_params.threshold))
+
+    def _update(self, reward: float, observed: Any) -> None:
+        qtable.update(self.table, self.table_params, self.prev_state, self.prev_action, reward,
+                      observed)
+
+    def _act(self, observed: Any) -> int:
+        return int(qtable.act(self.rng, self.table, observed))
+
+    def _learner_state(self) -> Any:
+        return self.table
+
+
+class QNetAgent(QAgent):
+    """The network Q-learner (Section IV-C): the nine proximities in, one Q-value per action."""
+
+    algorithm: Algorithm = "qlearn-nn"
+
+    def __init__(self, params: qnet.QNetParams, rng: np.random.Generator, episodes: int,
+                 episode_steps: int = 625) -> None:
+        super().__init__(params, rng, episodes, episode_steps)
+        self.net_params = params
+        self.net = qnet.init(rng, params)
+
+    def _observe(self, proximity: np.ndarray) -> Any:
+        return proximity
+
+    def _update(self, reward: float, observed: Any) -> None:
+        qnet.update(self.net, self.net_params, self.prev_state, self.prev_action, reward,
+                    observed)
+
+    def _act(self, observed: Any) -> int:
+        return int(qnet.act(self.rng, self.net, self.net_params, observed))
+
+    def _end_episode(self) -> None:
+        qnet.end_episode(self.net, self.net_params)
+
+    def _learner_state(self) -> Any:
+        return self.net
+
+
+def q_agent(algorithm: str, params: qtable.QTableParams | qnet.QNetParams,
+            rng: np.random.Generator, episodes: int, episode_steps: int = 625) -> QAgent:
+    """The Q-learner named `algorithm` ("qlearn-table" or "qlearn-nn")."""
+    if algorithm == "qlearn-table":
+        assert isinstance(params, qtable.QTableParams)
+        return QTableAgent(params, rng, episodes, episode_steps)
+    assert isinstance(params, qnet.QNetParams)
+    return QNetAgent(params, rng, episodes, episode_steps)
+
+
+@dataclass(frozen=True)
+class QTableSettings(qtable.QTableParams):
+    """The table learner's settings (Table II) and its schedule."""
+
+    episodes: int = 1000  # episodes to run (the paper's: 1000)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_range(type(self).__name__, "episodes", self.episodes, 1, 10**7)
+
+
+@dataclass(frozen=True)
+class QNetSettings(qnet.QNetParams):
+    """The network learner's settings (Table III) and its schedule."""
+
+    episodes: int = 1500  # episodes to run (the paper's: 1500)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_range(type(self).__name__, "episodes", self.episodes, 1, 10**7)
+
+
+def _final(algorithm: str) -> Any:
+    def rule(per_robot: Sequence[Sequence[Any]], settings: Any,
+             expected: Sequence[int]) -> FinalPerformance:
+        first, end = final_window(algorithm, max(expected, default=0))
+        values = [float(e.fitness) for evs in per_robot for e in evs[first:end]]
+        return FinalPerformance(values, (end - first) * len(per_robot),
+                                f"mean reward of episodes {first}-{end - 1} of every robot")
+    return rule
+
+
+def _build_table(context: AgentContext, settings: QTableSettings) -> QTableAgent:
+    return QTableAgent(settings, context.rng, settings.episodes, context.evaluation_steps)
+
+
+def _build_net(context: AgentContext, settings: QNetSettings) -> QNetAgent:
+    return QNetAgent(settings, context.rng, settings.episodes, context.evaluation_steps)
+
+
+QTABLE_SPEC = LearnerSpec(
+    name="qlearn-table", summary="tabular Q-learning, 512 binarised scans x 9 actions, "
+    "softmax exploration (the paper's Section IV-B)", settings=QTableSettings,
+    build=_build_table,
+    final=_final("qlearn-table"), learning_kinds=("episode",), scoring="reward")
+QNET_SPEC = LearnerSpec(
+    name="qlearn-nn", summary="Q-learning with a 9-input network, one Q-value per action "
+    "(the paper's Section IV-C)", settings=QNetSettings,
+    build=_build_net,
+    final=_final("qlearn-nn"), learning_kinds=("episode",), scoring="reward")

@@ -18,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_agent.core.learner import learner
+from swarm_common.config import ConfigError
 from swarmlab.bag.errors import MissingDataError
 from swarmlab.bag.reader import Bag, open_bag
 from swarmlab.bag.series import load_bests, load_evaluations
 
 __all__ = ["Curve", "learning_curve", "plot_curves"]
 
-_LEARNING = ("candidate", "reevaluation")
+_TITLES = {"best fitness": "PSO best fitness", "mean reward per episode": "Q-learning mean reward"}
 
 
 @dataclass(frozen=True)
@@ -40,11 +42,12 @@ class Curve:
     ylabel: str
 
 
-def _pso_curve(bag: Bag, time_axis: str) -> tuple[np.ndarray, np.ndarray]:
+def _pso_curve(bag: Bag, time_axis: str,
+               learning: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     bests = load_bests(bag)
     if not bests:
         raise MissingDataError(f"{bag.path}: no ParticleBest messages to draw PSO curves from")
-    evaluations = [e for e in load_evaluations(bag) if e.kind in _LEARNING]
+    evaluations = [e for e in load_evaluations(bag) if e.kind in learning]
     per_iteration: dict[int, dict[int, float]] = defaultdict(dict)
     for b in bests:
         per_iteration[b.iteration][b.particle] = b.fitness
@@ -62,10 +65,11 @@ def _pso_curve(bag: Bag, time_axis: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(xs), np.array(ys)
 
 
-def _q_curve(bag: Bag, time_axis: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _q_curve(bag: Bag, time_axis: str,
+             learning: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     per_robot: dict[int, list[tuple[float, float]]] = defaultdict(list)
     for e in load_evaluations(bag):
-        if e.kind == "episode":
+        if not learning or e.kind in learning:
             t = e.end_ns * 1e-9 if time_axis == "simulated" else e.duration_s
             per_robot[e.robot].append((t, e.fitness))
     if not per_robot:
@@ -85,21 +89,25 @@ def learning_curve(bag: Bag, time_axis: str = "total") -> Curve:
     algorithm = info.algorithm if info is not None else (
         evaluations[0].algorithm if evaluations else "")
     robots = int(info.robots) if info is not None else len({e.robot for e in evaluations})
-    if algorithm == "pso":
-        control = bag.setting("agent", "control", "")
-        x, y = _pso_curve(bag, time_axis)
+    try:
+        spec = learner(algorithm)
+    except ConfigError:
+        raise MissingDataError(f"{bag.path}: learner {algorithm!r} is not installed here (no "
+                               f"/run/info and no Evaluations, or a plug-in missing?)") from None
+    plural = "s" * (robots != 1)
+    if spec.curve == "shared-best":
+        control = bag.setting("learner", "control", bag.setting("agent", "control", ""))
+        x, y = _pso_curve(bag, time_axis, spec.learning_kinds)
         xlabel = ("total evaluation time (s)" if time_axis == "total"
                   else "simulated time (s)")
-        return Curve(f"pso {control}, {robots} robot{'s' * (robots != 1)}", algorithm, x, y,
-                     np.zeros_like(y), xlabel, "best fitness")
-    if algorithm.startswith("qlearn"):
-        x, y, spread = _q_curve(bag, time_axis)
-        xlabel = ("learning time per robot (s)" if time_axis == "total"
-                  else "simulated time (s)")
-        return Curve(f"{algorithm}, {robots} robot{'s' * (robots != 1)}", algorithm, x, y,
-                     spread, xlabel, "mean reward per episode")
-    raise MissingDataError(f"{bag.path}: unknown algorithm {algorithm!r} (no /run/info and no "
-                           f"Evaluations?)")
+        label = f"{algorithm} {control}".strip()
+        return Curve(f"{label}, {robots} robot{plural}", algorithm, x, y, np.zeros_like(y),
+                     xlabel, "best fitness")
+    x, y, spread = _q_curve(bag, time_axis, spec.learning_kinds)
+    xlabel = ("learning time per robot (s)" if time_axis == "total" else "simulated time (s)")
+    return Curve(f"{algorithm}, {robots} robot{plural}", algorithm, x, y, spread, xlabel,
+                 "mean fitness per evaluation" if algorithm not in ("qlearn-table", "qlearn-nn")
+                 else "mean reward per episode")
 
 
 def _smooth(y: np.ndarray, window: int) -> np.ndarray:
@@ -135,25 +143,26 @@ def plot_curves(paths: Sequence[Path | str], out: Path | str, time_axis: str = "
     groups: dict[str, list[Curve]] = defaultdict(list)
     for c in curves:
         groups[c.label].append(c)
-    kinds = sorted({c.algorithm == "pso" for c in curves}, reverse=True)
-    fig, axes = plt.subplots(1, len(kinds), figsize=(6.4 * len(kinds), 4.2), squeeze=False)
-    for ax, is_pso in zip(axes[0], kinds, strict=True):
+    panels = sorted({c.ylabel for c in curves}, key=lambda y: (y != "best fitness", y))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.4 * len(panels), 4.2), squeeze=False)
+    for ax, ylabel in zip(axes[0], panels, strict=True):
+        best = ylabel == "best fitness"  # one point per iteration: marked
         for label, members in groups.items():
-            if (members[0].algorithm == "pso") != is_pso:
+            if members[0].ylabel != ylabel:
                 continue
             x, y, spread = _combine(members)
             y, spread = _smooth(y, smooth), _smooth(spread, smooth)
             name = f"{label} (n = {len(members)})" if len(members) > 1 else label
-            line, = ax.plot(x, y, marker="o" if is_pso and len(x) <= 60 else None,
+            line, = ax.plot(x, y, marker="o" if best and len(x) <= 60 else None,
                             markersize=3, label=name)
             if np.any(spread > 0):
                 ax.fill_between(x, y - spread, y + spread, color=line.get_color(), alpha=0.2)
-        ax.set_xlabel(next(c.xlabel for c in curves if (c.algorithm == "pso") == is_pso))
-        ax.set_ylabel(next(c.ylabel for c in curves if (c.algorithm == "pso") == is_pso))
+        ax.set_xlabel(next(c.xlabel for c in curves if c.ylabel == ylabel))
+        ax.set_ylabel(ylabel)
         ax.set_ylim(bottom=0.0)
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
-        ax.set_title(title or ("PSO best fitness" if is_pso else "Q-learning mean reward"))
+        ax.set_title(title or _TITLES.get(ylabel, ylabel))
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)

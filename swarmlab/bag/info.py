@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from robot_agent.core.q_agent import final_window
+from robot_agent.core.learner import learner
+from swarm_common.config import ConfigError
 from swarmlab.bag.reader import Bag
 from swarmlab.bag.series import load_evaluations
 from swarmlab.bag.verify import Integrity
@@ -16,30 +17,34 @@ from swarmlab.bag.verify import Integrity
 __all__ = ["BagSummary", "final_performance", "format_summary", "summarise", "summarise_scan"]
 
 
-def final_performance(evaluations: list[Any], algorithm: str) -> dict[str, Any] | None:
-    """Mean/std/n of the final performance from Evaluation records (None if not there yet).
+def final_performance(bag: Bag, evaluations: list[Any], algorithm: str,
+                      robots: int) -> dict[str, Any] | None:
+    """Mean/std/n of the final performance from Evaluation records, computed as the learner
+    defines it (`LearnerSpec.final`; None if not there yet or the learner is not installed).
 
-    PSO: the final evaluations of the swarm's best; Q-learning: the mean reward of the final
-    window of episodes, over the episodes every robot finished.
+    The planned number of evaluations per robot comes from the run's result.json, else from
+    what the bag holds; `what` says "partial" when fewer than planned are in.
     """
-    if algorithm == "pso":
-        values = [e.fitness for e in evaluations if e.kind == "final"]
-        what = "mean of the final evaluations of the swarm's best"
-    else:
-        per_robot: dict[int, list[float]] = {}
-        for e in evaluations:
-            if e.kind == "episode":
-                per_robot.setdefault(e.robot, []).append(e.fitness)
-        if not per_robot:
-            return None
-        episodes = min(len(v) for v in per_robot.values())
-        first, end = final_window(algorithm, episodes)
-        values = [f for v in per_robot.values() for f in v[first:end]]
-        what = f"mean reward of episodes {first}-{end - 1} of every robot"
-    if not values:
+    try:
+        spec = learner(algorithm)
+        settings = bag.learner_settings(spec)
+    except ConfigError:
         return None
-    return {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values),
-            "what": what}
+    per_robot: list[list[Any]] = [[] for _ in range(max(robots, 1))]
+    for e in evaluations:
+        if 0 <= e.robot < len(per_robot):
+            per_robot[e.robot].append(e)
+    planned = (bag.result or {}).get("evaluations_expected")
+    if not (isinstance(planned, list) and len(planned) == len(per_robot)
+            and all(isinstance(n, int) for n in planned)):
+        planned = [len(v) for v in per_robot]
+    final = spec.final(per_robot, settings, planned)
+    if not final.values:
+        return None
+    what = final.what + (f"; partial: {len(final.values)} of {final.expected_n}"
+                         if final.partial else "")
+    return {"mean": float(np.mean(final.values)), "std": float(np.std(final.values)),
+            "n": len(final.values), "what": what}
 
 
 @dataclass
@@ -66,8 +71,8 @@ def summarise(bag: Bag) -> BagSummary:
     if info is not None:
         run = {"run_id": info.run_id, "algorithm": info.algorithm, "robots": int(info.robots),
                "seed": int(info.seed), "git_commit": info.git_commit}
-        control = bag.setting("agent", "control", None)
-        if control and info.algorithm == "pso":
+        control = bag.setting("learner", "control", bag.setting("agent", "control", None))
+        if control:
             run["control"] = control
     evaluations = load_evaluations(bag)
     kinds: dict[str, int] = {}
@@ -79,7 +84,9 @@ def summarise(bag: Bag) -> BagSummary:
     return BagSummary(
         str(bag.path), bag.size_bytes, bag.duration_s, start, start + bag.duration_s,
         bag.message_count, [(t.name, t.msgtype, t.count) for t in bag.topics()], run, kinds,
-        final_performance(evaluations, algorithm) if algorithm else None,
+        final_performance(bag, evaluations, algorithm, int(run.get("robots", 0)) or
+                          1 + max((e.robot for e in evaluations), default=0))
+        if algorithm else None,
         result.get("final") if result else None)
 
 

@@ -175,6 +175,17 @@ class Bag:
         value = self.config.get(section, {})
         return value.get(key, default) if isinstance(value, dict) else default
 
+    def learner_settings(self, spec: Any) -> Any:
+        """The run's learner settings (a `LearnerSpec.settings`) from its configuration: the
+        `learner` section, and the keys of the learner that older lab versions kept under
+        `agent` (control, final_evaluations, episodes). ConfigError if they do not fit."""
+        names = set(spec.setting_names())
+        agent, own = self.config.get("agent", {}), self.config.get("learner", {})
+        values = {k: v for k, v in (agent if isinstance(agent, dict) else {}).items()
+                  if k in names and not (k == "episodes" and v == 0)}
+        values.update(own if isinstance(own, dict) else {})
+        return spec.settings_from({k: v for k, v in values.items() if k in names})
+
     @property
     def control_period(self) -> float:
         """The world's control period in seconds, from the run's recorded configuration (the

@@ -1,10 +1,11 @@
 """Re-scoring: every evaluation's fitness again, from the recorded scans and commands alone.
 
 Which steps an evaluation scores comes from its first and last step (inclusive; bags of older
-lab versions give them through their stamps, see `series.load_evaluations`). PSO (Eq. 1-3,
-`robot_agent.core.fitness`) scores scan k with the command answering scan k; Q-learning
-rewards the action answering scan k with the proximities of scan k + 1, and an episode's
-fitness is its mean reward. Sums run in step order, as on board, so an agent that scores
+lab versions give them through their stamps, see `series.load_evaluations`). How is the
+learner's `LearnerSpec.scoring`: "evaluation" (PSO, Eq. 1-3, `robot_agent.core.fitness`)
+scores scan k with the command answering scan k; "reward" (Q-learning) rewards the action
+answering scan k with the proximities of scan k + 1, and an episode's fitness is its mean
+reward. Sums run in step order, as on board, so an agent that scores
 what it sends agrees to the last bits.
 """
 
@@ -14,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robot_agent.core.learner import learner
+from swarm_common.config import ConfigError
 from swarmlab.bag.errors import MissingDataError
 from swarmlab.bag.reader import Bag
 from swarmlab.bag.series import (
@@ -72,14 +75,25 @@ def _rows(series: StepSeries, index: dict[int, int], steps: range) -> np.ndarray
     return series.values[rows].astype(np.float64)
 
 
+def _scoring(algorithm: str) -> str:
+    """How the learner `algorithm` scores (`LearnerSpec.scoring`); "" if not installed."""
+    try:
+        return learner(algorithm).scoring
+    except ConfigError:
+        return ""
+
+
 def _rescore_one(e: EvaluationRecord, scans: StepSeries, scan_index: dict[int, int],
                  wheels: StepSeries, wheel_index: dict[int, int]) -> Rescored | str:
+    scoring = _scoring(e.algorithm)
+    if not scoring:
+        return f"the learner {e.algorithm!r} does not declare how it scores (or is not installed)"
     start, end = e.first_step, e.last_step + 1
     steps = range(start, end)
     if len(steps) != e.steps:
         return f"steps {start}-{end - 1} are {len(steps)} steps, the Evaluation says {e.steps}"
     commands = _rows(wheels, wheel_index, steps)
-    if e.algorithm == "pso":
+    if scoring == "evaluation":
         proximity = _rows(scans, scan_index, steps)
     else:  # the reward of the action answering scan k is judged on scan k + 1
         proximity = _rows(scans, scan_index, range(start + 1, end + 1))
@@ -88,7 +102,7 @@ def _rescore_one(e: EvaluationRecord, scans: StepSeries, scan_index: dict[int, i
     speed = np.abs(commands[:, 0] + commands[:, 1]) * 0.5
     i_max = proximity.max(axis=1)
     f_v, f_i = _sequential_mean(speed), _sequential_mean(i_max)
-    if e.algorithm == "pso":
+    if scoring == "evaluation":
         fitness = f_v * (1.0 - f_i)
     else:
         fitness = _sequential_mean(speed * (1.0 - i_max))

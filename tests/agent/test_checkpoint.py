@@ -28,7 +28,7 @@ from robot_agent.core.checkpoint import (
 )
 from robot_agent.core.fitness import FitnessAccumulator
 from robot_agent.core.pso_agent import PsoAgent
-from robot_agent.core.q_agent import QAgent
+from robot_agent.core.q_agent import QAgent, q_agent
 from swarm_common.atomic import write_atomic
 from swarm_common.rng import generator
 
@@ -201,7 +201,7 @@ Q_LEARNERS = [
 
 def _q_agent(algorithm: str, params: Any, seed: int = 2, episodes: int = 4,
              steps: int = 12) -> QAgent:
-    return QAgent(algorithm, params, generator(seed, "agent.q"), episodes, steps)
+    return q_agent(algorithm, params, generator(seed, "agent.q"), episodes, steps)
 
 
 @pytest.mark.parametrize(("algorithm", "params"), Q_LEARNERS)

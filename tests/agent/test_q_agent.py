@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from robot_agent.core import qnet, qtable
-from robot_agent.core.q_agent import QAgent
+from robot_agent.core.q_agent import QAgent, q_agent
 from swarm_common.rng import generator
 
 
 def _agent(algorithm: str, episodes: int = 3, steps: int = 10) -> QAgent:
     params = qtable.QTableParams() if algorithm == "qlearn-table" else qnet.QNetParams()
-    return QAgent(algorithm, params, generator(2, "agent.q"), episodes, steps)
+    return q_agent(algorithm, params, generator(2, "agent.q"), episodes, steps)
 
 
 @pytest.mark.parametrize("algorithm", ["qlearn-table", "qlearn-nn"])
@@ -64,11 +64,11 @@ def test_kernels_are_ready_before_the_first_step(algorithm: str) -> None:
         "import numpy as np\n"
         "from robot_agent.core import qnet, qnet_kernel, qtable\n"
         "from robot_agent.core.softmax import _sample_rows\n"
-        "from robot_agent.core.q_agent import QAgent\n"
+        "from robot_agent.core.q_agent import q_agent\n"
         "from swarm_common.rng import generator\n"
         f"algorithm = {algorithm!r}\n"
         "params = qtable.QTableParams() if algorithm == 'qlearn-table' else qnet.QNetParams()\n"
-        "agent = QAgent(algorithm, params, generator(2, 'agent.q'), 3, 10)\n"
+        "agent = q_agent(algorithm, params, generator(2, 'agent.q'), 3, 10)\n"
         "kernels = [_sample_rows]\n"
         "if algorithm == 'qlearn-nn':\n"
         "    kernels += [qnet_kernel.learn, qnet_kernel.q_values]\n"

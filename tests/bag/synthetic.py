@@ -22,7 +22,7 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 
 from robot_agent.core import pso, qtable
 from robot_agent.core.pso_agent import PsoAgent
-from robot_agent.core.q_agent import QAgent
+from robot_agent.core.q_agent import q_agent
 from swarmlab.bag.definitions import lab_typestore, message_definition
 from swarmlab.bag.writer import BagWriter, offered_qos
 
@@ -90,7 +90,7 @@ def make_learners(algorithm: str, robots: int, seed: int = 3) -> list[Any]:
         params = pso.PsoParams(particles=2 * robots, iterations=2)
         return [PsoAgent(i, robots, params, "cd", rng[i], evaluation_steps=25,
                          final_evaluations=1) for i in range(robots)]
-    return [QAgent("qlearn-table", qtable.QTableParams(), rng[i], episodes=4, episode_steps=25)
+    return [q_agent("qlearn-table", qtable.QTableParams(), rng[i], episodes=4, episode_steps=25)
             for i in range(robots)]
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robot_agent.core import qnet, qtable
-from robot_agent.core.q_agent import QAgent
+from robot_agent.core.q_agent import q_agent
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
@@ -17,7 +17,7 @@ def _agent_rewards(algorithm: str, params: object, episodes: int, steps: int,
                    seed: int) -> list[float]:
     """One QAgent driven on a one-arena BatchWorld, as the ROS world node drives it."""
     world = BatchWorld(WorldConfig(robots=1), 1, seed)
-    agent = QAgent(algorithm, params, generator(seed, "test.learner"), episodes,  # type: ignore[arg-type]
+    agent = q_agent(algorithm, params, generator(seed, "test.learner"), episodes,  # type: ignore[arg-type]
                    episode_steps=steps)
     episode, rewards, step = 0, [], 0
     while not agent.done:

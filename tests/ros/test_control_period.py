@@ -16,7 +16,7 @@ import pytest
 
 from swarmlab.bag.reader import open_bag
 from swarmlab.bag.rescore import rescore
-from swarmlab.bag.series import load_evaluations, load_scans
+from swarmlab.bag.series import EvaluationRecord, load_evaluations, load_scans
 from swarmlab.run import RunSpec, execute
 
 pytestmark = pytest.mark.ros
@@ -43,8 +43,9 @@ def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
          ) -> dict[str, Any]:
     tmp = tmp_path_factory.mktemp(request.param)
     slow, slow_dir = _run(tmp, request.param, PERIOD)
-    default, _ = _run(tmp, request.param, None)
-    return {"algorithm": request.param, "slow": slow, "dir": slow_dir, "default": default}
+    default, default_dir = _run(tmp, request.param, None)
+    return {"algorithm": request.param, "slow": slow, "dir": slow_dir, "default": default,
+            "default_dir": default_dir}
 
 
 def test_evaluations_name_their_steps_and_carry_the_worlds_stamps(runs) -> None:
@@ -76,7 +77,16 @@ def test_result_json_uses_the_runs_period(runs) -> None:
     assert slow["config"]["world"]["control_period"] == pytest.approx(PERIOD)
     # The same schedule of steps at either period: twice the simulated time at 64 ms.
     assert slow["evaluations_received"] == default["evaluations_received"]
-    assert slow["sim_time_s"] == pytest.approx(2 * default["sim_time_s"], rel=0.01)
+    with open_bag(runs["dir"]) as a, open_bag(runs["default_dir"]) as b:
+        def key(e: EvaluationRecord) -> tuple[int, str, int]:
+            return e.robot, e.kind, e.evaluation
+        pairs = list(zip(sorted(load_evaluations(a), key=key),
+                         sorted(load_evaluations(b), key=key), strict=True))
+    for x, y in pairs:
+        assert (x.robot, x.kind, x.first_step, x.last_step) == \
+            (y.robot, y.kind, y.first_step, y.last_step)
+        assert x.end_ns == pytest.approx(2 * y.end_ns, abs=4)
+        assert x.duration_s == pytest.approx(2 * y.duration_s)
     if runs["algorithm"] == "pso":
         for a, b in zip(slow["iterations"], default["iterations"], strict=True):
             assert a["evaluation_time_s"] == pytest.approx(2 * b["evaluation_time_s"])

@@ -23,6 +23,7 @@ from typing import Any
 import pytest
 from swarm_msgs.msg import Evaluation
 
+from robot_agent.core.learner import learner
 from swarmlab import procs, toolchain
 from swarmlab.monitor import Monitor
 from swarmlab.run import RunSpec, check
@@ -253,6 +254,8 @@ class _OfflineMonitor(Monitor):
 
     def __init__(self, algorithm: str, robots: int, config: dict[str, Any]) -> None:
         self.algorithm, self.robots, self.config = algorithm, robots, config
+        self.spec = learner(algorithm)
+        self.settings = self.spec.settings_from(config["learner"])
         self.expected = config["expected_evaluations"]
         self.evaluations = [[] for _ in range(robots)]
         self.bests = {}
