@@ -7,11 +7,12 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ["swarm_common", "swarm_ros", "sim_server", "robot_agent", "swarmlab", "benchmarks"]
+PACKAGES = ["swarm_common", "swarm_ros", "sim_server", "robot_agent", "swarmlab", "benchmarks",
+            "examples/cma_es/swarmlab_cma_es"]
 
 
 def test_ruff() -> None:
-    out = subprocess.run([sys.executable, "-m", "ruff", "check", *PACKAGES, "tests"],
+    out = subprocess.run([sys.executable, "-m", "ruff", "check", *PACKAGES, "tests", "examples"],
                          cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
 

@@ -166,19 +166,20 @@ class FinalPerformance:
 FinalRule = Callable[[Sequence[Sequence[Any]], Any, Sequence[int]], FinalPerformance]
 
 
-def final_of_last_share(share: float, kind: str = "episode") -> FinalRule:
+def final_of_last_share(share: float, kind: str = "") -> FinalRule:
     """The final performance as the mean fitness of the last `share` of each robot's planned
-    evaluations of `kind` (the paper's Q rows: the last 200 of 1000 table episodes, the last
-    500 of 1500 network episodes)."""
+    evaluations (of `kind` only, if given), as the paper's Q rows take the last 200 of 1000
+    table episodes."""
+    what = f"{kind}s" if kind else "evaluations"
 
     def rule(per_robot: Sequence[Sequence[Any]], settings: Any,
              expected: Sequence[int]) -> FinalPerformance:
         planned = max(expected, default=0)
         first = max(0, planned - max(1, round(planned * share)))
         values = [float(e.fitness) for evs in per_robot
-                  for e in [x for x in evs if x.kind == kind][first:planned]]
+                  for e in [x for x in evs if not kind or x.kind == kind][first:planned]]
         return FinalPerformance(values, (planned - first) * len(per_robot),
-                                f"mean fitness of {kind}s {first}-{planned - 1} of every robot")
+                                f"mean fitness of {what} {first}-{planned - 1} of every robot")
     return rule
 
 
@@ -192,7 +193,7 @@ class LearnerSpec:
     build: Callable[[AgentContext, Any], Learner]  # (context, settings) -> a fresh learner
     # Final performance from the Evaluations of every robot: (per robot, settings, expected
     # evaluations per robot) -> FinalPerformance. Default: the last fifth of the evaluations.
-    final: FinalRule = dataclasses.field(default_factory=lambda: final_of_last_share(0.2, ""))
+    final: FinalRule = dataclasses.field(default_factory=lambda: final_of_last_share(0.2))
     # The learning curve: "mean" (the robots' mean fitness per evaluation) or "shared-best"
     # (the best shared value per iteration, PSO's personal bests).
     curve: Literal["mean", "shared-best"] = "mean"
