@@ -1,0 +1,50 @@
+"""The environments' per-step arithmetic, compiled (numba): commands in, rewards out.
+
+On (arenas, learners) arrays of a few thousand elements, NumPy's per-call cost and its slow
+reductions over a length-9 axis were a third of a step's time at 1024 arenas; these loops
+do the same arithmetic in the same order, so the results are bit for bit those of
+`fitness.step_fitness` and of the engine's command rule (tests/envs check both).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["commanded_wheels", "step_rewards"]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def commanded_wheels(actions: np.ndarray, out: np.ndarray) -> None:
+    """out (arenas, robots, 2)[:, :learners] = actions (arenas, learners, 2), non-finite
+    speeds read as 0 and the rest clipped to [-1, 1] (what `BatchWorld.step` does)."""
+    arenas, learners, _ = actions.shape
+    for a in range(arenas):
+        for r in range(learners):
+            for k in range(2):
+                v = actions[a, r, k]
+                if not math.isfinite(v):
+                    v = 0.0
+                elif v > 1.0:
+                    v = 1.0
+                elif v < -1.0:
+                    v = -1.0
+                out[a, r, k] = v
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def step_rewards(scan: np.ndarray, wheels: np.ndarray, out: np.ndarray) -> None:
+    """out (arenas, learners) = |v_l + v_r| / 2 * (1 - i_max) of wheels (arenas, robots, 2)
+    and scan (arenas, robots, 9), for robots 0 .. learners - 1 (`fitness.step_fitness`)."""
+    arenas, learners = out.shape
+    sensors = scan.shape[2]
+    for a in range(arenas):
+        for r in range(learners):
+            i_max = scan[a, r, 0]
+            for k in range(1, sensors):
+                v = scan[a, r, k]
+                if v > i_max:
+                    i_max = v
+            out[a, r] = abs(wheels[a, r, 0] + wheels[a, r, 1]) * 0.5 * (1.0 - i_max)
