@@ -1,0 +1,113 @@
+"""Any installed learner on the batch engine: many independent instances against one engine.
+
+A learner plug-in (`robot_agent.core.learner`) that brings no batched form of its own runs
+here as it runs over ROS, step by step and one instance per robot, against a `BatchWorld` of
+`runs` arenas: each step the engine's scans go to every learner, the commands come back, a
+new evaluation id re-poses that robot at random first (as the world node does), and what a
+`Sharing` learner shares is delivered to the other learners of its arena before the next step
+(as the lockstep world waits for the agents' messages). A learner that is done stands still;
+an arena is done when all its learners are.
+
+Slower than a batched form (a Python call per robot and step), the same schedule and numbers
+as the on-board learner: with one arena and one robot it makes the same world calls as
+`q_batch.run_q_batch` (a test checks the two agree).
+
+Seeds: run r's learner of robot i draws from ``generator(seed + r, "agent.<name>", i)``, the
+stream of robot i's agent in a ROS run with ``--seed seed + r``; the engine from
+``world_seed``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_agent.core.learner import (
+    AgentContext,
+    EvaluationResult,
+    FinalPerformance,
+    LearnerSpec,
+    Sharing,
+)
+from sim_server.world.batch import BatchWorld
+from sim_server.world.config import WorldConfig
+from swarm_common.rng import generator
+
+__all__ = ["GenericResult", "run_learner"]
+
+
+@dataclass(frozen=True)
+class GenericResult:
+    """Every Evaluation of every run and robot, and each run's final performance."""
+
+    evaluations: list[list[list[EvaluationResult]]]  # [run][robot] in order
+    finals: list[FinalPerformance]  # per run, as the learner defines it
+    steps: int  # engine steps taken
+
+    def final_values(self) -> np.ndarray:
+        """One value per run: the mean of its final performance's values (NaN if none)."""
+        return np.array([float(np.mean(f.values)) if f.values else np.nan for f in self.finals])
+
+
+def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: int,
+                seed: int, world_seed: int, *, evaluation_steps: int = 625,
+                rngs: Callable[[int, int], np.random.Generator] | None = None,
+                max_steps: int | None = None) -> GenericResult:
+    """`runs` independent runs of `spec`'s learner on `config.robots` robots each.
+
+    `rngs(run, robot)` overrides the learners' generators (tests); `max_steps` bounds the
+    engine steps (a learner that never finishes).
+    """
+    robots = config.robots
+    world = BatchWorld(config, runs, world_seed)
+    learners = []
+    for r in range(runs):
+        row = []
+        for i in range(robots):
+            rng = rngs(r, i) if rngs else generator(seed + r, f"agent.{spec.name}", i)
+            row.append(spec.build(AgentContext(i, robots, seed + r, evaluation_steps, rng),
+                                  settings))
+        learners.append(row)
+    evaluations: list[list[list[EvaluationResult]]] = [[[] for _ in range(robots)]
+                                                       for _ in range(runs)]
+    last_id = np.zeros((runs, robots), dtype=np.int64)
+    wheels = np.zeros((runs, robots, 2))
+    repose = np.zeros((runs, robots), dtype=bool)
+    scans = np.empty((runs, robots, 9))
+    step = 0
+    while not all(a.done for row in learners for a in row):
+        if max_steps is not None and step >= max_steps:
+            break
+        world.proximity(out=scans)
+        repose[:] = False
+        for r, row in enumerate(learners):
+            shared = []
+            for i, agent in enumerate(row):
+                if agent.done:
+                    wheels[r, i] = 0.0
+                    continue
+                if isinstance(agent, Sharing) and agent.missing_bests():
+                    agent.proceed_without_missing()  # cannot happen in lockstep: said loudly
+                out = agent.on_scan(step, scans[r, i].copy())
+                wheels[r, i] = (out.left, out.right)
+                evaluations[r][i] += out.finished
+                shared += [(i, s) for s in out.share]
+                if out.evaluation != last_id[r, i]:
+                    last_id[r, i] = out.evaluation
+                    repose[r, i] = not agent.done
+            for owner, best in shared:  # heard before the next scan, as in lockstep
+                for i, agent in enumerate(row):
+                    if i != owner and isinstance(agent, Sharing):
+                        agent.receive_best(best)
+        if all(a.done for row in learners for a in row):
+            break
+        if repose.any():
+            world.randomise_poses(repose)
+        world.step(wheels)
+        step += 1
+    world.close()
+    expected = [[int(a.total_evaluations) for a in row] for row in learners]
+    finals = [spec.final(evaluations[r], settings, expected[r]) for r in range(runs)]
+    return GenericResult(evaluations, finals, step)
