@@ -2,6 +2,7 @@
 
     ./swarm repro table4 [--runs N] [--rows KEY ...] [--seed S] [--out DIR] [--scale F]
                          [--jobs J] [--resume] [--report-only]
+    ./swarm repro leaderboard [--learners NAME ...] [--robots 1 4] [--runs N] [--scale F]
 
 Pure numpy (the batch world and the learning cores); nothing here imports ROS.
 """
@@ -21,6 +22,11 @@ def add_repro_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("table4", help="the ten rows of Table IV (+ the Fig. 6 control "
                        "experiment), their statistics and Figs. 3-10")
     add_table4_arguments(p)
+    from swarmlab.repro.leaderboard import add_leaderboard_arguments
+
+    p = sub.add_parser("leaderboard", help="every installed learner under the paper's "
+                       "protocol: final performance, curves, time to 90 %%, Mann-Whitney")
+    add_leaderboard_arguments(p)
 
 
 def repro_main(args: argparse.Namespace) -> int:
@@ -28,4 +34,8 @@ def repro_main(args: argparse.Namespace) -> int:
 
     if args.repro_command == "table4":
         return table4_main(args)
+    if args.repro_command == "leaderboard":
+        from swarmlab.repro.leaderboard import leaderboard_main
+
+        return leaderboard_main(args)
     raise SystemExit(f"unknown repro command {args.repro_command!r}")

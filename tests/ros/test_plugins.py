@@ -88,3 +88,16 @@ def test_a_recorded_four_robot_run_and_its_bag(plugin_env, tmp_path) -> None:
     assert "cma-es" in info.stdout and "final evaluations of each robot's incumbent" in info.stdout
     rescore = _swarm(plugin_env, "bag", "rescore", str(run))
     assert rescore.returncode == 0, rescore.stdout + rescore.stderr
+
+
+def test_it_runs_in_the_leaderboard(plugin_env, tmp_path) -> None:
+    out = _swarm(plugin_env, "repro", "leaderboard", "--learners", "cma-es", "pso",
+                 "--robots", "1", "--runs", "3", "--scale", "0.05", "--evaluation-steps", "20",
+                 "--set", "cma-es:generations=2", "--set", "cma-es:population=3",
+                 "--set", "cma-es:final_evaluations=2", "--out", str(tmp_path / "lb"),
+                 "--no-figures")
+    assert out.returncode == 0, out.stderr[-3000:]
+    rows = (tmp_path / "lb" / "leaderboard.csv").read_text().splitlines()
+    cma = next(r for r in rows if r.startswith("cma-es,"))
+    assert ",1,3," in cma and cma.endswith("generic driver")
+    assert any(r.startswith("pso,") and "table4 row pso-cc-1" in r for r in rows)

@@ -1,0 +1,263 @@
+"""`./swarm repro leaderboard`: every installed learner under the paper's protocol, ranked.
+
+    ./swarm repro leaderboard [--learners NAME ...] [--robots 1 4] [--runs N] [--seed S]
+                              [--scale F] [--set NAME:KEY=VALUE ...] [--out DIR]
+
+For each learner and robot count, `runs` independent runs on the batch engine, each robot
+learning with the learner's own schedule, then its final performance as the learner defines
+it (`LearnerSpec.final`), one value per run. The paper's three learners run through their
+batched forms, exactly as `repro table4` runs their rows (same seeds policy, same numbers:
+pso is the CC row, qlearn-table and qlearn-nn the Q rows); every other learner through the
+generic driver (`swarmlab.repro.generic`), one instance per robot.
+
+Per entry: final performance (mean +- std over runs), the evaluation time each robot spent
+learning (its budget; the paper's PSO and Q rows are the yardstick), the learning curve
+against evaluation time per robot, the time to 90 % of the final level, and the Mann-Whitney
+p-value against the paper's best row of the same robot count (PSO CC: 0.82 with 1 robot,
+0.73 with 4), which is always run. Writes `leaderboard.md`, `leaderboard.csv` and
+`leaderboard.png` into `--out`.
+
+Seeds: paper rows as `repro table4` (``--seed``); a plug-in's run r takes the agents'
+streams of a ROS run with seed ``seed + r`` and the engine ``generator(seed,
+"leaderboard.world.<name>", robots)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot_agent.core.learner import LearnerSpec, learner, learners
+from sim_server.world.config import WorldConfig
+from swarm_common.config import ConfigError
+from swarm_common.params import parse_overrides
+from swarm_common.rng import generator
+from swarmlab.repro.generic import run_learner
+from swarmlab.repro.stats import mann_whitney, summarise
+from swarmlab.repro.table4 import ROW_BY_KEY, Settings, run_row
+
+__all__ = ["Entry", "add_leaderboard_arguments", "leaderboard_main", "run_entry"]
+
+# The paper's learners and their batched forms: the Table IV row of a robot count.
+_PAPER_ROWS = {"pso": "pso-cc-{n}", "qlearn-table": "qtable-{n}", "qlearn-nn": "qnet-{n}"}
+_T_E = 20.0  # s: one evaluation / episode (625 steps of 32 ms)
+
+
+@dataclass
+class Entry:
+    """One learner with one robot count: per-run final values and the mean learning curve."""
+
+    name: str
+    robots: int
+    final: np.ndarray  # one value per run
+    curve_t: np.ndarray  # evaluation time per robot (s)
+    curve_y: np.ndarray  # mean fitness of the learning evaluations there
+    budget_s: float  # evaluation time per robot, learning and tests
+    how: str  # "batched (table4 row pso-cc-4)" or "generic driver"
+
+    @property
+    def time_to_90(self) -> float:
+        """Evaluation time per robot at which the curve first reaches 90 % of the mean final
+        performance (NaN if it never does)."""
+        if not np.isfinite(self.final).any():
+            return math.nan
+        hit = np.nonzero(self.curve_y >= 0.9 * float(np.nanmean(self.final)))[0]
+        return float(self.curve_t[hit[0]]) if len(hit) else math.nan
+
+
+def _smoothed(y: np.ndarray, window: int) -> np.ndarray:
+    if len(y) < window or window <= 1:
+        return y
+    c = np.cumsum(np.insert(y, 0, 0.0))
+    head = c[1:window] / np.arange(1, window)
+    return np.concatenate([head, (c[window:] - c[:-window]) / window])
+
+
+def _paper_entry(name: str, robots: int, settings: Settings) -> Entry:
+    row = ROW_BY_KEY[_PAPER_ROWS[name].format(n=robots)]
+    res = run_row(row, settings)
+    a = res.arrays
+    if row.algorithm == "pso":
+        # history (iterations, runs): the swarm best after each iteration, at the evaluation
+        # time per robot `wall_clock_time` (Eq. 8).
+        y = np.nanmean(a["history"], axis=1)
+        t = np.asarray(a["wall_clock_time"], dtype=np.float64)
+        t_e = _T_E * settings.evaluation_steps / 625
+        budget = float(t[-1]) + settings.final_evaluations * t_e
+    else:
+        reward = a["reward"]  # (runs, robots, episodes)
+        y = _smoothed(reward.mean(axis=(0, 1)), 20)
+        t = (np.arange(1, reward.shape[2] + 1) * _T_E * settings.evaluation_steps / 625)
+        budget = float(t[-1])
+    return Entry(name, robots, np.asarray(a["final"], dtype=np.float64), t, y, budget,
+                 f"batched (table4 row {row.key})")
+
+
+def _generic_entry(spec: LearnerSpec, values: dict[str, Any], robots: int, runs: int,
+                   seed: int, evaluation_steps: int) -> Entry:
+    settings = spec.settings_from(values)
+    world_seed = int(generator(seed, f"leaderboard.world.{spec.name}", robots).integers(2**62))
+    res = run_learner(spec, settings, WorldConfig(robots=robots), runs, seed, world_seed,
+                      evaluation_steps=evaluation_steps)
+    t_e = _T_E * evaluation_steps / 625
+    learning = set(spec.learning_kinds)
+    per_run_robot = [[e.fitness for e in evs if not learning or e.kind in learning]
+                     for run in res.evaluations for evs in run]
+    n = min((len(v) for v in per_run_robot), default=0)
+    y = _smoothed(np.mean([v[:n] for v in per_run_robot], axis=0), 20) if n else np.zeros(0)
+    budget = max((len(evs) for run in res.evaluations for evs in run), default=0) * t_e
+    return Entry(spec.name, robots, res.final_values(), np.arange(1, n + 1) * t_e, y, budget,
+                 "generic driver")
+
+
+def run_entry(name: str, robots: int, runs: int | None, seed: int, scale: float,
+              overrides: dict[str, Any], evaluation_steps: int = 625) -> Entry:
+    """One learner at one robot count (ConfigError for a bad learner or setting)."""
+    spec = learner(name)
+    if name in _PAPER_ROWS and not overrides:
+        settings = Settings(seed=seed, runs=runs, scale=scale, evaluation_steps=evaluation_steps)
+        return _paper_entry(name, robots, settings)
+    return _generic_entry(spec, overrides, robots, runs or 20, seed, evaluation_steps)
+
+
+def _fmt(x: float, digits: int = 3) -> str:
+    return "-" if not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _fmt_p(p: float) -> str:
+    return "-" if not math.isfinite(p) else f"{p:.2g}"
+
+
+def write_report(entries: list[Entry], references: dict[int, Entry], out: Path,
+                 command: str, figures: bool = True) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    for e in sorted(entries, key=lambda e: (e.robots, -np.nanmean(e.final)
+                                            if np.isfinite(e.final).any() else math.inf)):
+        s, ref = summarise(e.final), references.get(e.robots)
+        p = mann_whitney(e.final, ref.final) if ref is not None and ref is not e else math.nan
+        rows.append({"learner": e.name, "robots": e.robots, "runs": s.n,
+                     "final_mean": s.mean, "final_std": s.std,
+                     "budget_s_per_robot": e.budget_s, "time_to_90_s": e.time_to_90,
+                     "p_vs_paper_best": p, "how": e.how})
+    with open(out / "leaderboard.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    lines = ["# Leaderboard: multi-robot obstacle avoidance", "",
+             f"`{command}`", "",
+             "Final performance as each learner defines it (PSO: its swarm best's final tests;"
+             " Q-learning: the mean reward of the last episodes), one value per run. p: "
+             "two-sided Mann-Whitney U against the paper's best row of the same robot count "
+             "(PSO CC). Budget: evaluation time per robot, learning and final tests.", "",
+             "| rank | learner | robots | runs | final (mean +- std) | budget per robot (s) "
+             "| time to 90 % (s) | p vs PSO CC | run by |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    rank: dict[int, int] = {}
+    for r in rows:
+        rank[r["robots"]] = rank.get(r["robots"], 0) + 1
+        lines.append(f"| {rank[r['robots']]} | {r['learner']} | {r['robots']} | {r['runs']} | "
+                     f"{_fmt(r['final_mean'])} +- {_fmt(r['final_std'])} | "
+                     f"{_fmt(r['budget_s_per_robot'], 0)} | {_fmt(r['time_to_90_s'], 0)} | "
+                     f"{_fmt_p(r['p_vs_paper_best'])} | {r['how']} |")
+    (out / "leaderboard.md").write_text("\n".join(lines) + "\n\n![curves](leaderboard.png)\n")
+    if figures:
+        _figure(entries, out / "leaderboard.png")
+
+
+def _figure(entries: list[Entry], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    counts = sorted({e.robots for e in entries})
+    fig, axes = plt.subplots(2, len(counts), figsize=(6.4 * len(counts), 8), squeeze=False)
+    for col, n in enumerate(counts):
+        mine = [e for e in entries if e.robots == n]
+        ax = axes[0][col]
+        for e in mine:
+            ax.plot(e.curve_t, e.curve_y, label=e.name)
+        ax.set_xlabel("evaluation time per robot (s)")
+        ax.set_ylabel("fitness")
+        ax.set_title(f"learning, {n} robot{'s' * (n != 1)}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        ax = axes[1][col]
+        ax.boxplot([e.final[np.isfinite(e.final)] for e in mine])
+        ax.set_xticks(range(1, len(mine) + 1), [e.name for e in mine])
+        ax.set_ylabel("final performance")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def add_leaderboard_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--learners", nargs="+", metavar="NAME",
+                   help="learners to rank (default: every installed one, ./swarm learners)")
+    p.add_argument("--robots", nargs="+", type=int, default=[1, 4], metavar="N",
+                   help="robot counts (default 1 4)")
+    p.add_argument("--runs", type=int, default=None,
+                   help="runs per entry (default: the paper's per row; 20 for a plug-in)")
+    p.add_argument("--seed", type=int, default=1, help="seed of every generator (default 1)")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="scale the paper's iterations and episodes, for quick looks (default 1)")
+    p.add_argument("--evaluation-steps", type=int, default=625,
+                   help="scored steps per evaluation / episode (default 625 = 20 s)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME:KEY=VALUE",
+                   help="a learner's setting, e.g. --set cma-es:generations=10 (repeatable)")
+    p.add_argument("--out", default="runs/leaderboard", help="output folder")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figure")
+
+
+def _overrides(items: list[str], names: list[str]) -> dict[str, dict[str, Any]]:
+    per: dict[str, list[str]] = {}
+    for item in items:
+        name, sep, rest = item.partition(":")
+        if not sep or name not in names:
+            raise ConfigError(f"--set {item}: expected NAME:KEY=VALUE with NAME one of "
+                              f"{', '.join(names)}")
+        per.setdefault(name, []).append(rest)
+    out = {n: parse_overrides(v, f"--set {n}:") for n, v in per.items()}
+    for n, values in out.items():
+        learner(n).settings_from(values)  # checked before anything runs
+    return out
+
+
+def leaderboard_main(args: argparse.Namespace) -> int:
+    try:
+        names = list(args.learners or learners())
+        for n in names:
+            learner(n)
+        if not all(1 <= n <= 20 for n in args.robots):
+            raise ConfigError(f"--robots {args.robots}: expected counts in 1-20")
+        if args.runs is not None and args.runs < 1:
+            raise ConfigError(f"--runs {args.runs}: expected 1 or more")
+        if not 0 < args.scale <= 10:
+            raise ConfigError(f"--scale {args.scale}: expected a factor in (0, 10]")
+        overrides = _overrides(args.set, names)
+    except ConfigError as exc:
+        print(f"swarm repro leaderboard: {exc}", file=sys.stderr)
+        return 2
+    entries, references = [], {}
+    for n in args.robots:
+        for name in dict.fromkeys(["pso", *names]):  # the paper's best row is always run
+            print(f"{name}, {n} robot{'s' * (n != 1)} ...", file=sys.stderr, flush=True)
+            e = run_entry(name, n, args.runs, args.seed, args.scale, overrides.get(name, {}),
+                          args.evaluation_steps)
+            if name == "pso" and not overrides.get("pso"):
+                references[n] = e
+            if name in names:
+                entries.append(e)
+    command = "./swarm repro leaderboard " + " ".join(sys.argv[3:] if len(sys.argv) > 3 else [])
+    write_report(entries, references, Path(args.out), command.strip(), not args.no_figures)
+    print((Path(args.out) / "leaderboard.md").read_text().split("\n\n![")[0])
+    return 0
