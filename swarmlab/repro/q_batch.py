@@ -31,7 +31,7 @@ from swarmlab.repro.pso_batch import EVALUATION_STEPS, Progress
 
 __all__ = ["Learner", "QBatchResult", "q_steps", "run_q_batch"]
 
-Learner = Literal["qtable", "qnet"]
+Learner = Literal["qlearn-table", "qlearn-nn"]
 
 
 @dataclass
@@ -72,16 +72,16 @@ def run_q_batch(
     world = BatchWorld(config, runs, world_seed)
     table: qtable.QTableState | None = None
     net: qnet.QNetState | None = None
-    if learner == "qtable":
+    if learner == "qlearn-table":
         tp = params if isinstance(params, qtable.QTableParams) else qtable.QTableParams()
         table = qtable.init(tp, shape)
         levels = np.asarray(tp.levels, dtype=np.float64)
-    elif learner == "qnet":
+    elif learner == "qlearn-nn":
         np_ = params if isinstance(params, qnet.QNetParams) else qnet.QNetParams()
         net = qnet.init(rng, np_, shape)
         levels = np.asarray(np_.levels, dtype=np.float64)
     else:
-        raise ValueError(f"learner = {learner!r}: expected 'qtable' or 'qnet'")
+        raise ValueError(f"learner = {learner!r}: expected 'qlearn-table' or 'qlearn-nn'")
     n_levels = levels.size
 
     reward = np.empty((runs, robots, episodes))

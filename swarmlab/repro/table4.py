@@ -51,6 +51,7 @@ import numpy as np
 
 from robot_agent.core import pso, qnet, qtable
 from robot_agent.core.controller import Control
+from robot_agent.core.learner import learner
 from robot_agent.core.q_agent import final_window
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
@@ -76,7 +77,7 @@ __all__ = [
     "write_report",
 ]
 
-Algorithm = Literal["pso", "qtable", "qnet"]
+Algorithm = Literal["pso", "qlearn-table", "qlearn-nn"]
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ class Row:
             who = f"{self.robots} rob" if self.learners == self.robots else \
                 f"{self.learners} learning + {self.robots - self.learners} avoiding"
             return f"PSO {self.control.upper() if self.control else ''}, {who}"
-        name = "table-Q" if self.algorithm == "qtable" else "network-Q"
+        name = "table-Q" if self.algorithm == "qlearn-table" else "network-Q"
         return f"{name}, {self.robots} rob"
 
 
@@ -114,15 +115,16 @@ ROWS: tuple[Row, ...] = (
     Row("pso-dd-4", "pso", "dd", 4, 4, 100, "discrete", "discrete", 0.65, 0.03),
     Row("pso-cd-4", "pso", "cd", 4, 4, 100, "continuous", "discrete", 0.72, 0.03),
     Row("pso-cc-4", "pso", "cc", 4, 4, 100, "continuous", "continuous", 0.73, 0.03),
-    Row("qtable-1", "qtable", None, 1, 1, 20, "discrete", "discrete", 0.72, 0.15),
-    Row("qnet-1", "qnet", None, 1, 1, 100, "continuous", "discrete", 0.73, 0.25),
-    Row("qtable-4", "qtable", None, 4, 4, 20, "discrete", "discrete", 0.55, 0.17),
-    Row("qnet-4", "qnet", None, 4, 4, 100, "continuous", "discrete", 0.72, 0.22),
+    Row("qtable-1", "qlearn-table", None, 1, 1, 20, "discrete", "discrete", 0.72, 0.15),
+    Row("qnet-1", "qlearn-nn", None, 1, 1, 100, "continuous", "discrete", 0.73, 0.25),
+    Row("qtable-4", "qlearn-table", None, 4, 4, 20, "discrete", "discrete", 0.55, 0.17),
+    Row("qnet-4", "qlearn-nn", None, 4, 4, 100, "continuous", "discrete", 0.72, 0.22),
     # Fig. 6's control experiment (not a row of Table IV; the paper gives no mean).
     Row("pso-cc-1+3", "pso", "cc", 4, 1, 100, "continuous", "continuous", None, None),
 )
 ROW_BY_KEY = {r.key: r for r in ROWS}
-EPISODES = {"qtable": 1000, "qnet": 1500}
+# The paper's episodes of each Q-learner: its settings' default (`./swarm learners`).
+EPISODES = {name: int(learner(name).settings().episodes) for name in ("qlearn-table", "qlearn-nn")}
 
 
 @dataclass(frozen=True)
@@ -165,7 +167,7 @@ class Settings:
                 "scale": self.scale, "evaluation_steps": self.evaluation_steps,
                 "final_evaluations": self.final_evaluations,
                 "wheel_acceleration": self.wheel_acceleration,
-                **({"qtable_schedule": self.qtable_schedule} if row.algorithm == "qtable"
+                **({"qtable_schedule": self.qtable_schedule} if row.algorithm == "qlearn-table"
                    else {})}
 
     def sequential_steps(self, row: Row) -> int:
@@ -208,12 +210,12 @@ def run_row(row: Row, settings: Settings,
     else:
         episodes = settings.episodes(row)
         params: qtable.QTableParams | qnet.QNetParams = (
-            settings.qtable_params() if row.algorithm == "qtable" else settings.qnet_params())
+            settings.qtable_params() if row.algorithm == "qlearn-table"
+            else settings.qnet_params())
         qres = run_q_batch(row.algorithm, config, runs, episodes, rng,
                            _seed(settings.seed, "repro.world", row), params=params,
                            episode_steps=settings.evaluation_steps, progress=progress)
-        first, end = final_window("qlearn-table" if row.algorithm == "qtable" else "qlearn-nn",
-                                  episodes)
+        first, end = final_window(row.algorithm, episodes)
         per_robot = qres.reward[:, :, first:end].mean(axis=2)
         arrays = {"final": per_robot.mean(axis=1), "final_per_robot": per_robot,
                   "reward": qres.reward, "f_v": qres.f_v, "f_i": qres.f_i,
@@ -276,7 +278,7 @@ def table_rows(results: dict[str, RowResult]) -> list[dict[str, Any]]:
         diff = s.mean - row.paper_mean if row.paper_mean is not None else math.nan
         out.append({
             "key": row.key, "algorithm": "PSO" if row.algorithm == "pso" else
-            ("Q-learning (table)" if row.algorithm == "qtable" else "Q-learning (network)"),
+            ("Q-learning (table)" if row.algorithm == "qlearn-table" else "Q-learning (network)"),
             "sensors": row.sensors, "speeds": row.speeds, "robots": row.robots,
             "learners": row.learners, "runs": res.meta["runs"], "n": s.n, "mean": s.mean,
             "std": s.std, "median": s.median,
@@ -312,8 +314,8 @@ def write_report(results: dict[str, RowResult], out: Path, settings: Settings,
            else str(settings.runs))
         + "".join(f", {k} {n}" for k, n in settings.row_runs)
         + f"; scale {settings.scale:g} (PSO iterations "
-        f"{settings.pso_params().iterations}, episodes {EPISODES['qtable']}/"
-        f"{EPISODES['qnet']} x scale); evaluations of {settings.evaluation_steps} steps "
+        f"{settings.pso_params().iterations}, episodes {EPISODES['qlearn-table']}/"
+        f"{EPISODES['qlearn-nn']} x scale); evaluations of {settings.evaluation_steps} steps "
         f"(+1 settling step), {settings.final_evaluations} final evaluations; drive: "
         + (f"torque-limited, wheel_acceleration {settings.wheel_acceleration:g} m/s^2"
            if settings.wheel_acceleration else "kinematic (wheel_acceleration 0)")
@@ -387,7 +389,7 @@ def _cost_per_step(row: Row, settings: Settings) -> float:
     if row.algorithm == "pso":
         worlds = runs * math.ceil(20 / row.learners)
         return 3e-4 + 5e-7 * worlds * row.robots
-    return 1e-4 + (3.8e-6 if row.algorithm == "qnet" else 1.6e-6) * runs * row.robots
+    return 1e-4 + (3.8e-6 if row.algorithm == "qlearn-nn" else 1.6e-6) * runs * row.robots
 
 
 class ProgressBar:

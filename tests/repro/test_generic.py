@@ -17,8 +17,9 @@ def test_one_table_learner_makes_the_batched_runners_numbers() -> None:
     seed, steps = 5, 40
     res = run_learner(spec, settings, WorldConfig(robots=1), 1, seed, seed,
                       evaluation_steps=steps, rngs=lambda r, i: generator(seed, "test.learner"))
-    batched = run_q_batch("qtable", WorldConfig(robots=1), 1, 3, generator(seed, "test.learner"),
-                          seed, params=settings, episode_steps=steps)
+    batched = run_q_batch("qlearn-table", WorldConfig(robots=1), 1, 3,
+                          generator(seed, "test.learner"), seed, params=settings,
+                          episode_steps=steps)
     got = [e.fitness for e in res.evaluations[0][0]]
     assert len(got) == 3
     np.testing.assert_allclose(got, batched.reward[0, 0], rtol=0, atol=1e-12)

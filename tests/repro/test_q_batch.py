@@ -33,11 +33,11 @@ def _agent_rewards(algorithm: str, params: object, episodes: int, steps: int,
     return rewards
 
 
-@pytest.mark.parametrize(("learner", "algorithm"), [("qtable", "qlearn-table"),
-                                                    ("qnet", "qlearn-nn")])
+@pytest.mark.parametrize(("learner", "algorithm"), [("qlearn-table", "qlearn-table"),
+                                                    ("qlearn-nn", "qlearn-nn")])
 def test_batch_of_one_equals_the_agent(learner: str, algorithm: str) -> None:
     # Same generators, same world calls: the batched runner is the agent's schedule exactly.
-    params = qtable.QTableParams() if learner == "qtable" else qnet.QNetParams(
+    params = qtable.QTableParams() if learner == "qlearn-table" else qnet.QNetParams(
         learning_episodes=2)
     episodes, steps, seed = 3, 40, 5
     res = run_q_batch(learner, WorldConfig(robots=1), 1, episodes,  # type: ignore[arg-type]
@@ -51,9 +51,9 @@ def test_batch_of_one_equals_the_agent(learner: str, algorithm: str) -> None:
 def test_shapes_records_and_determinism() -> None:
     counted: list[int] = []
     cfg = WorldConfig(robots=4)
-    a = run_q_batch("qtable", cfg, 3, 4, generator(1, "t"), 9, episode_steps=30,
+    a = run_q_batch("qlearn-table", cfg, 3, 4, generator(1, "t"), 9, episode_steps=30,
                     progress=counted.append)
-    b = run_q_batch("qtable", cfg, 3, 4, generator(1, "t"), 9, episode_steps=30)
+    b = run_q_batch("qlearn-table", cfg, 3, 4, generator(1, "t"), 9, episode_steps=30)
     assert a.reward.shape == a.f_v.shape == a.f_i.shape == (3, 4, 4)  # runs, robots, episodes
     np.testing.assert_array_equal(a.reward, b.reward)
     assert np.all((a.reward >= 0) & (a.reward <= 1))
@@ -62,7 +62,7 @@ def test_shapes_records_and_determinism() -> None:
     assert np.all(a.reward <= a.f_v + 1e-12) and np.all((a.f_i >= 0) & (a.f_i <= 1))
     np.testing.assert_allclose(a.episode_time, 30 * 0.032 * np.arange(1, 5))
     assert sum(counted) == q_steps(4, 30)
-    c = run_q_batch("qtable", cfg, 3, 4, generator(2, "t"), 9, episode_steps=30)
+    c = run_q_batch("qlearn-table", cfg, 3, 4, generator(2, "t"), 9, episode_steps=30)
     assert not np.array_equal(a.reward, c.reward)
 
 
@@ -71,7 +71,7 @@ def test_table_learner_learns() -> None:
     # the policy turns greedy within the budget (T: 20 -> 20 / 1.003^2400 = 0.015): the
     # near-uniform random start (~0.34) rises to 0.66-0.79 (seeds 3, 11, 12, 13 measured).
     params = qtable.QTableParams(temperature_decay=1.003, alpha_decay=1.001)
-    res = run_q_batch("qtable", WorldConfig(robots=1), 6, 30, generator(3, "t"), 4,
+    res = run_q_batch("qlearn-table", WorldConfig(robots=1), 6, 30, generator(3, "t"), 4,
                       params=params, episode_steps=80)
     curve = res.reward[:, 0].mean(axis=0)
     assert curve[:3].mean() < 0.45

@@ -129,7 +129,7 @@ def test_no_ros_needed() -> None:
             "from swarmlab.repro.q_batch import run_q_batch\n"
             "from sim_server.world.config import WorldConfig\n"
             "from swarm_common.rng import generator\n"
-            "run_q_batch('qnet', WorldConfig(robots=1), 1, 1, generator(0, 't'), 0,"
+            "run_q_batch('qlearn-nn', WorldConfig(robots=1), 1, 1, generator(0, 't'), 0,"
             " episode_steps=3)\n"
             "print('ok')\n")
     root = Path(__file__).resolve().parents[2]
