@@ -1,4 +1,5 @@
-"""Gymnasium and PettingZoo environments of the obstacle-avoidance task, on the batch engine.
+"""Gymnasium and PettingZoo environments of the obstacle-avoidance task, on the batch engine
+(or, ``backend="ros"``, on the ROS world server: `swarmlab.envs.ros`).
 
 Importing this package registers ``swarmlab/ObstacleAvoidance-v0`` with Gymnasium and
 nothing else (it imports neither the engine nor ROS); the environments load on first use:
@@ -12,7 +13,8 @@ nothing else (it imports neither the engine nor ROS); the environments load on f
     from swarmlab.envs import parallel_env   # PettingZoo: robot_0 .. robot_{N-1}
     env = parallel_env(robots=4)
 
-The task: `swarmlab.envs.task`; the environments: `single`, `vector`, `parallel`.
+The task: `swarmlab.envs.task`; the environments: `single`, `vector`, `parallel`; the ROS
+backend of the single and parallel ones: `ros`.
 """
 
 from __future__ import annotations

@@ -5,23 +5,27 @@
 
 The paper's multi-robot Q-learning: every robot is an independent learner and the others'
 obstacle, with no communication. Each agent's observation, action and reward are those of
-`ObstacleAvoidanceEnv`; the task is `swarmlab.envs.task`'s, on a one-arena batch engine.
+`ObstacleAvoidanceEnv`; the task is `swarmlab.envs.task`'s, on a one-arena batch engine, or
+with ``backend="ros"`` on a world server process (`swarmlab.envs.ros`).
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from sim_server.world.config import WorldConfig
-from swarmlab.envs.single import reset_poses
-from swarmlab.envs.task import Arenas, TaskConfig, action_space, observation_space, task_config
+from swarmlab.envs.single import make_arenas, reset_poses
+from swarmlab.envs.task import TaskConfig, action_space, observation_space, task_config
 from swarmlab.repro.pso_batch import EVALUATION_STEPS
+
+if TYPE_CHECKING:
+    from swarmlab.envs.ros import RosOptions
 
 __all__ = ["ObstacleAvoidanceParallelEnv", "parallel_env"]
 
@@ -33,7 +37,7 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
     or fixed (left, right) speeds). Every agent's episode ends at the same step (truncated,
     after `episode_steps`); then `agents` is empty until the next `reset`.
     ``reset(seed=s)`` repeats the episodes of seed s; ``options={"poses": (robots, 3)}``
-    places every robot exactly.
+    places every robot exactly. ``backend="ros"`` and ``ros=``: as `ObstacleAvoidanceEnv`'s.
     """
 
     metadata: dict[str, Any] = {  # noqa: RUF012  (PettingZoo's own layout)
@@ -53,6 +57,8 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
         episode_steps: int = EVALUATION_STEPS,
         world: WorldConfig | Mapping[str, Any] | None = None,
         render_mode: str | None = None,
+        backend: str = "batch",
+        ros: RosOptions | Mapping[str, Any] | None = None,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode = {render_mode!r}: this environment does not render "
@@ -61,7 +67,8 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
                                             others=others, actions=actions,
                                             observation=observation,
                                             episode_steps=episode_steps, world=world)
-        self.arenas = Arenas(self.task, 1)
+        self.backend = backend
+        self.arenas = make_arenas(self.task, backend, ros)
         self.possible_agents = [f"robot_{i}" for i in range(self.task.learners)]
         self.agents: list[str] = []
         # One space object per agent, the same on every call (PettingZoo's rule), each with
@@ -123,6 +130,10 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
 
     def render(self) -> None:
         return None
+
+    def close(self) -> None:
+        """Release the arena (the ROS backend: stop its world, free the domain)."""
+        self.arenas.close()
 
     def _known(self, agent: str) -> str:
         if agent not in self.observation_spaces:

@@ -3,13 +3,14 @@
     env = gymnasium.make("swarmlab/ObstacleAvoidance-v0", robots=1)
 
 The task (episode, reward, other robots) is `swarmlab.envs.task`'s, on a one-arena batch
-engine; `ObstacleAvoidanceVectorEnv` is the same with many arenas.
+engine, or with ``backend="ros"`` on a world server process in lockstep, over its topics
+(`swarmlab.envs.ros`); `ObstacleAvoidanceVectorEnv` is the same with many arenas (batch only).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
@@ -18,7 +19,28 @@ from sim_server.world.config import WorldConfig
 from swarmlab.envs.task import Arenas, TaskConfig, action_space, observation_space, task_config
 from swarmlab.repro.pso_batch import EVALUATION_STEPS
 
-__all__ = ["ObstacleAvoidanceEnv", "batch_actions", "reset_poses"]
+if TYPE_CHECKING:
+    from swarmlab.envs.ros import RosArena, RosOptions
+
+__all__ = ["BACKENDS", "ObstacleAvoidanceEnv", "batch_actions", "make_arenas", "reset_poses"]
+
+BACKENDS = ("batch", "ros")
+
+
+def make_arenas(task: TaskConfig, backend: str, ros: RosOptions | Mapping[str, Any] | None
+                ) -> Arenas | RosArena:
+    """One arena of `task` on `backend`: "batch" (the batch engine, in this process) or "ros"
+    (a world server process in lockstep; ``ros``: its `RosOptions` or a mapping of them)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend = {backend!r}: expected one of "
+                         f"{', '.join(map(repr, BACKENDS))}")
+    if backend == "batch":
+        if ros is not None:
+            raise ValueError("ros = ... goes with backend='ros'")
+        return Arenas(task, 1)
+    from swarmlab.envs.ros import RosArena, ros_options  # imports rclpy: only when asked
+
+    return RosArena(task, ros_options(ros))
 
 
 def batch_actions(actions: Any, task: TaskConfig, arenas: int | None) -> np.ndarray:
@@ -76,6 +98,11 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
     Seeding: ``reset(seed=s)`` gives the same episodes (poses, noise, slip) for the same s;
     ``reset()`` goes on to the next episode. ``reset(options={"poses": (robots, 3)})`` places
     the robots exactly instead (x, y in m, heading in rad).
+
+    ``backend="ros"``: the same task on a world server process (`python -m sim_server`,
+    PyBullet) in lockstep, driven over its topics as the agents drive it; ``ros``: its
+    `swarmlab.envs.ros.RosOptions` (e.g. ``{"domain": 42}`` to attach to a running world).
+    `close()` stops the world. See docs/envs.md, "The ROS backend".
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012  (gymnasium's own layout)
@@ -90,6 +117,8 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
         episode_steps: int = EVALUATION_STEPS,
         world: WorldConfig | Mapping[str, Any] | None = None,
         render_mode: str | None = None,
+        backend: str = "batch",
+        ros: RosOptions | Mapping[str, Any] | None = None,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode = {render_mode!r}: this environment does not render "
@@ -97,7 +126,8 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
         self.task: TaskConfig = task_config(robots, learners=1, others=others, actions=actions,
                                             observation=observation,
                                             episode_steps=episode_steps, world=world)
-        self.arenas = Arenas(self.task, 1)
+        self.backend = backend
+        self.arenas = make_arenas(self.task, backend, ros)
         self.observation_space = observation_space(self.task)
         self.action_space = action_space(self.task)
         self.render_mode = None
@@ -126,3 +156,8 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
 
     def render(self) -> None:
         return None
+
+    def close(self) -> None:
+        """Release the arena: with the ROS backend, stop its world (by pid) and free the
+        domain. Idempotent."""
+        self.arenas.close()

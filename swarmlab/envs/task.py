@@ -51,6 +51,7 @@ __all__ = [
     "Observation",
     "TaskConfig",
     "action_space",
+    "check_poses",
     "observation_space",
     "task_config",
 ]
@@ -310,6 +311,9 @@ class Arenas:
         """Whether the episode is over: `episode_steps` actions taken."""
         return self.steps >= self.config.episode_steps
 
+    def close(self) -> None:
+        """Nothing to release here (the ROS backend's `RosArena` stops its world)."""
+
     def _need_world(self) -> BatchWorld:
         if self.world is None:
             raise RuntimeError("the arenas are not seeded: call seed() (an environment's "
@@ -317,20 +321,26 @@ class Arenas:
         return self.world
 
     def _check_poses(self, poses: np.ndarray) -> np.ndarray:
-        shape = (self.arenas, self.config.robots, 3)
-        p = np.array(poses, dtype=np.float64)
-        if p.shape != shape:
-            raise ValueError(f"poses of shape {p.shape}: expected {shape} (x, y, heading)")
-        if not np.isfinite(p).all():
-            raise ValueError("poses must be finite")
-        limit = self.config.world.centre_limit
-        if np.abs(p[..., :2]).max() > limit:
-            raise ValueError(f"poses put a robot outside the arena: |x|, |y| must be at most "
-                             f"{limit:g} m (half the arena minus the body radius)")
-        xy = p[..., :2]
-        d = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=-1)
-        d[:, np.arange(shape[1]), np.arange(shape[1])] = math.inf
-        if d.size and d.min() < 2.0 * KHEPERA.body_radius - 1e-12:
-            raise ValueError(f"poses overlap: robot centres must be at least "
-                             f"{2 * KHEPERA.body_radius:g} m apart")
-        return p
+        return check_poses(self.config.world, poses, self.arenas)
+
+
+def check_poses(world: WorldConfig, poses: Any, arenas: int = 1) -> np.ndarray:
+    """``poses`` as a new float64 (arenas, robots, 3) array (x, y in m, heading in rad), or
+    ValueError if they are not finite, put a robot outside the arena or overlap."""
+    shape = (arenas, world.robots, 3)
+    p = np.array(poses, dtype=np.float64)
+    if p.shape != shape:
+        raise ValueError(f"poses of shape {p.shape}: expected {shape} (x, y, heading)")
+    if not np.isfinite(p).all():
+        raise ValueError("poses must be finite")
+    limit = world.centre_limit
+    if np.abs(p[..., :2]).max() > limit:
+        raise ValueError(f"poses put a robot outside the arena: |x|, |y| must be at most "
+                         f"{limit:g} m (half the arena minus the body radius)")
+    xy = p[..., :2]
+    d = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=-1)
+    d[:, np.arange(shape[1]), np.arange(shape[1])] = math.inf
+    if d.size and d.min() < 2.0 * KHEPERA.body_radius - 1e-12:
+        raise ValueError(f"poses overlap: robot centres must be at least "
+                         f"{2 * KHEPERA.body_radius:g} m apart")
+    return p

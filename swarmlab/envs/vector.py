@@ -65,10 +65,16 @@ class ObstacleAvoidanceVectorEnv(VectorEnv[Any, Any, np.ndarray]):
         world: WorldConfig | Mapping[str, Any] | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
+        backend: str = "batch",
+        ros: Any = None,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode = {render_mode!r}: this environment does not render "
                              "(expected None)")
+        if backend != "batch" or ros is not None:
+            raise ValueError(f"backend = {backend!r}: the vector environment runs on the batch "
+                             "engine only; for N ROS worlds use gymnasium.make_vec(..., "
+                             "vectorization_mode='async', backend='ros')")
         mode = AutoresetMode(autoreset_mode)
         if mode == AutoresetMode.DISABLED:
             raise ValueError("autoreset_mode = DISABLED is not offered: the arenas run in "
