@@ -47,6 +47,13 @@ def final_performance(bag: Bag, evaluations: list[Any], algorithm: str,
             "n": len(final.values), "what": what}
 
 
+def _has_setting(algorithm: str, key: str) -> bool:
+    try:
+        return key in learner(algorithm).setting_names()
+    except ConfigError:
+        return False
+
+
 @dataclass
 class BagSummary:
     path: str
@@ -72,7 +79,7 @@ def summarise(bag: Bag) -> BagSummary:
         run = {"run_id": info.run_id, "algorithm": info.algorithm, "robots": int(info.robots),
                "seed": int(info.seed), "git_commit": info.git_commit}
         control = bag.setting("learner", "control", bag.setting("agent", "control", None))
-        if control:
+        if control and _has_setting(info.algorithm, "control"):  # old bags: every agent's
             run["control"] = control
     evaluations = load_evaluations(bag)
     kinds: dict[str, int] = {}

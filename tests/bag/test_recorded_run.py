@@ -94,7 +94,11 @@ def test_counts_match_the_run(recorded_run: RecordedRun) -> None:
     total_scans = sum(len(set(m.step for m in by_topic[f"/robot_{i}/proximity"]))
                       for i in range(robots))
     assert total_scans == steps * robots
-    assert counts["/world/poses"] in (steps, steps + 1)
+    # The world publishes step 0 again (scans, and poses with them) until every agent has
+    # answered it: once per repeat at most.
+    repeats = max(Counter(m.step for m in by_topic[f"/robot_{i}/proximity"])[0]
+                  for i in range(robots))
+    assert steps <= counts["/world/poses"] <= steps + repeats
     # /clock is volatile with depth 10: a reader that matches late misses the first steps,
     # one that falls 10 behind loses some (every other message carries its own sim stamp).
     assert steps // 2 <= counts["/clock"] <= steps + 1
