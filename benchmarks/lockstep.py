@@ -1,31 +1,137 @@
 """Lockstep throughput of the world server against the transport limit, in the same run.
 
-    ./swarm bench lockstep [--steps 3000] [--robots 1 4]
+    ./swarm bench lockstep [--steps 3000] [--robots 1 4] [--repeats 3]
 
 For each robot count: (a) a bare rclpy ping-pong between one process and N trivial agents,
-(b) the PyBullet world server with the same N trivial agents. Prints steps/s of both and
-their ratio (world / ping-pong); each system on a ROS domain of its own.
+(b) the PyBullet world server with the same N trivial agents (nobody else listening, as in
+a run without a recorder). Each system runs on a ROS domain of its own, `--repeats` times,
+alternating with the other, so that a burst of load from other jobs hits both alike. Prints
+the median steps/s of both, the median of the per-pair ratios (world / ping-pong), the best
+of each, and the CPU per step of the server and of the agents (all of them together).
+
+`measure()` is also what `benchmarks.scaling` uses.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import select
+import statistics
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
 
 from swarmlab.procs import DomainLease, ProcessGroup, ros_environment
 
+__all__ = ["Measurement", "measure", "pingpong_argv", "world_argv"]
 
-def _measure(server: list[str], robots: int, steps: int) -> float:
-    with DomainLease() as lease:
-        group = ProcessGroup(env=ros_environment(lease.domain))
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One lockstep run: steps/s seen by agent 0 between its 10th and last scan, and the CPU
+    (user + system, every thread) the server and the agents used in that window, per step."""
+
+    steps_per_s: float
+    server_cpu_per_step: float  # s
+    agents_cpu_per_step: float  # s, all agents together
+
+
+def _cpu(pid: int) -> float:
+    """utime + stime of every thread of `pid`, in s (0 once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            data = f.read()
+    except OSError:
+        return 0.0
+    fields = data[data.rindex(b")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+class _Sampler(threading.Thread):
+    """Samples (time, CPU of each pid) every `period` s until stopped."""
+
+    def __init__(self, pids: list[int], period: float = 0.05) -> None:
+        super().__init__(daemon=True)
+        self.pids, self.period = pids, period
+        self.samples: list[tuple[float, list[float]]] = []
+        self._done = threading.Event()
+
+    def run(self) -> None:
+        while not self._done.is_set():
+            self.samples.append((time.monotonic(), [_cpu(p) for p in self.pids]))
+            self._done.wait(self.period)
+
+    def stop(self) -> None:
+        self._done.set()
+        self.join()
+        self.samples.append((time.monotonic(), [_cpu(p) for p in self.pids]))
+
+    def at(self, t: float) -> list[float]:
+        """Each pid's CPU at time `t`, interpolated between the samples around it."""
+        before = max((s for s in self.samples if s[0] <= t), default=self.samples[0],
+                     key=lambda s: s[0])
+        after = min((s for s in self.samples if s[0] >= t), default=self.samples[-1],
+                    key=lambda s: s[0])
+        if after[0] <= before[0]:
+            return list(before[1])
+        f = (t - before[0]) / (after[0] - before[0])
+        return [a + f * (b - a) for a, b in zip(before[1], after[1], strict=True)]
+
+
+def world_argv(robots: int, steps: int, *settings: str) -> list[str]:
+    """The world server for `steps` steps; `settings` are more KEY=VALUE for --set."""
+    extra = [a for kv in settings for a in ("--set", kv)]
+    return ["sim_server", "--robots", str(robots), "--seed", "1", "--set",
+            f"max_steps={steps + 20}", *extra]
+
+
+def pingpong_argv(robots: int, steps: int) -> list[str]:
+    return ["benchmarks.pingpong", "--robots", str(robots), "--steps", str(steps + 20)]
+
+
+def measure(server: list[str], robots: int, steps: int, timeout: float = 600.0
+            ) -> Measurement:
+    """Run `server` (argv of `python -m`) with `robots` scripted agents for `steps` steps."""
+    with DomainLease() as lease, tempfile.TemporaryDirectory() as logs:
+        group = ProcessGroup(env=ros_environment(lease.domain), log_dir=Path(logs))
         try:
-            group.spawn("server", server)
+            srv = group.spawn("server", server)
             agents = [group.spawn(f"agent_{i}", ["robot_agent.scripted", "--robot", str(i),
                                                  "--left", "0.5", "--right", "0.4",
                                                  "--steps", str(steps)], capture=True)
                       for i in range(robots)]
-            out, _ = agents[0].popen.communicate(timeout=600)
-            return float(json.loads(out.decode().strip().splitlines()[-1])["steps_per_s"])
+            sampler = _Sampler([srv.pid, *(a.pid for a in agents)])
+            sampler.start()
+            out = agents[0].popen.stdout
+            assert out is not None
+            deadline = time.monotonic() + timeout
+            while True:  # its one line: the rate, printed as it answers its last step
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RuntimeError(f"agent 0 gave no rate within {timeout} s")
+                if srv.popen.poll() is not None and srv.log_path is not None:
+                    tail = srv.log_path.read_text(errors="replace").strip().splitlines()[-3:]
+                    raise RuntimeError(f"{' '.join(server)} exited with code "
+                                       f"{srv.popen.returncode}: {' | '.join(tail)}")
+                if select.select([out], [], [], min(left, 0.5))[0]:
+                    line = out.readline()
+                    if not line:
+                        raise RuntimeError("agent 0 exited without a rate")
+                    if line.strip():
+                        break
+            end = time.monotonic()
+            sampler.stop()
+            rate = float(json.loads(line.decode())["steps_per_s"])
+            start = end - (steps - 10) / rate
+            cpu = [b - a for a, b in zip(sampler.at(start), sampler.at(end), strict=True)]
+            n = steps - 10
+            return Measurement(rate, cpu[0] / n, sum(cpu[1:]) / n)
         finally:
             group.stop()
 
@@ -34,16 +140,31 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="./swarm bench lockstep")
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--robots", type=int, nargs="+", default=[1, 4])
+    p.add_argument("--repeats", type=int, default=3,
+                   help="runs of each system per robot count, alternating (default 3)")
     args = p.parse_args(argv)
     print(f"{'robots':>6} {'ping-pong steps/s':>18} {'world steps/s':>14} {'ratio':>6} "
-          f"{'world robot-steps/s':>20}")
+          f"{'world robot-steps/s':>20} {'best: pp':>9} {'world':>6} {'ratio':>6} "
+          f"{'CPU us/step: world':>19} {'agents':>7} {'(pp server)':>11}")
     for n in args.robots:
-        bare = _measure(["benchmarks.pingpong", "--robots", str(n), "--steps",
-                         str(args.steps + 20)], n, args.steps)
-        world = _measure(["sim_server", "--robots", str(n), "--seed", "1", "--set",
-                          f"max_steps={args.steps + 20}"], n, args.steps)
-        print(f"{n:>6} {bare:>18.0f} {world:>14.0f} {world / bare:>6.2f} {world * n:>20.0f}",
-              flush=True)
+        bare: list[Measurement] = []
+        world: list[Measurement] = []
+        for _ in range(args.repeats):
+            bare.append(measure(pingpong_argv(n, args.steps), n, args.steps))
+            world.append(measure(world_argv(n, args.steps), n, args.steps))
+        ratios = [w.steps_per_s / b.steps_per_s for w, b in zip(world, bare, strict=True)]
+        b_med = statistics.median(m.steps_per_s for m in bare)
+        w_med = statistics.median(m.steps_per_s for m in world)
+        b_best = max(m.steps_per_s for m in bare)
+        w_best = max(m.steps_per_s for m in world)
+        w_cpu = statistics.median(m.server_cpu_per_step for m in world) * 1e6
+        a_cpu = statistics.median(m.agents_cpu_per_step for m in world) * 1e6
+        b_cpu = statistics.median(m.server_cpu_per_step for m in bare) * 1e6
+        print(f"{n:>6} {b_med:>18.0f} {w_med:>14.0f} {statistics.median(ratios):>6.2f} "
+              f"{w_med * n:>20.0f} {b_best:>9.0f} {w_best:>6.0f} {w_best / b_best:>6.2f} "
+              f"{w_cpu:>19.0f} {a_cpu:>7.0f} {b_cpu:>11.0f}", flush=True)
+        print(f"{'':>6} ratios of the {args.repeats} pairs: "
+              f"{', '.join(f'{r:.2f}' for r in ratios)}", flush=True)
     return 0
 
 

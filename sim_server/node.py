@@ -1,11 +1,12 @@
 """The world server: the world model behind ROS 2 topics, in lockstep or real time.
 
 Topics (robot i = 0 .. robots-1):
-  /clock                 rosgraph_msgs/Clock      simulated time, every step
+  /clock                 rosgraph_msgs/Clock      simulated time, every step (while subscribed)
   /robot_<i>/proximity   swarm_msgs/ProximityScan step k's nine proximities of robot i
   /robot_<i>/wheels      swarm_msgs/WheelSpeeds   robot i's command answering step k
   /robot_<i>/cmd_vel     geometry_msgs/Twist      real-time driving by any ROS client
-  /world/poses           geometry_msgs/PoseArray  ground truth (x, y, heading)
+  /world/poses           geometry_msgs/PoseArray  ground truth (x, y, heading), every
+                                                  `poses_every` steps (while subscribed)
   /world/status          diagnostic_msgs/DiagnosticStatus  step, misses, rejected commands, lost
   /diagnostics           diagnostic_msgs/DiagnosticArray   the same, with levels, per robot
 
@@ -20,6 +21,7 @@ The node only turns messages into arrays and back; the model is `sim_server.worl
 from __future__ import annotations
 
 import math
+import struct
 import time
 from functools import partial
 from typing import Any
@@ -60,6 +62,32 @@ __all__ = ["RobotLost", "WorldServer"]
 _OUTSIDE = (5.0, 5.0)
 
 
+_U32_LE = struct.Struct("<I")
+_COMMAND_LE = struct.Struct("<QffQ")  # step, left, right, evaluation: contiguous in the CDR
+
+
+def _fast_wheels(raw: bytes) -> tuple[int, int, float, float, int] | None:
+    """(robot, step, left, right, evaluation) of a size-checked WheelSpeeds in little-endian
+    CDR whose frame_id is plain ASCII, read with `struct`; None for anything else (the
+    caller then decodes with rclpy, which costs ~50 us a message here, ~100x this).
+
+    The values are those rclpy decodes from the same bytes (float32 widened to a Python
+    float, exactly); the layout is the one `commands.wheel_speeds_wire_size` checked.
+    """
+    if raw[0] != 0 or raw[1] != 1:  # CDR little endian only (ours); others: rclpy decides
+        return None
+    (length,) = _U32_LE.unpack_from(raw, 12)  # frame_id length, its NUL included
+    if length == 0:
+        return None
+    frame = raw[16:15 + length]
+    if raw[15 + length] != 0 or not frame.isascii() or 0 in frame:
+        return None
+    at = (12 + length + 3) & ~3  # robot: u32 aligned 4 (offsets from the CDR payload)
+    (robot,) = _U32_LE.unpack_from(raw, 4 + at)
+    step, left, right, evaluation = _COMMAND_LE.unpack_from(raw, 4 + ((at + 4 + 7) & ~7))
+    return robot, step, left, right, evaluation
+
+
 class RobotLost(RuntimeError):
     """A robot's agent was lost and `on_robot_lost` is `stop`."""
 
@@ -82,6 +110,7 @@ class WorldServer(Node):
         self.expected_step: int | None = 0 if server.clock == "lockstep" else None
         # With a liveliness lease: a second world on the domain can tell this one is alive.
         self.clock_pub = self.create_publisher(Clock, "/clock", QOS_ALIVE)
+        self.clock = Clock()
         self.poses_pub = self.create_publisher(PoseArray, POSES, QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, STATUS, 10)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
@@ -119,23 +148,27 @@ class WorldServer(Node):
         if not verdict.accepted:
             self._warn(topic_robot, verdict.reason, verdict.detail)
             return
-        try:
-            msg = deserialize_message(raw, WheelSpeeds)
-        except Exception as exc:  # a foreign or corrupt message must never stop the world
-            self.gate.reject("malformed", str(exc))
-            self._warn(topic_robot, "malformed", str(exc))
-            return
-        verdict = self.gate.check(topic_robot, msg.robot, msg.step, self.expected_step,
-                                  msg.left, msg.right, bool(self.received[topic_robot])
+        fields = _fast_wheels(raw)
+        if fields is None:
+            try:
+                msg = deserialize_message(raw, WheelSpeeds)
+            except Exception as exc:  # a foreign or corrupt message must never stop the world
+                self.gate.reject("malformed", str(exc))
+                self._warn(topic_robot, "malformed", str(exc))
+                return
+            fields = msg.robot, msg.step, msg.left, msg.right, msg.evaluation
+        robot, step, left, right, evaluation = fields
+        verdict = self.gate.check(topic_robot, robot, step, self.expected_step, left, right,
+                                  bool(self.received[topic_robot])
                                   and self.expected_step is not None)
         if not verdict.accepted:
             self._warn(topic_robot, verdict.reason, verdict.detail)
             return
-        self.wheels[topic_robot] = (msg.left, msg.right)
+        self.wheels[topic_robot] = (left, right)
         self.received[topic_robot] = True
         if self.lost[topic_robot]:
             self._take_back(topic_robot)
-        self.pending_eval[topic_robot] = msg.evaluation
+        self.pending_eval[topic_robot] = evaluation
         self.last_command_time[topic_robot] = time.monotonic()
 
     def _on_twist(self, robot: int, msg: Twist) -> None:
@@ -157,20 +190,26 @@ class WorldServer(Node):
         return sec, round((t - sec) * 1e9)
 
     def publish_step(self) -> None:
-        """Publish the clock, the scans of the current step and (if due) the poses."""
+        """Publish the scans of the current step, then the clock and (if due) the poses.
+
+        The scans go first: they are what the agents wait for, and the rest is published
+        while they work. /clock and /world/poses are built and published only while some
+        reader is matched (a late reader of either gets no history from before it came).
+        """
         sec, nsec = self._stamp()
-        clock = Clock()
-        clock.clock.sec, clock.clock.nanosec = sec, nsec
-        self.clock_pub.publish(clock)
         proximity = self.world.proximity().astype(np.float32)
         step = self.world.step_count
         for i, (pub, scan) in enumerate(zip(self.scan_pubs, self.scans, strict=True)):
-            scan.header.stamp.sec, scan.header.stamp.nanosec = sec, nsec
+            stamp = scan.header.stamp
+            stamp.sec, stamp.nanosec = sec, nsec
             scan.step = step
             scan.proximity = proximity[i]
             pub.publish(scan)
+        if self.clock_pub.get_subscription_count():
+            self.clock.clock.sec, self.clock.clock.nanosec = sec, nsec
+            self.clock_pub.publish(self.clock)
         every = self.server.poses_every
-        if every and step % every == 0:
+        if every and step % every == 0 and self.poses_pub.get_subscription_count():
             self.poses_pub.publish(self._poses_message(sec, nsec))
 
     def _poses_message(self, sec: int, nsec: int) -> PoseArray:
@@ -292,7 +331,6 @@ class WorldServer(Node):
         if new.any():
             self.world.randomise_poses(new)
         self.world.step(self.wheels)
-        self.publish_status()
 
     def agents_connected(self) -> bool:
         readers = 1 + self.server.extra_subscribers
@@ -330,6 +368,7 @@ class WorldServer(Node):
             self.received[:] = False
             self.expected_step = self.world.step_count
             self.publish_step()
+            self.publish_status()  # (at most once a second) while the agents work
             until = time.monotonic() + self.server.command_timeout  # settable live
             while not (self.received | self.lost).all():
                 left = until - time.monotonic()
@@ -376,6 +415,7 @@ class WorldServer(Node):
                 break
             self.publish_step()
             self.advance()
+            self.publish_status()
             if self.server.max_steps and self.world.step_count >= self.server.max_steps:
                 break
             next_tick += period

@@ -26,7 +26,7 @@ class ServerConfig:
     startup_timeout: float = 120.0
     # Realtime: a robot with no command for this long (wall seconds) stops.
     command_expiry: float = 0.5
-    # Publish /world/poses every this many steps (0: never).
+    # Publish /world/poses every this many steps, while some reader subscribes (0: never).
     poses_every: int = 1
     # Stop after this many steps (0: run until stopped).
     max_steps: int = 0

@@ -8,11 +8,13 @@ within about a lease when a writer is gone. A writer that is destroyed cleanly (
 exits) leaves `alive_count` without entering `not_alive_count`; one whose lease ran out (a
 killed process, a cut link) enters `not_alive_count`.
 
-The lockstep loops wait in `Waiter` on their subscriptions only; this module keeps a wait
-set of its own with just the liveliness event handlers of its watch readers and polls it
-without blocking, so a world step pays nothing unless it asks (at most every `interval`
-wall seconds). (rclpy has no public reusable wait set; the private one is what its own
-executors use.)
+The lockstep loops wait in `Waiter` on their subscriptions only; this module takes the
+liveliness status of its watch readers when asked (at most every `interval` wall seconds),
+without a wait set: rcl hands out an event's current status at any time, and a wait set
+polled with a zero timeout is a timed futex wait, which costs ~60 us here and, on a busy
+machine, the rest of the caller's time slice. The take goes through each rclpy
+`EventHandler`'s Waitable API (`add_to_wait_set`, `is_ready`, `take_data`) with `_READY`, a
+stand-in wait set that reports the event ready, so rclpy still owns the events' lifetime.
 """
 
 from __future__ import annotations
@@ -26,12 +28,24 @@ from rclpy.event_handler import (
     QoSSubscriptionEventType,
     SubscriptionEventCallbacks,
 )
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from swarm_ros.topics import QOS_WATCH
 
 __all__ = ["Liveliness", "LivelinessWatch"]
+
+
+class _Ready:
+    """A stand-in for a wait set in which every event is ready (see the module's doc)."""
+
+    def add_event(self, _event: Any) -> int:
+        return 0
+
+    def is_ready(self, _kind: str, _index: int) -> bool:
+        return True
+
+
+_READY = _Ready()
 
 
 @dataclass(frozen=True)
@@ -73,13 +87,13 @@ class LivelinessWatch:
             handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
             handler = next(h for h in handlers if h.event_type ==
                            QoSSubscriptionEventType.RCL_SUBSCRIPTION_LIVELINESS_CHANGED)
+            handler.add_to_wait_set(_READY)
             self._handlers.append((key, handler))
-        self._wait_set = _rclpy.WaitSet(0, 0, 0, 0, 0, len(self._handlers),
-                                        node.context.handle)
         self._next = 0.0
 
     def poll(self, force: bool = False) -> list[Hashable]:
-        """Take the pending liveliness events (without blocking); the keys that changed.
+        """Take each watched topic's liveliness status (without blocking); the keys whose
+        state changed.
 
         Does nothing until `interval` wall seconds have passed since the last poll, unless
         `force`.
@@ -88,15 +102,9 @@ class LivelinessWatch:
         if not self._handlers or (not force and now < self._next):
             return []
         self._next = now + self.interval
-        ws = self._wait_set
-        ws.clear_entities()
-        for _, handler in self._handlers:
-            handler.add_to_wait_set(ws)
-        ws.wait(0)
         changed = []
         for key, handler in self._handlers:
-            if not handler.is_ready(ws):
-                continue
+            handler.is_ready(_READY)  # lets take_data take the current status
             info = handler.take_data()
             if info is None:
                 continue

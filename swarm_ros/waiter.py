@@ -12,10 +12,17 @@ rclpy 7 (Jazzy) has no public wait-set class (rclpy's own `wait_for_message` and
 use the same private one), and the public alternative, an executor, is the per-turn rebuild
 this module exists to avoid. Taking messages and requests goes through the entities' own
 handles (`Subscription.handle`, `Service.handle`, `Service.send_response`) as the executors do.
+
+Services are in the wait set at most once every `SERVICE_PERIOD` (each costs ~2 us of every
+wait here, and a node has 7 of them: the parameter services and the type description): a
+wait without them lasts at most `SERVICE_LATENCY`, and the next wait then has them, so a
+request is answered within about `SERVICE_PERIOD` while messages flow and within
+`SERVICE_LATENCY` when the node waits long.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 from contextlib import ExitStack
 from typing import Any
@@ -25,7 +32,10 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
 
-__all__ = ["Waiter"]
+__all__ = ["SERVICE_LATENCY", "SERVICE_PERIOD", "Waiter"]
+
+SERVICE_PERIOD = 0.01  # s: how often a busy node's waits include its services
+SERVICE_LATENCY = 0.05  # s: the longest wait without them
 
 
 class Waiter:
@@ -47,6 +57,7 @@ class Waiter:
         self._services_by_pointer = {srv.handle.pointer: srv for srv in self.services}
         self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, len(self.services), 0,
                                         self.context.handle)
+        self._services_due = 0.0  # monotonic time from which the next wait includes them
 
     def wait(self, timeout_sec: float) -> int:
         """Wait up to `timeout_sec` for any message or request; dispatch all that are in.
@@ -60,8 +71,16 @@ class Waiter:
         ws.clear_entities()
         for sub in self.subscriptions:
             ws.add_subscription(sub.handle)
-        for srv in self.services:
-            ws.add_service(srv.handle)
+        serve = False
+        if self.services:
+            now = time.monotonic()
+            serve = now >= self._services_due
+            if serve:
+                self._services_due = now + SERVICE_PERIOD
+                for srv in self.services:
+                    ws.add_service(srv.handle)
+            else:
+                timeout_sec = min(timeout_sec, SERVICE_LATENCY)
         ws.add_guard_condition(self._sigint.handle)
         ws.wait(max(0, int(timeout_sec * 1e9)))
         if not self.context.ok():
@@ -73,7 +92,7 @@ class Waiter:
                 while (info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
                     sub.callback(info[0])
                     taken += 1
-            if self.services:
+            if serve:
                 for pointer in ws.get_ready_entities("service"):
                     self._serve(self._services_by_pointer[pointer])
         except RuntimeError:

@@ -30,7 +30,7 @@ class WorldConfig:
 
     def __post_init__(self) -> None:
         name = type(self).__name__
-        check_range(name, "robots", self.robots, 1, 20)
+        check_range(name, "robots", self.robots, 1, 64)  # as the agent
         check_range(name, "arena_size", self.arena_size, 0.3, 10.0)
         check_range(name, "control_period", self.control_period, 0.0, 1.0, low_open=True)
         check_range(name, "physics_substeps", self.physics_substeps, 1, 100)
