@@ -81,6 +81,7 @@ class AgentNode(Node):
             for j in heard:
                 self.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
         self.answered = 0
+        self.rejected_scans = 0  # scans with proximities outside [0, 1], not answered
         self.last_step = -1
         # Stamps (sec, nanosec) by step of the scans since the last Evaluation ended: an
         # Evaluation carries the stamps of its first and last step's scans.
@@ -202,6 +203,16 @@ class AgentNode(Node):
         A scan the agent already answered (the world repeats step 0 until every agent is
         heard) gets the same command again; the learner sees every step once.
         """
+        proximity = np.asarray(scan.proximity, dtype=np.float64)
+        if not (np.isfinite(proximity).all() and (proximity >= 0.0).all()
+                and (proximity <= 1.0).all()):
+            # Not the world's (its proximities are in [0, 1]): never fed to the learner.
+            self.rejected_scans += 1
+            self.get_logger().warning(
+                f"rejected a scan of step {scan.step} with proximities outside [0, 1] "
+                f"({self.rejected_scans} so far; a publisher other than the world?)",
+                throttle_duration_sec=2.0)
+            return
         if scan.step <= self.last_step:
             self.wheels_pub.publish(self.command)
             return
@@ -210,7 +221,7 @@ class AgentNode(Node):
         if self.sharing is not None:
             self._note_owners_gone(force=False)  # keep the neighbours' liveliness current
             self.wait_for_bests()
-        out = self.learner.on_scan(scan.step, np.asarray(scan.proximity, dtype=np.float64))
+        out = self.learner.on_scan(scan.step, proximity)
         self._publish_results(out, scan)
         cmd = self.command
         cmd.header.stamp = scan.header.stamp

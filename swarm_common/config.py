@@ -8,18 +8,32 @@ that name the bad key or value, what was expected, and what to do.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "check_range", "from_mapping", "to_mapping"]
+__all__ = ["ConfigError", "check_range", "from_mapping", "one_line", "to_mapping"]
 
 T = TypeVar("T")
 
 
+def one_line(text: str) -> str:
+    """`text` with each character that would break or hide its line on a terminal (a newline
+    or other control or format character, a lone surrogate from undecodable argv bytes)
+    written as its Python escape, e.g. `\\n`."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class ConfigError(ValueError):
-    """A configuration key or value is not acceptable."""
+    """A configuration key or value is not acceptable. The message is one line (`one_line`:
+    a value it names may hold a newline)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(one_line(message))
 
 
 def _coerce(cls_name: str, name: str, kind: Any, value: Any) -> Any:
@@ -35,7 +49,12 @@ def _coerce(cls_name: str, name: str, kind: Any, value: Any) -> Any:
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{cls_name}.{name} = {value!r}: expected a number")
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer beyond every double (YAML reads 1e400 as inf)
+            digits = int(int(value).bit_length() * math.log10(2)) + 1
+            raise ConfigError(f"{cls_name}.{name} = an integer of {digits} digits: expected a "
+                              f"number within +-1.8e308") from None
     if kind is str:
         if not isinstance(value, str):
             raise ConfigError(f"{cls_name}.{name} = {value!r}: expected a string")

@@ -32,7 +32,7 @@ from typing import Any, NamedTuple, NoReturn
 
 import yaml
 
-from swarm_common.config import ConfigError, from_mapping
+from swarm_common.config import ConfigError, from_mapping, one_line
 from swarm_common.params_file import load_yaml, read_params_file
 
 __all__ = [
@@ -124,12 +124,13 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
 
 # --- command lines ----------------------------------------------------------------------------
 class OneLineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line: the problem, and where help is, headed
-    like the program's other errors ("sim_server: ..." for `python -m sim_server`)."""
+    """An ArgumentParser whose errors are one line (`one_line`: an argument it names may hold
+    a newline): the problem, and where help is, headed like the program's other errors
+    ("sim_server: ..." for `python -m sim_server`)."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog.removeprefix('python -m ')}: {message} (see {self.prog} "
-                     f"--help)\n")
+        self.exit(2, f"{self.prog.removeprefix('python -m ')}: {one_line(message)} (see "
+                     f"{self.prog} --help)\n")
 
 
 def ros_arguments(params_file: str | None, ros_args: Sequence[str]) -> list[str]:
@@ -210,8 +211,12 @@ def field_specs(cls: type) -> tuple[FieldSpec, ...]:
 
 def _field_specs(cls: type) -> tuple[FieldSpec, ...]:
     hints = typing.get_type_hints(cls)
-    comments = _source_comments(cls)
-    ranges = _constant_ranges(cls)
+    comments: dict[str, str] = {}
+    ranges: dict[str, tuple[float | None, float | None, str]] = {}
+    for base in reversed(cls.__mro__):  # a subclass's settings extend (or restate) its bases'
+        if dataclasses.is_dataclass(base):
+            comments.update(_source_comments(base))
+            ranges.update(_constant_ranges(base))
     out = []
     for f in dataclasses.fields(cls):
         if f.default is not dataclasses.MISSING:

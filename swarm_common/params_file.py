@@ -83,6 +83,10 @@ def load_yaml(text: str, what: str) -> Any:
                     raise ConfigError(f"{what}: a second YAML document (line "
                                       f"{event.start_mark.line + 1}); expected one")
         return yaml.load(text, Loader=_StrictLoader)
+    except ConfigError:
+        raise
+    except UnicodeError as exc:  # a lone surrogate (argv bytes that are not UTF-8): libyaml
+        raise ConfigError(f"{what} is not UTF-8 text ({exc}); expected text") from None
     except yaml.YAMLError as exc:
         if "nesting depth" in str(exc):  # libyaml's own limit, met while scanning ahead
             raise ConfigError(f"{what}: nested too deeply; expected at most {MAX_DEPTH} "
@@ -91,6 +95,11 @@ def load_yaml(text: str, what: str) -> Any:
     except RecursionError:  # not reached within MAX_DEPTH; a last guard all the same
         raise ConfigError(f"{what}: nested too deeply; expected at most {MAX_DEPTH} "
                           f"levels") from None
+    except Exception as exc:  # PyYAML's constructors on a value they cannot build: a tag on
+        # the wrong text (`!!int` of nothing: IndexError; `!!bool x`: KeyError), an integer
+        # of more digits than Python converts (ValueError)
+        raise ConfigError(f"{what}: a value YAML cannot build ({type(exc).__name__}: "
+                          f"{_first_line(exc).split(';')[0]})") from None
 
 
 def read_params_file(path: str) -> dict[str, Any]:

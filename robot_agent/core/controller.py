@@ -57,10 +57,12 @@ def quantise(speeds: np.ndarray, levels: int) -> np.ndarray:
     Ties at exact midpoints go to the level nearer zero (e.g. 0.5 -> 0 with 3 levels,
     -0.75 -> -0.5 with 5), i.e. to the slower speed: the rule is symmetric under v -> -v, so
     a mirrored controller gives mirrored speeds, and it never rounds a tie towards a faster,
-    riskier command. Input outside [-1, 1] must be clipped first.
+    riskier command. Input outside [-1, 1] must be clipped first. `levels` is odd, so that 0
+    (standing still) is a level: the rounding below counts on it.
     """
-    if levels < 2:
-        raise ValueError(f"levels = {levels}: expected at least 2 speed levels")
+    if levels < 3 or levels % 2 == 0:
+        raise ValueError(f"levels = {levels}: expected an odd number of speed levels, at "
+                         f"least 3 (0 among them)")
     step = 2.0 / (levels - 1)
     v = np.asarray(speeds, dtype=np.float64)
     # ceil(x - 0.5) is round-half-down on |v|, hence ties towards zero for both signs.

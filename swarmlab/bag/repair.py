@@ -201,7 +201,10 @@ def repair_bag(path: Path | str, force: bool = False, out: Path | str | None = N
     cannot; the bag at `path` is then as it was."""
     integrity = verify_bag(path)
     if integrity.verdict == UNREADABLE:
-        raise BagError(f"{integrity.why}: nothing to repair")
+        why = integrity.why  # one line, naming the file (the scan's reasons do not)
+        if integrity.file is not None and str(integrity.file) not in why:
+            why = f"{integrity.file}: {why}"
+        raise BagError(f"{why}: nothing to repair")
     bag_dir, file, scan = integrity.bag_dir, integrity.file, integrity.scan
     assert bag_dir is not None and file is not None and scan is not None
     report = RepairReport(Path(out) if out is not None else bag_dir, repaired=False,

@@ -102,7 +102,8 @@ class _Scanner:
                                  f"starts at {limit}", pos)
                 return
             if op not in _DATA_OPS and self.plausible(pos, limit) and \
-                    not self.looks_like_chunk(pos, limit):
+                    not self.looks_like_chunk(pos, limit) and \
+                    not self.chunk_within(pos + 1, end, limit):
                 scan.problem(self.here(), f"a {op_name(op)} record (opcode 0x{op:02x}) where "
                              f"none belongs: a damaged opcode?", pos)
                 scan.skipped += end - pos
@@ -176,6 +177,19 @@ class _Scanner:
         """Whether [pos, end) would hold the start of a chunk the chunk index lists."""
         i = bisect.bisect_right(self.index_offsets, pos)
         return i < len(self.index_offsets) and self.index_offsets[i] < end
+
+    def chunk_within(self, pos: int, end: int, limit: int) -> bool:
+        """Whether a chunk starts in [pos, end): one the chunk index lists, or (the index
+        lost, e.g. in a cut-off file) bytes whose CRC proves them one, so that skipping a
+        stray record by its damaged length cannot swallow intact chunks."""
+        if self.swallows_chunk(pos, end):
+            return True
+        at = pos
+        while (at := self.buf.find(b"\x06", at, min(end, limit))) >= 0:
+            if self.looks_like_chunk(at, limit):
+                return True
+            at += 1
+        return False
 
     def plausible(self, pos: int, limit: int, depth: int = 0) -> bool:
         """Whether a record can start at `pos` (or the data section end there)."""
@@ -430,11 +444,12 @@ class _Scanner:
 
 def _open_check(buf: Buffer, scan: FileScan) -> bool:
     """Whether `buf` is an MCAP file (one damaged byte of the magic is still one if its
-    header record follows); else `scan.unreadable` says why."""
+    header record follows; so is a file whose start is damaged but whose end is an MCAP
+    file's); else `scan.unreadable` says why."""
     size = scan.size
     if buf[:8] != MAGIC:
-        if size < 17 or sum(a != b for a, b in zip(buf[:8], MAGIC, strict=True)) > 2 \
-                or buf[8] != Op.HEADER:
+        if (size < 17 or sum(a != b for a, b in zip(buf[:8], MAGIC, strict=True)) > 2
+                or buf[8] != Op.HEADER) and (size < 16 or buf[size - 8:size] != MAGIC):
             scan.unreadable = "not an MCAP file (it does not start with the MCAP magic)"
             return False
         scan.problem("file", "the opening magic is damaged", 0)

@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from rosbags.interfaces import ConnectionExtRosbag2
+from rosbags.rosbag2.metadata import parse_qos
 
 from swarmlab.bag.errors import BagError
 from swarmlab.bag.findings import CUT, ChunkCheck, FileScan, Problem
@@ -179,6 +181,9 @@ class Contents:
     total: int
     start_ns: int
     duration_ns: int
+    # topic -> its serialization format and offered QoS, which a reader matches (rosbags
+    # reads nothing of a topic whose metadata.yaml entry says otherwise than the file)
+    formats: dict[str, ConnectionExtRosbag2] = field(default_factory=dict)
 
 
 def file_contents(scan: FileScan, from_summary: bool = False) -> Contents | None:
@@ -200,12 +205,27 @@ def file_contents(scan: FileScan, from_summary: bool = False) -> Contents | None
             if c.counts:
                 times += [c.start_ns or 0, c.end_ns or 0]
         start, end = (min(times), max(times)) if times else (0, 0)
-    topics = {}
+    topics, formats = {}, {}
     for cid, d in scan.channels.items():
         schema = scan.schemas.get(d.schema)
         topics[d.name] = (schema.name if schema else "?", counts.get(cid, 0))
+        formats[d.name] = _format(d.encoding, dict(d.metadata).get("offered_qos_profiles", ""))
     total = sum(counts.values())
-    return Contents(topics, total, start if total else 0, end - start if total else 0)
+    return Contents(topics, total, start if total else 0, end - start if total else 0,
+                    formats)
+
+
+def _format(serialization: Any, qos: Any) -> ConnectionExtRosbag2:
+    """What rosbags matches a topic of metadata.yaml and a channel of the file by: the
+    serialization format and the offered QoS (a list of profiles, or a channel's YAML of it,
+    read here with libyaml: rosbags' own reader of it takes ~7 ms a topic)."""
+    try:
+        if isinstance(qos, str):
+            qos = yaml.load(qos, Loader=_YAML_LOADER) if qos else []
+        profiles = parse_qos(qos)
+    except Exception:  # not QoS profiles: what rosbags cannot parse either
+        profiles = [repr(qos)]  # type: ignore[list-item]
+    return ConnectionExtRosbag2(serialization, profiles)
 
 
 def metadata_problem(bag_dir: Path, file: Path, contents: Contents | None) -> Problem | None:
@@ -226,22 +246,35 @@ def metadata_problem(bag_dir: Path, file: Path, contents: Contents | None) -> Pr
             info["starting_time"]["nanoseconds_since_epoch"])
         duration = int(info["duration"]["nanoseconds"])
         storage = info["storage_identifier"]
+        formats = {t["topic_metadata"]["name"]: _format(
+            t["topic_metadata"]["serialization_format"],
+            t["topic_metadata"].get("offered_qos_profiles", []))
+            for t in info["topics_with_message_count"]}
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         return Problem(where, f"does not parse: {' '.join(str(exc).split())[:200]}")
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        return Problem(where, f"is not rosbag2 metadata ({type(exc).__name__}: {exc})")
+    except Exception as exc:  # KeyError, TypeError, ...; what PyYAML raises for a value it
+        # cannot build (`!!int` of nothing: IndexError), int() of a count of .inf (Overflow)
+        return Problem(where, f"is not rosbag2 metadata ({type(exc).__name__}: "
+                       f"{' '.join(str(exc).split())[:200]})")
     wrong = []
     if storage != "mcap" or file.name not in files:
         wrong.append(f"it names {storage} files {files}, not {file.name}")
     if contents is not None:
         if topics != contents.topics:
-            bad = sorted(t for t in set(topics) | set(contents.topics)
+            bad = sorted(str(t) for t in set(topics) | set(contents.topics)  # any YAML key
                          if topics.get(t) != contents.topics.get(t))
             wrong.append(f"topics, types or counts differ for {', '.join(bad[:4])}"
                          + (" ..." if len(bad) > 4 else ""))
+        unread = sorted(str(t) for t, f in contents.formats.items()
+                        if t in formats and formats[t] != f)
+        if unread:
+            wrong.append(f"the serialization format or offered QoS of {', '.join(unread[:4])}"
+                         + (" ..." if len(unread) > 4 else "") + " differ (a reader would "
+                         "skip their messages)")
         if total != contents.total:
             wrong.append(f"message_count {total}, the file holds {contents.total}")
-        elif (start, duration) != (contents.start_ns, contents.duration_ns):
+        elif total and (start, duration) != (contents.start_ns, contents.duration_ns):
+            # (an empty bag has no start: rosbags writes 2^63 - 1, we compute 0)
             wrong.append("starting_time or duration differ from the file's messages")
     if wrong:
         return Problem(where, "disagrees with the MCAP file: " + "; ".join(wrong)
