@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -30,9 +31,15 @@ EVALUATIONS = 2 * (2 + 1) + 1  # per robot: generations x (population + re-evalu
 @pytest.fixture(scope="module")
 def plugin_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     target = tmp_path_factory.mktemp("site")
+    # Built from a copy: a build writes egg-info into its source folder, and an egg-info on
+    # the path (examples/conftest.py puts the examples there) would register the plug-in
+    # for the rest of the test session.
+    source = tmp_path_factory.mktemp("source") / "cma_es"
+    shutil.copytree(EXAMPLE, source, ignore=shutil.ignore_patterns("build", "*.egg-info",
+                                                                   "__pycache__"))
     pip = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
                           "--disable-pip-version-check", "--target", str(target),
-                          str(EXAMPLE)], capture_output=True, text=True, timeout=300)
+                          str(source)], capture_output=True, text=True, timeout=300)
     assert pip.returncode == 0, pip.stderr[-2000:]
     assert (target / "swarmlab_cma_es").is_dir()
     env = dict(os.environ)
