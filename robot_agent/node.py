@@ -71,6 +71,9 @@ class AgentNode(Node):
         self.create_subscription(ProximityScan, PROXIMITY_RELATIVE,
                                  lambda scan: self.scans.append(scan), QOS_LIVE)
         self.sharing: Sharing | None = learner if isinstance(learner, Sharing) else None
+        # Protocol checks are slow (they look up every method): once here, not per scan.
+        self.checkpointable: Checkpointable | None = (
+            learner if isinstance(learner, Checkpointable) else None)
         self.best_pubs: dict[int, Any] = {}
         heard: list[int] = []
         if self.sharing is not None:
@@ -166,9 +169,8 @@ class AgentNode(Node):
 
     def save_checkpoint(self) -> None:
         """At a safe point of the learner, once per safe point: write its checkpoint."""
-        learner = self.learner
-        if (self.checkpoint_path is None or not isinstance(learner, Checkpointable)
-                or not learner.at_safe_point()):
+        learner = self.checkpointable
+        if self.checkpoint_path is None or learner is None or not learner.at_safe_point():
             return
         label = learner.safe_point_label()
         if label == self._saved_label:
@@ -204,8 +206,7 @@ class AgentNode(Node):
         heard) gets the same command again; the learner sees every step once.
         """
         proximity = np.asarray(scan.proximity, dtype=np.float64)
-        if not (np.isfinite(proximity).all() and (proximity >= 0.0).all()
-                and (proximity <= 1.0).all()):
+        if not (proximity.min() >= 0.0 and proximity.max() <= 1.0):  # NaN fails both
             # Not the world's (its proximities are in [0, 1]): never fed to the learner.
             self.rejected_scans += 1
             self.get_logger().warning(
@@ -250,7 +251,7 @@ class AgentNode(Node):
         stamps = self._stamps
         stamps[int(scan.step)] = (scan.header.stamp.sec, scan.header.stamp.nanosec)
         if len(stamps) > self._STAMPS_KEPT:
-            del stamps[min(stamps)]
+            del stamps[next(iter(stamps))]  # the oldest: steps arrive in order
 
     def _evaluation_message(self, r: EvaluationResult, scan: ProximityScan) -> Evaluation:
         msg = Evaluation(robot=self.config.robot, algorithm=self.config.algorithm, kind=r.kind,

@@ -48,6 +48,7 @@ __all__ = [
     "StepOutput",
     "broken_learners",
     "final_of_last_share",
+    "final_tests",
     "learner",
     "learners",
 ]
@@ -180,6 +181,20 @@ def final_of_last_share(share: float, kind: str = "") -> FinalRule:
                   for e in [x for x in evs if not kind or x.kind == kind][first:planned]]
         return FinalPerformance(values, (planned - first) * len(per_robot),
                                 f"mean fitness of {what} {first}-{planned - 1} of every robot")
+    return rule
+
+
+def final_tests(what: str) -> FinalRule:
+    """The final performance as the mean fitness of the "final" Evaluations, planned as
+    `settings.final_evaluations` per robot (PSO's tests of the swarm's best); `what` names
+    what was tested, e.g. "the swarm's best on each robot"."""
+
+    def rule(per_robot: Sequence[Sequence[Any]], settings: Any,
+             expected: Sequence[int]) -> FinalPerformance:
+        n = int(settings.final_evaluations)
+        values = [float(e.fitness) for evs in per_robot for e in evs if e.kind == "final"]
+        return FinalPerformance(values, n * len(per_robot),
+                                f"mean of {n} final evaluations of {what}")
     return rule
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -33,10 +33,10 @@ from robot_agent.core.fitness import FitnessAccumulator
 from robot_agent.core.learner import (
     AgentContext,
     EvaluationResult,
-    FinalPerformance,
     LearnerSpec,
     SharedBest,
     StepOutput,
+    final_tests,
 )
 from swarm_common.config import ConfigError, check_range
 
@@ -328,17 +328,10 @@ def _build(context: AgentContext, settings: PsoSettings) -> PsoAgent:
                     context.evaluation_steps, settings.final_evaluations)
 
 
-def _final(per_robot: Sequence[Sequence[Any]], settings: PsoSettings,
-           expected: Sequence[int]) -> FinalPerformance:
-    values = [float(e.fitness) for evs in per_robot for e in evs if e.kind == "final"]
-    return FinalPerformance(values, settings.final_evaluations * len(per_robot),
-                            f"mean of {settings.final_evaluations} final evaluations of the "
-                            f"swarm's best on each robot")
-
-
 SPEC = LearnerSpec(
     name="pso",
     summary="distributed noise-resistant PSO of the 20 Braitenberg weights (the paper's "
             "Section III; ring neighbourhood, personal bests shared over ROS)",
-    settings=PsoSettings, build=_build, final=_final, curve="shared-best", scoring="evaluation",
+    settings=PsoSettings, build=_build, final=final_tests("the swarm's best on each robot"),
+    curve="shared-best", scoring="evaluation",
     channels=lambda s: int(s.particles), learning_kinds=("candidate", "reevaluation"))

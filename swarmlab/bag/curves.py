@@ -24,7 +24,7 @@ from swarmlab.bag.errors import MissingDataError
 from swarmlab.bag.reader import Bag, open_bag
 from swarmlab.bag.series import load_bests, load_evaluations
 
-__all__ = ["Curve", "learning_curve", "plot_curves"]
+__all__ = ["Curve", "learning_curve", "moving_mean", "plot_curves"]
 
 _TITLES = {"best fitness": "PSO best fitness", "mean reward per episode": "Q-learning mean reward"}
 
@@ -110,7 +110,8 @@ def learning_curve(bag: Bag, time_axis: str = "total") -> Curve:
                  else "mean reward per episode")
 
 
-def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+def moving_mean(y: np.ndarray, window: int) -> np.ndarray:
+    """Moving mean over `window` points; the first points average what is there so far."""
     if window <= 1 or len(y) < window:
         return y
     kernel = np.ones(window) / window
@@ -151,7 +152,7 @@ def plot_curves(paths: Sequence[Path | str], out: Path | str, time_axis: str = "
             if members[0].ylabel != ylabel:
                 continue
             x, y, spread = _combine(members)
-            y, spread = _smooth(y, smooth), _smooth(spread, smooth)
+            y, spread = moving_mean(y, smooth), moving_mean(spread, smooth)
             name = f"{label} (n = {len(members)})" if len(members) > 1 else label
             line, = ax.plot(x, y, marker="o" if best and len(x) <= 60 else None,
                             markersize=3, label=name)

@@ -62,7 +62,7 @@ from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
 from robot_agent.core import qtable
-from robot_agent.core.controller import PROXIMITY_SENSORS, braitenberg
+from robot_agent.core.controller import PROXIMITY_SENSORS
 from sim_server.settings import NODE_NAME as WORLD_NODE
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError, check_range, from_mapping
@@ -70,9 +70,8 @@ from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.topics import QOS_ALIVE, QOS_LIVE, proximity_topic, wheels_topic
 from swarm_ros.waiter import Waiter
 from swarmlab.envs import kernels
-from swarmlab.envs.task import TaskConfig, check_poses
+from swarmlab.envs.task import TaskConfig, check_poses, fill_commands
 from swarmlab.procs import DomainLease, ProcessGroup, Spawned, exit_cause, ros_environment
-from swarmlab.repro.pso_batch import AVOIDER
 
 __all__ = ["RosArena", "RosOptions", "WorldServerError", "ros_options"]
 
@@ -430,25 +429,8 @@ class RosArena:
         """One control period: every robot's command for the world's current step (the
         learners' actions, the others' controller on their scans), then the next step's
         scans; returns the rewards (1, learners), as `Arenas.step`."""
-        learners = self.config.learners
-        shape = (1, learners)
         full = self._wheels
-        if self._table is not None:
-            a = np.asarray(actions)
-            if a.shape != shape or a.dtype.kind not in "iu":
-                raise ValueError(f"actions {a.dtype} {a.shape}: expected integers of shape "
-                                 f"{shape}")
-            n = len(self._table)
-            if a.size and (a.min() < 0 or a.max() >= n):
-                raise ValueError(f"actions out of range [0, {n}): {a.min()}..{a.max()}")
-            full[:, :learners] = self._table[a]
-        else:
-            w = np.ascontiguousarray(actions, dtype=np.float64)
-            if w.shape != (*shape, 2):
-                raise ValueError(f"actions of shape {w.shape}: expected {(*shape, 2)}")
-            kernels.commanded_wheels(w, full)
-        if learners < self.config.robots and self.config.others == "avoider":
-            full[:, learners:] = braitenberg(AVOIDER, self._scan[:, learners:])
+        fill_commands(self.config, self._table, actions, self._scan, full)
         self._exchange(full[0])
         self.steps += 1
         kernels.step_rewards(self._scan, full, self._rewards)

@@ -281,25 +281,8 @@ class Arenas:
         current scan with their controller; then the world steps and the next scan is read.
         """
         world = self._need_world()
-        learners = self.config.learners
-        shape = (self.arenas, learners)
         full = self._wheels
-        if self._table is not None:
-            a = np.asarray(actions)
-            if a.shape != shape or a.dtype.kind not in "iu":
-                raise ValueError(f"actions {a.dtype} {a.shape}: expected integers of shape "
-                                 f"{shape}")
-            n = len(self._table)
-            if a.size and (a.min() < 0 or a.max() >= n):
-                raise ValueError(f"actions out of range [0, {n}): {a.min()}..{a.max()}")
-            full[:, :learners] = self._table[a]
-        else:
-            w = np.ascontiguousarray(actions, dtype=np.float64)
-            if w.shape != (*shape, 2):
-                raise ValueError(f"actions of shape {w.shape}: expected {(*shape, 2)}")
-            kernels.commanded_wheels(w, full)
-        if learners < self.config.robots and self.config.others == "avoider":
-            full[:, learners:] = braitenberg(AVOIDER, self._scan[:, learners:])
+        fill_commands(self.config, self._table, actions, self._scan, full)
         world.step(full)
         world.proximity(out=self._scan)
         self.steps += 1
@@ -322,6 +305,31 @@ class Arenas:
 
     def _check_poses(self, poses: np.ndarray) -> np.ndarray:
         return check_poses(self.config.world, poses, self.arenas)
+
+
+def fill_commands(config: TaskConfig, table: np.ndarray | None, actions: Any,
+                  scan: np.ndarray, full: np.ndarray) -> None:
+    """Every robot's command into `full` (arenas, robots, 2): the learners' `actions`
+    (indices into the discrete `table`, or wheel speeds, checked), the others' controller
+    on their `scan`. Shared by both backends."""
+    learners = config.learners
+    shape = (full.shape[0], learners)
+    if table is not None:
+        a = np.asarray(actions)
+        if a.shape != shape or a.dtype.kind not in "iu":
+            raise ValueError(f"actions {a.dtype} {a.shape}: expected integers of shape "
+                             f"{shape}")
+        n = len(table)
+        if a.size and (a.min() < 0 or a.max() >= n):
+            raise ValueError(f"actions out of range [0, {n}): {a.min()}..{a.max()}")
+        full[:, :learners] = table[a]
+    else:
+        w = np.ascontiguousarray(actions, dtype=np.float64)
+        if w.shape != (*shape, 2):
+            raise ValueError(f"actions of shape {w.shape}: expected {(*shape, 2)}")
+        kernels.commanded_wheels(w, full)
+    if learners < config.robots and config.others == "avoider":
+        full[:, learners:] = braitenberg(AVOIDER, scan[:, learners:])
 
 
 def check_poses(world: WorldConfig, poses: Any, arenas: int = 1) -> np.ndarray:

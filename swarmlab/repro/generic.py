@@ -72,6 +72,8 @@ def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: 
         learners.append(row)
     evaluations: list[list[list[EvaluationResult]]] = [[[] for _ in range(robots)]
                                                        for _ in range(runs)]
+    # Which learners share (a Protocol check is slow: once, not per step).
+    sharing = [[a if isinstance(a, Sharing) else None for a in row] for row in learners]
     last_id = np.zeros((runs, robots), dtype=np.int64)
     wheels = np.zeros((runs, robots, 2))
     repose = np.zeros((runs, robots), dtype=bool)
@@ -88,8 +90,11 @@ def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: 
                 if agent.done:
                     wheels[r, i] = 0.0
                     continue
-                if isinstance(agent, Sharing) and agent.missing_bests():
-                    agent.proceed_without_missing()  # cannot happen in lockstep: said loudly
+                shares = sharing[r][i]
+                if shares is not None and shares.missing_bests():
+                    # Every best is delivered before the next scan, so this means a learner
+                    # waits for a channel nobody owns: it goes on, as the node does.
+                    shares.proceed_without_missing()
                 out = agent.on_scan(step, scans[r, i].copy())
                 wheels[r, i] = (out.left, out.right)
                 evaluations[r][i] += out.finished
@@ -98,9 +103,9 @@ def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: 
                     last_id[r, i] = out.evaluation
                     repose[r, i] = not agent.done
             for owner, best in shared:  # heard before the next scan, as in lockstep
-                for i, agent in enumerate(row):
-                    if i != owner and isinstance(agent, Sharing):
-                        agent.receive_best(best)
+                for i, hearer in enumerate(sharing[r]):
+                    if i != owner and hearer is not None:
+                        hearer.receive_best(best)
         if all(a.done for row in learners for a in row):
             break
         if repose.any():

@@ -39,6 +39,7 @@ from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError
 from swarm_common.params import parse_overrides
 from swarm_common.rng import generator
+from swarmlab.bag.curves import moving_mean
 from swarmlab.repro.generic import run_learner
 from swarmlab.repro.stats import mann_whitney, summarise
 from swarmlab.repro.table4 import ROW_BY_KEY, Settings, run_row
@@ -47,7 +48,7 @@ __all__ = ["Entry", "add_leaderboard_arguments", "leaderboard_main", "run_entry"
 
 # The paper's learners and their batched forms: the Table IV row of a robot count.
 _PAPER_ROWS = {"pso": "pso-cc-{n}", "qlearn-table": "qtable-{n}", "qlearn-nn": "qnet-{n}"}
-_T_E = 20.0  # s: one evaluation / episode (625 steps of 32 ms)
+_PERIOD = WorldConfig().control_period  # s: the batch engine's worlds use the default
 
 
 @dataclass
@@ -72,14 +73,6 @@ class Entry:
         return float(self.curve_t[hit[0]]) if len(hit) else math.nan
 
 
-def _smoothed(y: np.ndarray, window: int) -> np.ndarray:
-    if len(y) < window or window <= 1:
-        return y
-    c = np.cumsum(np.insert(y, 0, 0.0))
-    head = c[1:window] / np.arange(1, window)
-    return np.concatenate([head, (c[window:] - c[:-window]) / window])
-
-
 def _paper_entry(name: str, robots: int, settings: Settings) -> Entry:
     row = ROW_BY_KEY[_PAPER_ROWS[name].format(n=robots)]
     res = run_row(row, settings)
@@ -89,12 +82,12 @@ def _paper_entry(name: str, robots: int, settings: Settings) -> Entry:
         # time per robot `wall_clock_time` (Eq. 8).
         y = np.nanmean(a["history"], axis=1)
         t = np.asarray(a["wall_clock_time"], dtype=np.float64)
-        t_e = _T_E * settings.evaluation_steps / 625
+        t_e = settings.evaluation_steps * _PERIOD
         budget = float(t[-1]) + settings.final_evaluations * t_e
     else:
         reward = a["reward"]  # (runs, robots, episodes)
-        y = _smoothed(reward.mean(axis=(0, 1)), 20)
-        t = (np.arange(1, reward.shape[2] + 1) * _T_E * settings.evaluation_steps / 625)
+        y = moving_mean(reward.mean(axis=(0, 1)), 20)
+        t = (np.arange(1, reward.shape[2] + 1) * settings.evaluation_steps * _PERIOD)
         budget = float(t[-1])
     return Entry(name, robots, np.asarray(a["final"], dtype=np.float64), t, y, budget,
                  f"batched (table4 row {row.key})")
@@ -106,12 +99,12 @@ def _generic_entry(spec: LearnerSpec, values: dict[str, Any], robots: int, runs:
     world_seed = int(generator(seed, f"leaderboard.world.{spec.name}", robots).integers(2**62))
     res = run_learner(spec, settings, WorldConfig(robots=robots), runs, seed, world_seed,
                       evaluation_steps=evaluation_steps)
-    t_e = _T_E * evaluation_steps / 625
+    t_e = evaluation_steps * _PERIOD
     learning = set(spec.learning_kinds)
     per_run_robot = [[e.fitness for e in evs if not learning or e.kind in learning]
                      for run in res.evaluations for evs in run]
     n = min((len(v) for v in per_run_robot), default=0)
-    y = _smoothed(np.mean([v[:n] for v in per_run_robot], axis=0), 20) if n else np.zeros(0)
+    y = moving_mean(np.mean([v[:n] for v in per_run_robot], axis=0), 20) if n else np.zeros(0)
     budget = max((len(evs) for run in res.evaluations for evs in run), default=0) * t_e
     return Entry(spec.name, robots, res.final_values(), np.arange(1, n + 1) * t_e, y, budget,
                  "generic driver")

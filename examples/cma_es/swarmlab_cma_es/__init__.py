@@ -21,9 +21,8 @@ for CMA-ES's samples (its `randn` option); numpy's global state is never touched
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import cma
 import numpy as np
@@ -33,9 +32,9 @@ from robot_agent.core.fitness import FitnessAccumulator
 from robot_agent.core.learner import (
     AgentContext,
     EvaluationResult,
-    FinalPerformance,
     LearnerSpec,
     StepOutput,
+    final_tests,
 )
 from swarm_common.config import ConfigError, check_range
 
@@ -163,17 +162,10 @@ def _build(context: AgentContext, settings: CmaEsSettings) -> CmaEsLearner:
     return CmaEsLearner(settings, context.rng, context.evaluation_steps)
 
 
-def _final(per_robot: Sequence[Sequence[Any]], settings: CmaEsSettings,
-           expected: Sequence[int]) -> FinalPerformance:
-    values = [float(e.fitness) for evs in per_robot for e in evs if e.kind == "final"]
-    return FinalPerformance(values, settings.final_evaluations * len(per_robot),
-                            f"mean of {settings.final_evaluations} final evaluations of each "
-                            f"robot's incumbent")
-
-
 SPEC = LearnerSpec(
     name="cma-es",
     summary="CMA-ES (the cma package) of the 20 Braitenberg weights on each robot, with "
             "re-evaluation of the incumbent under noise (example plug-in)",
-    settings=CmaEsSettings, build=_build, final=_final, curve="mean", scoring="evaluation",
+    settings=CmaEsSettings, build=_build, final=final_tests("each robot's incumbent"),
+    curve="mean", scoring="evaluation",
     learning_kinds=("candidate", "reevaluation"))
