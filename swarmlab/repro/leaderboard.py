@@ -230,8 +230,8 @@ def leaderboard_main(args: argparse.Namespace) -> int:
         names = list(args.learners or learners())
         for n in names:
             learner(n)
-        if not all(1 <= n <= 20 for n in args.robots):
-            raise ConfigError(f"--robots {args.robots}: expected counts in 1-20")
+        for n in args.robots:
+            WorldConfig(robots=n)  # the world's own bound, in its own words
         if args.runs is not None and args.runs < 1:
             raise ConfigError(f"--runs {args.runs}: expected 1 or more")
         if not 0 < args.scale <= 10:
