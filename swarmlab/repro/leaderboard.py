@@ -231,7 +231,10 @@ def leaderboard_main(args: argparse.Namespace) -> int:
         for n in names:
             learner(n)
         for n in args.robots:
-            WorldConfig(robots=n)  # the world's own bound, in its own words
+            try:
+                WorldConfig(robots=n)  # the world's own bound
+            except ConfigError as exc:
+                raise ConfigError(f"--robots {n}: {exc}") from None
         if args.runs is not None and args.runs < 1:
             raise ConfigError(f"--runs {args.runs}: expected 1 or more")
         if not 0 < args.scale <= 10:
