@@ -425,8 +425,10 @@ class WorldServer(Node):
                 next_tick = time.monotonic()
 
     def flush(self, timeout: float = 2.0) -> None:
-        """Wait (bounded) until the readers acknowledged the last scans, clock and poses."""
-        late = wait_acked((*self.scan_pubs, self.clock_pub, self.poses_pub), timeout)
+        """Wait (bounded) until the readers acknowledged the last scans, clock, poses and
+        status (the last status holds the run's final miss counts)."""
+        late = wait_acked((*self.scan_pubs, self.clock_pub, self.poses_pub, self.status_pub,
+                           self.diagnostics_pub), timeout)
         if late:
             self.get_logger().warning(
                 f"not every reader acknowledged the last messages on {', '.join(late)} "

@@ -7,6 +7,8 @@ import errno
 import io
 import json
 import os
+import shutil
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -479,14 +481,42 @@ def test_write_into_a_missing_directory_is_an_os_error(tmp_path: Path) -> None:
         write_atomic(tmp_path / "no" / "f.bin", b"x")
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
-def test_write_into_a_read_only_directory_keeps_the_old_file(tmp_path: Path) -> None:
-    path = tmp_path / "f.bin"
-    write_atomic(path, b"old")
-    tmp_path.chmod(0o555)
+def _write_refused(path: Path, data: bytes) -> bool:
+    """Whether `write_atomic(path, data)` raises PermissionError. Root writes into read-only
+    directories, so as root the write runs in a child that drops to `nobody` (65534)."""
+    if os.geteuid() != 0:
+        try:
+            write_atomic(path, data)
+        except PermissionError:
+            return True
+        return False
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into pytest
+        code = 3
+        try:
+            os.setgid(65534)
+            os.setuid(65534)
+            write_atomic(path, data)
+            code = 1
+        except PermissionError:
+            code = 0
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) in (0, 1), status
+    return os.WEXITSTATUS(status) == 0
+
+
+def test_write_into_a_read_only_directory_keeps_the_old_file() -> None:
+    # In /tmp (sticky, world-traversable) rather than pytest's 0700 folder, so that `nobody`
+    # is refused by the directory's mode and not on the way to it.
+    folder = Path(tempfile.mkdtemp(prefix="swarm-ro-"))
     try:
-        with pytest.raises(PermissionError):
-            write_atomic(path, b"new")
+        path = folder / "f.bin"
+        write_atomic(path, b"old")
+        folder.chmod(0o555)
+        assert _write_refused(path, b"new")
+        assert path.read_bytes() == b"old" and os.listdir(folder) == ["f.bin"]
     finally:
-        tmp_path.chmod(0o755)
-    assert path.read_bytes() == b"old" and os.listdir(tmp_path) == ["f.bin"]
+        folder.chmod(0o755)
+        shutil.rmtree(folder)

@@ -29,6 +29,11 @@ class Probe:
         self.node.create_subscription(msg_type, topic, box.append, qos)
         return box
 
+    def matched(self, topic: str) -> int:
+        """How many publishers the probe's subscription(s) of `topic` are matched with."""
+        return max((s.get_publisher_count() for s in self.node.subscriptions
+                    if s.topic_name == topic), default=0)
+
     def publisher(self, msg_type: Any, topic: str, qos: Any = 10) -> Any:
         return self.node.create_publisher(msg_type, topic, qos)
 

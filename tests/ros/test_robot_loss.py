@@ -298,7 +298,9 @@ def test_on_robot_lost_stop_lets_an_agent_leave_cleanly(processes, probe) -> Non
     w = ScriptedWorld(processes, probe, 3, ["--set", "on_robot_lost=stop"],
                       {2: ["--steps", "100"]})
     assert w.agents[2].popen.wait(timeout=120) == 0
-    w.probe.spin_until(lambda: w.value("lost") == "2", 10, "robot 2 lost after it left")
+    w.probe.spin_until(lambda: w.value("lost") == "2" or w.world.popen.poll() is not None, 10,
+                       "robot 2 lost after it left")
+    assert w.world.popen.poll() is None, f"the world ended: {_log(w.world)}"
     step = w.step()
     w.probe.spin_until(lambda: w.step() > step + 50, 30, "the world stepping on")
     assert w.world.popen.poll() is None
@@ -319,6 +321,26 @@ def _collect_evaluations(probe: Probe, robots: int) -> list[list[Evaluation]]:
     return [probe.collect(Evaluation, evaluation_topic(i), QOS) for i in range(robots)]
 
 
+def _spawn_swarm(processes: ProcessGroup, probe: Probe, world_argv: list[str],
+                 agent_argvs: list[list[str]]) -> tuple[Spawned, list[Spawned]]:
+    """The agents first, then (once the probe is matched with every agent's Evaluation
+    publisher) the world, which waits for the probe's scan readers too: a short run is over
+    in well under a second, sooner than a loaded machine's discovery, and a process that is
+    done takes its history with it."""
+    for i in range(len(agent_argvs)):
+        probe.node.create_subscription(ProximityScan, proximity_topic(i), lambda _m: None,
+                                       QOS_LIVE)
+    agents = [processes.spawn(f"agent_{i}", argv) for i, argv in enumerate(agent_argvs)]
+    topics = [evaluation_topic(i) for i in range(len(agent_argvs))]
+    probe.spin_until(lambda: all(probe.matched(t) for t in topics)
+                     or any(a.popen.poll() is not None for a in agents), 60,
+                     "the probe to match every agent's Evaluation publisher")
+    for a in agents:
+        assert a.popen.poll() is None, f"{a.name} ended before the world started: {_log(a)}"
+    world = processes.spawn("world", [*world_argv, "--set", "extra_subscribers=1"])
+    return world, agents
+
+
 def _end_step(evaluation: Evaluation) -> int:
     """The world step that followed the evaluation's last one."""
     return int(evaluation.last_step) + 1
@@ -330,12 +352,12 @@ def test_the_world_exits_once_every_agent_is_done_and_every_evaluation_arrived(
     robots, particles, iterations, finals = 3, 7, 2, 2
     evaluations = _collect_evaluations(probe, robots)
     status = probe.collect(DiagnosticStatus, STATUS)
-    world = processes.spawn("world", ["sim_server", "--robots", str(robots), "--seed", "4",
-                                      "--set", "exit_when_done=true"])
     learner = ["--particles", str(particles), "--iterations", str(iterations),
                "--set", f"final_evaluations={finals}"]
-    agents = [processes.spawn(f"agent_{i}", _agent_argv(i, robots, "pso", learner, []))
-              for i in range(robots)]
+    world, agents = _spawn_swarm(
+        processes, probe,
+        ["sim_server", "--robots", str(robots), "--seed", "4", "--set", "exit_when_done=true"],
+        [_agent_argv(i, robots, "pso", learner, []) for i in range(robots)])
     assert _wait_world(probe, world, agents, 180) == 0, _log(world)
     for a in agents:
         assert _wait_exit(probe, a, 30) == 0, _log(a)
@@ -356,12 +378,13 @@ def test_the_world_exits_once_every_agent_is_done_and_every_evaluation_arrived(
 
 def test_an_agent_that_is_done_is_never_counted_a_miss(processes, probe) -> None:
     status = probe.collect(DiagnosticStatus, STATUS)
-    world = processes.spawn("world", ["sim_server", "--robots", "2", "--seed", "4", "--set",
-                                      "exit_when_done=true", "--set", "command_timeout=1.0"])
     evaluations = _collect_evaluations(probe, 2)
     learner = ["--episodes", "3"]
-    agents = [processes.spawn(f"agent_{i}", _agent_argv(i, 2, "qlearn-table", learner, []))
-              for i in range(2)]
+    world, agents = _spawn_swarm(
+        processes, probe,
+        ["sim_server", "--robots", "2", "--seed", "4", "--set", "exit_when_done=true",
+         "--set", "command_timeout=1.0"],
+        [_agent_argv(i, 2, "qlearn-table", learner, []) for i in range(2)])
     assert _wait_world(probe, world, agents, 120) == 0
     _drain(probe)
     assert [len(e) for e in evaluations] == [3, 3]
