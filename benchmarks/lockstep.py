@@ -1,6 +1,6 @@
 """Lockstep throughput of the world server against the transport limit, in the same run.
 
-    ./swarm bench lockstep [--steps 3000] [--robots 1 4] [--repeats 3]
+    ./swarm bench lockstep [--steps 3000] [--robots 1 4] [--repeats 3] [--viewer]
 
 For each robot count: (a) a bare rclpy ping-pong between one process and N trivial agents,
 (b) the PyBullet world server with the same N trivial agents (nobody else listening, as in
@@ -8,6 +8,10 @@ a run without a recorder). Each system runs on a ROS domain of its own, `--repea
 alternating with the other, so that a burst of load from other jobs hits both alike. Prints
 the median steps/s of both, the median of the per-pair ratios (world / ping-pong), the best
 of each, and the CPU per step of the server and of the agents (all of them together).
+
+With --viewer it compares instead the world alone with the world watched by a live viewer
+(`./swarm view`, with a WebSocket client subscribed to every channel it serves), in pairs
+run alternately, and prints the ratio (watched / alone) and the viewer's CPU per step.
 
 `measure()` is also what `benchmarks.scaling` uses.
 """
@@ -40,6 +44,7 @@ class Measurement:
     steps_per_s: float
     server_cpu_per_step: float  # s
     agents_cpu_per_step: float  # s, all agents together
+    viewer_cpu_per_step: float = 0.0  # s, the live viewer's (when watched)
 
 
 def _cpu(pid: int) -> float:
@@ -95,12 +100,17 @@ def pingpong_argv(robots: int, steps: int) -> list[str]:
     return ["benchmarks.pingpong", "--robots", str(robots), "--steps", str(steps + 20)]
 
 
-def measure(server: list[str], robots: int, steps: int, timeout: float = 600.0
-            ) -> Measurement:
-    """Run `server` (argv of `python -m`) with `robots` scripted agents for `steps` steps."""
+def measure(server: list[str], robots: int, steps: int, timeout: float = 600.0,
+            viewer: bool = False) -> Measurement:
+    """Run `server` (argv of `python -m`) with `robots` scripted agents for `steps` steps;
+    with `viewer`, a live viewer watched by a WebSocket client too (the server should wait
+    for one extra scan reader, the viewer's, so that it watches every measured step)."""
     with DomainLease() as lease, tempfile.TemporaryDirectory() as logs:
         group = ProcessGroup(env=ros_environment(lease.domain), log_dir=Path(logs))
+        watcher: _Watcher | None = None
         try:
+            if viewer:
+                watcher = _Watcher(group, robots)
             srv = group.spawn("server", server)
             agents = [group.spawn(f"agent_{i}", ["robot_agent.scripted", "--robot", str(i),
                                                  "--left", "0.5", "--right", "0.4",
@@ -131,9 +141,66 @@ def measure(server: list[str], robots: int, steps: int, timeout: float = 600.0
             start = end - (steps - 10) / rate
             cpu = [b - a for a, b in zip(sampler.at(start), sampler.at(end), strict=True)]
             n = steps - 10
-            return Measurement(rate, cpu[0] / n, sum(cpu[1:]) / n)
+            viewer_cpu = 0.0
+            if watcher is not None:
+                viewer_cpu = watcher.cpu_between(start, end) / n
+                if not watcher.received:
+                    raise RuntimeError("the viewer's client received no frame")
+            return Measurement(rate, cpu[0] / n, sum(cpu[1:]) / n, viewer_cpu)
         finally:
+            if watcher is not None:
+                watcher.close()
             group.stop()
+
+
+class _Watcher:
+    """A live viewer (`swarmlab view`) and a WebSocket client subscribed to all it serves."""
+
+    def __init__(self, group: ProcessGroup, robots: int) -> None:
+        import re
+
+        from websockets.sync.client import connect
+        from websockets.typing import Subprotocol
+
+        self.view = group.spawn("view", ["swarmlab", "view", "--port", "0", "--no-page",
+                                         "--robots", str(robots), "--arena-size", "1"])
+        assert self.view.log_path is not None
+        deadline = time.monotonic() + 60
+        port = None
+        while port is None:
+            if time.monotonic() > deadline or self.view.popen.poll() is not None:
+                raise RuntimeError(f"the viewer did not start: {self.view.log_path.read_text()}")
+            found = re.search(r"ws://[\d.]+:(\d+)", self.view.log_path.read_text())
+            port = int(found.group(1)) if found else None
+            time.sleep(0.05)
+        self.ws = connect(f"ws://127.0.0.1:{port}",
+                          subprotocols=[Subprotocol("foxglove.sdk.v1")])
+        self.received = 0
+        self.sampler = _Sampler([self.view.pid])
+        self.sampler.start()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        try:
+            for message in self.ws:
+                if isinstance(message, str):
+                    msg = json.loads(message)
+                    if msg.get("op") == "advertise":
+                        subs = [{"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]
+                        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                else:
+                    self.received += 1
+        except Exception:  # the connection closed: the measurement is over
+            return
+
+    def cpu_between(self, start: float, end: float) -> float:
+        self.sampler.stop()
+        return self.sampler.at(end)[0] - self.sampler.at(start)[0]
+
+    def close(self) -> None:
+        self.ws.close()
+        self.thread.join(timeout=5)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,7 +209,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", type=int, nargs="+", default=[1, 4])
     p.add_argument("--repeats", type=int, default=3,
                    help="runs of each system per robot count, alternating (default 3)")
+    p.add_argument("--viewer", action="store_true",
+                   help="compare the world alone with the world watched by a live viewer")
     args = p.parse_args(argv)
+    if args.viewer:
+        return _viewer_main(args)
     print(f"{'robots':>6} {'ping-pong steps/s':>18} {'world steps/s':>14} {'ratio':>6} "
           f"{'world robot-steps/s':>20} {'best: pp':>9} {'world':>6} {'ratio':>6} "
           f"{'CPU us/step: world':>19} {'agents':>7} {'(pp server)':>11}")
@@ -165,6 +236,25 @@ def main(argv: list[str] | None = None) -> int:
               f"{w_cpu:>19.0f} {a_cpu:>7.0f} {b_cpu:>11.0f}", flush=True)
         print(f"{'':>6} ratios of the {args.repeats} pairs: "
               f"{', '.join(f'{r:.2f}' for r in ratios)}", flush=True)
+    return 0
+
+
+def _viewer_main(args: argparse.Namespace) -> int:
+    print(f"{'robots':>6} {'alone steps/s':>14} {'watched steps/s':>16} {'ratio':>6} "
+          f"{'viewer CPU us/step':>19}   ratios of the pairs")
+    for n in args.robots:
+        alone: list[Measurement] = []
+        watched: list[Measurement] = []
+        for _ in range(args.repeats):  # watched: the world waits for the viewer's readers
+            alone.append(measure(world_argv(n, args.steps), n, args.steps))
+            watched.append(measure(world_argv(n, args.steps, "extra_subscribers=1"), n,
+                                   args.steps, viewer=True))
+        ratios = [w.steps_per_s / a.steps_per_s for w, a in zip(watched, alone, strict=True)]
+        a_med = statistics.median(m.steps_per_s for m in alone)
+        w_med = statistics.median(m.steps_per_s for m in watched)
+        v_cpu = statistics.median(m.viewer_cpu_per_step for m in watched) * 1e6
+        print(f"{n:>6} {a_med:>14.0f} {w_med:>16.0f} {statistics.median(ratios):>6.2f} "
+              f"{v_cpu:>19.1f}   {', '.join(f'{r:.2f}' for r in ratios)}", flush=True)
     return 0
 
 

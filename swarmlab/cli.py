@@ -45,6 +45,12 @@ def _cmd_bag(args: argparse.Namespace) -> int:
     return bag_main(args)
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from swarmlab.view.node import view_main
+
+    return view_main(args)
+
+
 def _cmd_learners(args: argparse.Namespace) -> int:
     from swarmlab.learners import list_learners
 
@@ -93,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
     p.add_argument("--wait", type=float, default=2.0, help="seconds of discovery (default 2)")
     p.set_defaults(handler=_cmd_topics)
+
+    from swarmlab.view.node import add_view_arguments
+
+    p = sub.add_parser("view", help="stream a running world to a browser (a page of ours, "
+                       "and Foxglove over its WebSocket protocol)")
+    add_view_arguments(p)
+    p.set_defaults(handler=_cmd_view)
 
     p = sub.add_parser("learners", help="the installed learners (plug-ins), with their "
                        "settings and defaults")

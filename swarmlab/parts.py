@@ -32,6 +32,7 @@ __all__ = ["PARTS", "LocalAgents", "RunPart", "agents_result", "part_from_args",
 PARTS = ("all", "world", "agents")
 # An agent that exited 0 in an agents part: how long its last Evaluations may take to arrive.
 _SETTLE = 2.0  # s
+VIEW = "view"  # the live viewer's process name (--view)
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,7 @@ class LocalAgents:
         self.records: list[dict[str, Any]] = []
         self.robot_of: dict[str, int] = {}  # process name -> robot
         self.finished: set[str] = set()  # agents part: exited 0 with every Evaluation in
+        self.view_ended = False  # the live viewer (--view) exited
         self._pending: dict[str, dict[str, Any]] = {}  # process name -> its restart's record
 
     def argv(self, robot: int, resume: Path | None = None) -> list[str]:
@@ -139,7 +141,13 @@ class LocalAgents:
         end the run."""
         fatal = []
         for m in self.group.poll():
-            if self.restarts.waiting(m) or m.name in self.finished:
+            if self.restarts.waiting(m) or m.name in self.finished or (
+                    m.name == VIEW and self.view_ended):
+                continue
+            if m.name == VIEW:  # seeing is optional: the run goes on without it
+                self.view_ended = True
+                self.say(f"the live view stopped (code {m.popen.returncode}); the run goes "
+                         f"on without it (logs/{VIEW}.log)")
                 continue
             robot = self.robot_of.get(m.name)
             if robot is None:
@@ -247,6 +255,10 @@ def start_part(spec: RunSpec, out: Path, config: dict[str, Any], part: RunPart,
                group: ProcessGroup, crew: LocalAgents, monitor: Monitor,
                stop_asked: Callable[[], bool], say: Callable[[str], None]) -> None:
     """Start this part's processes: the recorder, the world and the agents, as it has them."""
+    if part.name != "agents" and spec.view:
+        page, ws = spec.view
+        group.spawn(VIEW, ["swarmlab", "view", "--http-port", str(page), "--port", str(ws)])
+        say(f"live view: http://127.0.0.1:{page}/  (Foxglove: ws://127.0.0.1:{ws})")
     if part.name != "agents" and spec.record:
         group.spawn("recorder", [
             "swarmlab.recorder", "--bag", str(out / "bag"), "--robots", str(spec.robots),

@@ -41,6 +41,7 @@ class RunSpec:
     world_args: list[str] = field(default_factory=list)
     agent_args: list[str] = field(default_factory=list)
     record: str | None = "all"  # "all", "learning" or None
+    view: tuple[int, int] | None = None  # (page port, WebSocket port) of a live viewer
 
     def agent_argv(self, robot: int) -> list[str]:
         return ["--robot", str(robot), "--robots", str(self.robots), "--algorithm",
@@ -81,6 +82,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     rec.add_argument("--record", choices=["all", "learning"], default="all",
                      help="topics to record (default all)")
     rec.add_argument("--no-record", action="store_true", help="do not record a bag")
+    p.add_argument("--view", action="store_true",
+                   help="also start the live view (./swarm view) and print its address")
+    p.add_argument("--view-ports", metavar="PAGE,WS", default="8080,8765",
+                   help="ports of the live view's page and WebSocket (default 8080,8765)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--max-restarts", type=int, default=0, metavar="N",
                    help="restart a dead agent from its last checkpoint, up to N times in all "
@@ -118,7 +123,30 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
     agent_args += [f"--set={item}" for item in args.agent_set]
     world_args = [f"--set={item}" for item in args.world_set]
     return RunSpec(args.algorithm, args.robots, args.seed, world_args, agent_args,
-                   None if args.no_record else args.record)
+                   None if args.no_record else args.record, _view_ports(args))
+
+
+def _view_ports(args: argparse.Namespace) -> tuple[int, int] | None:
+    """--view's (page, WebSocket) ports, checked free now: a busy port is a bad flag."""
+    if not args.view:
+        return None
+    import socket
+
+    try:
+        ports = tuple(int(v) for v in args.view_ports.split(","))
+    except ValueError:
+        ports = ()
+    if len(ports) != 2 or not all(1 <= v <= 65535 for v in ports) or ports[0] == ports[1]:
+        raise ConfigError(f"--view-ports {args.view_ports}: expected two different TCP ports "
+                          f"PAGE,WS in 1-65535, e.g. 8080,8765")
+    for port in ports:
+        with socket.socket() as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise ConfigError(f"--view-ports: port {port} is not free ({exc.strerror}); "
+                                  f"choose others with --view-ports PAGE,WS") from None
+    return ports[0], ports[1]
 
 
 # Agent settings that ./swarm run decides for every agent itself.

@@ -261,11 +261,24 @@ def _setup_metadata() -> bool:
 
 
 def setup(force: bool = False) -> bool:
-    """Make the venv and the message build current; return whether anything was done."""
+    """Make the venv and the message build current; return whether anything was done.
+
+    One set-up at a time per checkout: a second `./swarm` started meanwhile waits for the
+    first's (an exclusive lock on a file beside the venv), then finds everything current
+    instead of building msgs/ into the same folder at the same time."""
+    import fcntl
+
     check_python()
-    did_venv = _setup_venv(force)
-    did_msgs = _setup_msgs(force or did_venv)
-    did_meta = _setup_metadata()
+    lock_path = ROOT / ".swarm-setup.lock"
+    with open(lock_path, "a+b") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            _log("another set-up of this checkout is under way: waiting for it")
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        did_venv = _setup_venv(force)
+        did_msgs = _setup_msgs(force or did_venv)
+        did_meta = _setup_metadata()
     return did_venv or did_msgs or did_meta
 
 

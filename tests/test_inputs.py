@@ -65,6 +65,19 @@ def _run(capsys: pytest.CaptureFixture[str], out: Path, args: list[str], named: 
 
 
 # --- ./swarm run -------------------------------------------------------------------------
+def test_a_busy_view_port_is_refused_before_anything_starts(capsys, tmp_path) -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        line = _run(capsys, tmp_path / "run", ["--view", "--view-ports", f"{busy},65001"],
+                    str(busy))
+    assert "not free" in line
+
+
+
 @pytest.mark.parametrize(("args", "named"), [
     (["--robots", "-1"], "-1"),
     (["--robots", "0"], "robots = 0"),
@@ -87,6 +100,10 @@ def _run(capsys: pytest.CaptureFixture[str], out: Path, args: list[str], named: 
     (["--world-set", "robots=3"], "--robots 4"),
     (["--seed", "1", "--world-set", "seed=5"], "seed=5"),
     (["--world-set", "extra_subscribers=0", "--record", "all"], "extra_subscribers=0"),
+    (["--view", "--view-ports", "8080"], "--view-ports 8080"),
+    (["--view", "--view-ports", "80x,1"], "--view-ports 80x,1"),
+    (["--view", "--view-ports", "9000,9000"], "9000,9000"),
+    (["--view", "--view-ports", "0,70000"], "0,70000"),
     (["--agent-set", "algorithm=qlearn-table"], "algorithm=qlearn-table"),
     (["--agent-set", "robot=1"], "robot=1"),
     (["--agent-set", "robots=2"], "robots=2"),

@@ -1,0 +1,1 @@
+"""The live view: `./swarm view` (node), what it draws (scene) and its page (page/)."""

@@ -1,0 +1,194 @@
+"""What the live view shows, built from the world's and the agents' messages (no ROS here).
+
+`ViewState` keeps the latest of everything (poses, scans, the evaluation under way per
+robot, the finished evaluations) and turns it into a frame: a JSON-able dict with every
+robot's pose, heading and nine IR rays (from the sensor surface along the beam, as far as
+the reading says an obstacle is, coloured by proximity), for our page and for Foxglove's Raw
+Messages and Plot panels. `scene_update` turns the same frame into a Foxglove `SceneUpdate`
+for its 3D panel. The ray geometry is the world's own (`sim_server.world.khepera`,
+`sensor.PROXIMITY_RANGE`), so what is drawn is what the robot senses.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sim_server.world.khepera import KHEPERA
+from sim_server.world.sensor import PROXIMITY_RANGE
+
+__all__ = ["EvaluationPoint", "ViewState", "ray_segments", "scene_update"]
+
+_ANGLES = KHEPERA.sensor_angles
+
+
+def ray_segments(pose: np.ndarray, proximity: np.ndarray) -> np.ndarray:
+    """(9, 4) segments x0, y0, x1, y1 of the IR rays of a robot at pose (x, y, theta) that
+    reads `proximity` (9, in [0, 1]): from the body surface out to the sensed obstacle
+    (1 - p) * PROXIMITY_RANGE away, or to the full range when nothing is sensed (p = 0)."""
+    x, y, theta = (float(v) for v in pose[:3])
+    a = theta + _ANGLES
+    c, s = np.cos(a), np.sin(a)
+    p = np.clip(np.nan_to_num(np.asarray(proximity, dtype=np.float64), nan=0.0), 0.0, 1.0)
+    r0 = KHEPERA.sensor_radius
+    r1 = r0 + (1.0 - p) * PROXIMITY_RANGE
+    return np.column_stack([x + r0 * c, y + r0 * s, x + r1 * c, y + r1 * s])
+
+
+@dataclass(frozen=True)
+class EvaluationPoint:
+    """One finished evaluation (PSO) or episode (Q-learning), for the learning curve."""
+
+    robot: int
+    evaluation: int
+    kind: str
+    iteration: int
+    fitness: float
+    end: float  # s of simulated time
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"robot": self.robot, "evaluation": self.evaluation, "kind": self.kind,
+                "iteration": self.iteration, "fitness": self.fitness, "end": self.end}
+
+
+@dataclass
+class ViewState:
+    """The latest state of a running world, as the viewer has heard it."""
+
+    arena_size: float = 1.0
+    history: int = 20_000  # finished evaluations kept for the curve
+    time: float = 0.0  # s of simulated time of the latest poses
+    step: int = -1
+    poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    proximity: dict[int, np.ndarray] = field(default_factory=dict)
+    last: dict[int, EvaluationPoint] = field(default_factory=dict)
+    evaluations: deque[EvaluationPoint] = field(default_factory=deque)
+    algorithm: str = ""
+
+    @property
+    def robots(self) -> int:
+        return int(self.poses.shape[0])
+
+    def on_poses(self, time: float, poses: np.ndarray) -> None:
+        """Poses (robots, 3): x, y, heading."""
+        self.time, self.poses = float(time), np.asarray(poses, dtype=np.float64)
+
+    def on_scan(self, robot: int, step: int, proximity: np.ndarray) -> None:
+        self.proximity[robot] = np.asarray(proximity, dtype=np.float64)
+        self.step = max(self.step, int(step))
+
+    def under_way(self, robot: int) -> int:
+        """The evaluation / episode id under way: an agent numbers its evaluations 1, 2, ...
+        in the order it runs them, so the one after the last finished."""
+        last = self.last.get(robot)
+        return 1 if last is None else last.evaluation + 1
+
+    def on_evaluation(self, point: EvaluationPoint, algorithm: str = "") -> None:
+        self.last[point.robot] = point
+        self.evaluations.append(point)
+        while len(self.evaluations) > self.history:
+            self.evaluations.popleft()
+        if algorithm:
+            self.algorithm = algorithm
+
+    def mean_fitness(self, last: int = 20) -> float | None:
+        """The mean fitness of the last `last` evaluations (None before the first)."""
+        if not self.evaluations:
+            return None
+        tail = list(self.evaluations)[-last:]
+        return float(sum(e.fitness for e in tail) / len(tail))
+
+    def frame(self) -> dict[str, Any]:
+        """Everything the page draws, as JSON-able values (rounded to 0.1 mm)."""
+        robots = []
+        for i in range(self.robots):
+            pose = self.poses[i]
+            prox = self.proximity.get(i, np.zeros(len(_ANGLES)))
+            rays = ray_segments(pose, prox)
+            last = self.last.get(i)
+            robots.append({
+                "robot": i,
+                "x": round(float(pose[0]), 4), "y": round(float(pose[1]), 4),
+                "theta": round(float(pose[2]), 4),
+                "proximity": [round(float(v), 3) for v in prox],
+                "rays": [[round(float(v), 4) for v in ray] for ray in rays],
+                "evaluation": self.under_way(i),
+                "last_fitness": None if last is None else round(last.fitness, 4),
+            })
+        mean = self.mean_fitness()
+        return {"time": round(self.time, 3), "step": self.step, "arena_size": self.arena_size,
+                "algorithm": self.algorithm, "evaluations": len(self.evaluations),
+                "mean_fitness": None if mean is None else round(mean, 4),
+                "radius": KHEPERA.body_radius, "robots": robots}
+
+
+def _color(p: float) -> Any:
+    from foxglove.messages import Color
+
+    p = min(max(p, 0.0), 1.0)  # green (nothing sensed) to red (touching)
+    return Color(r=p, g=1.0 - 0.6 * p, b=0.2 * (1.0 - p), a=1.0)
+
+
+def scene_update(frame: dict[str, Any]) -> Any:
+    """The frame as a Foxglove SceneUpdate in frame "world": the arena's walls, each robot
+    (a cylinder with a heading arrow and a label) and its nine rays coloured by proximity."""
+    from foxglove.messages import (
+        ArrowPrimitive,
+        Color,
+        CylinderPrimitive,
+        LinePrimitive,
+        LinePrimitiveLineType,
+        Point3,
+        Pose,
+        Quaternion,
+        SceneEntity,
+        SceneUpdate,
+        TextPrimitive,
+        Timestamp,
+        Vector3,
+    )
+
+    sec = int(frame["time"])
+    stamp = Timestamp(sec, round((frame["time"] - sec) * 1e9))
+    half = 0.5 * frame["arena_size"]
+    corners = [Point3(x=sx * half, y=sy * half, z=0.0)
+               for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    walls = SceneEntity(timestamp=stamp, frame_id="world", id="arena", lines=[LinePrimitive(
+        type=LinePrimitiveLineType.LineLoop, thickness=0.01, points=corners,
+        color=Color(r=0.8, g=0.8, b=0.8, a=1.0))])
+    entities = [walls]
+    radius = frame["radius"]
+    for r in frame["robots"]:
+        heading = Quaternion(x=0.0, y=0.0, z=math.sin(r["theta"] / 2), w=math.cos(r["theta"] / 2))
+        pose = Pose(position=Vector3(x=r["x"], y=r["y"], z=0.031), orientation=heading)
+        points, colors = [], []
+        for (x0, y0, x1, y1), p in zip(r["rays"], r["proximity"], strict=True):
+            points += [Point3(x=x0, y=y0, z=0.027), Point3(x=x1, y=y1, z=0.027)]
+            colors += [_color(p), _color(p)]
+        label = f"robot {r['robot']}"
+        if r["evaluation"] is not None:
+            label += f" · #{r['evaluation']}"
+        if r["last_fitness"] is not None:
+            label += f" · f {r['last_fitness']:.2f}"
+        entities.append(SceneEntity(
+            timestamp=stamp, frame_id="world", id=f"robot_{r['robot']}",
+            cylinders=[CylinderPrimitive(pose=pose, size=Vector3(x=2 * radius, y=2 * radius,
+                                                                 z=0.062),
+                                         bottom_scale=1.0, top_scale=1.0,
+                                         color=Color(r=0.25, g=0.45, b=0.9, a=0.9))],
+            arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=r["x"], y=r["y"], z=0.07),
+                                             orientation=heading),
+                                   shaft_length=radius, shaft_diameter=0.01,
+                                   head_length=0.03, head_diameter=0.03,
+                                   color=Color(r=1.0, g=1.0, b=1.0, a=1.0))],
+            lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, thickness=0.004,
+                                 points=points, colors=colors)],
+            texts=[TextPrimitive(pose=Pose(position=Vector3(x=r["x"], y=r["y"], z=0.12),
+                                           orientation=Quaternion(w=1.0)),
+                                 billboard=True, font_size=14.0, scale_invariant=True,
+                                 color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=label)]))
+    return SceneUpdate(entities=entities)
