@@ -51,6 +51,12 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return view_main(args)
 
 
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from swarmlab.teleop import teleop_main
+
+    return teleop_main(args)
+
+
 def _cmd_learners(args: argparse.Namespace) -> int:
     from swarmlab.learners import list_learners
 
@@ -91,8 +97,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(p)
     p.set_defaults(handler=_cmd_run)
 
-    p = sub.add_parser("demo", help="a short recorded 4-robot PSO run (the README's main job)")
+    from swarmlab.run import DEMO_EPISODES, DEMO_ROBOTS, DEMO_SEED
+
+    p = sub.add_parser("demo", help="a short recorded 4-robot table Q-learning run that "
+                       "learns, with its pictures (the README's main job)")
     p.add_argument("--out", default=None, help="run folder (default runs/demo-<time>)")
+    p.add_argument("--seed", type=int, default=DEMO_SEED, help=f"run seed (default {DEMO_SEED})")
+    p.add_argument("--episodes", type=int, default=DEMO_EPISODES,
+                   help=f"episodes of 20 s (default {DEMO_EPISODES}; it learns in about 12)")
+    p.add_argument("--robots", type=int, default=DEMO_ROBOTS,
+                   help=f"robots (default {DEMO_ROBOTS})")
     p.set_defaults(handler=_cmd_demo)
 
     p = sub.add_parser("topics", help="list the topics and types on a ROS domain")
@@ -106,6 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
                        "and Foxglove over its WebSocket protocol)")
     add_view_arguments(p)
     p.set_defaults(handler=_cmd_view)
+
+    from swarmlab.teleop import add_teleop_arguments
+
+    p = sub.add_parser("teleop", help="drive a robot by hand from the keyboard (real-time "
+                       "world; Twist on /robot_<i>/cmd_vel)")
+    add_teleop_arguments(p)
+    p.set_defaults(handler=_cmd_teleop)
 
     p = sub.add_parser("learners", help="the installed learners (plug-ins), with their "
                        "settings and defaults")

@@ -33,9 +33,11 @@ from tests.ros.runs import wait_for as _wait_for
 pytestmark = pytest.mark.ros
 
 # Long enough never to finish by itself within a test (the run is always stopped).
-PSO = ["--robots", "2", "--particles", "4", "--iterations", "50",
+# Runs of minutes at full lockstep speed (~120,000 steps): a signal always finds them under
+# way, however late a loaded machine lets the test send it.
+PSO = ["--robots", "2", "--particles", "4", "--iterations", "500",
        "--agent-set", "evaluation_steps=30"]
-QLEARN = ["--algorithm", "qlearn-table", "--robots", "2", "--episodes", "400",
+QLEARN = ["--algorithm", "qlearn-table", "--robots", "2", "--episodes", "4000",
           "--agent-set", "evaluation_steps=30"]
 START_TIMEOUT = 90.0  # start-up of 3-4 Python processes on a busy 2-core machine
 STOP_TIMEOUT = 30.0  # ProcessGroup.stop: at most 5 + 2 + 2 s, plus writing result.json
