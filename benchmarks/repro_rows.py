@@ -1,82 +1,99 @@
-"""Wall time per row of `./swarm repro table4`, and the extrapolated full-table time.
+"""CPU time per row of `./swarm repro table4`, and the full table's time on --jobs processes.
 
-    python -m benchmarks.repro_rows [--runs N] [--rows KEY ...] [--steps 60] [--jobs 2]
-    ./swarm bench repro_rows --runs 100
+    ./swarm bench repro_rows [--runs N] [--rows KEY ...] [--episodes 2] [--steps 60] [--jobs 2]
+    ./swarm bench repro_rows --full [--scale F] [--rows KEY ...]    # run the rows themselves
 
 Every row's cost is its number of sequential control steps (PSO: (N_i (N_re + 1) + 1) x 626
-for the learning rounds and the final evaluations; Q: episodes x 626) times the cost of one
-step of its whole batch. This measures that per-step cost on the row's real batch shape
-(worlds x robots at the given runs per row, the controller or the learner included), over
-`--steps` control steps of each phase, and multiplies out. Printed per row: ms per step
-(wall and process CPU), the extrapolated row time (wall, and by CPU: what an unloaded
-machine would take), and the whole table's time on one process and on `--jobs` processes
-(longest-first scheduling; rows are independent).
+for the learning rounds and the final evaluations; Q: episodes x 626 + 1) times the cost of
+one step of its whole batch. The default measures that per-step cost on the row's real batch
+shape (worlds x robots at the given runs per row, the controller or the learner included):
+PSO over `--steps` steps of each phase on the compiled engine mirror, Q over `--episodes`
+whole episodes (the network also with learning switched off, as after its 1000 learning
+episodes), and multiplies out. Printed per row: CPU ms per step and the extrapolated row
+(process CPU: what the row costs whatever else runs on the machine), then the whole table's
+CPU and its time on `--jobs` processes as `table4` schedules it (long rows split into tasks,
+longest first). `--full` runs each row (`table4.run_row`, at `--scale`) and prints its CPU and
+wall seconds: the figures of docs/benchmarks.md.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import os
 import time
 
 import numpy as np
 
-from robot_agent.core import pso
-from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
 from swarmlab.repro.pso_batch import AVOIDER, evaluate_arenas, round_layout
 from swarmlab.repro.q_batch import run_q_batch
-from swarmlab.repro.table4 import ROW_BY_KEY, ROWS, Row, Settings
+from swarmlab.repro.stacked import StackedWorlds
+from swarmlab.repro.table4 import (
+    ROW_BY_KEY,
+    ROWS,
+    Row,
+    Settings,
+    plan_tasks,
+    run_row,
+    task_share,
+)
 
-__all__ = ["measure_row"]
+__all__ = ["measure_row", "schedule"]
 
 
-def _timed(fn: object, *args: object, **kwargs: object) -> tuple[float, float]:
-    w0, c0 = time.perf_counter(), time.process_time()
+def _cpu(fn: object, *args: object, **kwargs: object) -> float:
+    c0 = time.process_time()
     fn(*args, **kwargs)  # type: ignore[operator]
-    return time.perf_counter() - w0, time.process_time() - c0
+    return time.process_time() - c0
 
 
-def measure_row(row: Row, runs: int, steps: int) -> dict[str, float]:
-    """Per-step wall/CPU seconds of the row's phases and its extrapolated full time (s)."""
-    settings = Settings(runs=runs)
+def measure_row(row: Row, settings: Settings, steps: int = 60,
+                episodes: int = 2) -> dict[str, float]:
+    """CPU seconds per step of the row's phases and its extrapolated CPU seconds."""
+    runs = settings.runs_of(row)
     config = WorldConfig(robots=row.robots)
     if row.algorithm == "pso":
         assert row.control is not None
-        params = pso.PsoParams()
+        params = settings.pso_params()
         rounds = round_layout(params.particles, row.learners).shape[0]
-        phases = {"learn": runs * rounds, "final": runs * settings.final_evaluations}
         out: dict[str, float] = {}
-        total = total_cpu = 0.0
-        for name, worlds in phases.items():
-            world = BatchWorld(config, worlds, 1)
-            rng = np.random.default_rng(0)
-            weights = rng.uniform(-20, 20, (worlds, row.robots, 20))
+        total = 0.0
+        phases = (("learn", runs * rounds), ("final", runs * settings.final_evaluations))
+        for name, worlds in phases:
+            world = StackedWorlds(config, [worlds], [1])
+            weights = np.random.default_rng(0).uniform(-20, 20, (worlds, row.robots, 20))
             weights[:, row.learners:] = AVOIDER
-            wall, cpu = _timed(evaluate_arenas, world, weights, row.control, None, steps)
-            out[f"{name}_wall_ms"] = 1e3 * wall / (steps + 1)
-            out[f"{name}_cpu_ms"] = 1e3 * cpu / (steps + 1)
-            evaluations = params.iterations * (params.reevaluations + 1) if name == "learn" \
-                else 1
-            total += wall / (steps + 1) * evaluations * (settings.evaluation_steps + 1)
-            total_cpu += cpu / (steps + 1) * evaluations * (settings.evaluation_steps + 1)
-        out["row_s"], out["row_cpu_s"] = total, total_cpu
+            per_step = _cpu(evaluate_arenas, world, weights, row.control, None, steps) / (steps + 1)
+            out[f"{name}_ms"] = 1e3 * per_step
+            evaluations = params.iterations * (params.reevaluations + 1) if name == "learn" else 1
+            total += per_step * evaluations * (settings.evaluation_steps + 1)
+        out["row_s"] = total
         return out
-    episodes = max(1, math.ceil(steps / (settings.evaluation_steps + 1)))
-    wall, cpu = _timed(run_q_batch, row.algorithm, config, runs, episodes,
-                       generator(0, "bench"), 1, episode_steps=steps)
-    per = episodes * (steps + 1) + 1
-    full = settings.episodes(row) * (settings.evaluation_steps + 1) + 1
-    return {"learn_wall_ms": 1e3 * wall / per, "learn_cpu_ms": 1e3 * cpu / per,
-            "row_s": wall / per * full, "row_cpu_s": cpu / per * full}
+    per = episodes * (settings.evaluation_steps + 1) + 1
+    full = settings.episodes(row)
+    learner = settings.qtable_params() if row.algorithm == "qlearn-table" else \
+        settings.qnet_params()
+    learn = _cpu(run_q_batch, row.algorithm, config, runs, episodes, generator(0, "bench"), 1,
+                 params=learner, episode_steps=settings.evaluation_steps) / per
+    out = {"learn_ms": 1e3 * learn}
+    if row.algorithm == "qlearn-table":
+        out["row_s"] = learn * (full * (settings.evaluation_steps + 1) + 1)
+        return out
+    frozen = settings.qnet_params().__class__(learning_episodes=0)
+    after = _cpu(run_q_batch, row.algorithm, config, runs, episodes, generator(0, "bench"), 1,
+                 params=frozen, episode_steps=settings.evaluation_steps) / per
+    learning = min(full, settings.qnet_params().learning_episodes)
+    out["after_ms"] = 1e3 * after
+    out["row_s"] = (learning * learn + (full - learning) * after) * (settings.evaluation_steps + 1)
+    return out
 
 
-def _schedule(times: list[float], jobs: int) -> float:
-    """Makespan of longest-first scheduling of `times` on `jobs` processes."""
+def schedule(costs: dict[str, float], rows: list[Row], settings: Settings, jobs: int) -> float:
+    """Makespan of `table4`'s plan on `jobs` processes for these row costs (longest first)."""
     load = [0.0] * max(1, jobs)
-    for t in sorted(times, reverse=True):
-        load[load.index(min(load))] += t
+    for task in plan_tasks(rows, settings, jobs):
+        load[load.index(min(load))] += costs[task.key] * task_share(task, settings)
     return max(load)
 
 
@@ -85,28 +102,43 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=None,
                     help="runs per row (default: the paper's per row)")
     ap.add_argument("--rows", nargs="+", choices=list(ROW_BY_KEY), default=None)
-    ap.add_argument("--steps", type=int, default=60, help="control steps measured per phase")
+    ap.add_argument("--steps", type=int, default=60, help="PSO: control steps per phase")
+    ap.add_argument("--episodes", type=int, default=2, help="Q: episodes measured")
     ap.add_argument("--jobs", type=int, default=2, help="processes for the table estimate")
+    ap.add_argument("--full", action="store_true", help="run every row (at --scale)")
+    ap.add_argument("--scale", type=float, default=1.0, help="with --full: table4's --scale")
     args = ap.parse_args()
     rows = [ROW_BY_KEY[k] for k in args.rows] if args.rows else list(ROWS)
-    print(f"{'row':<12} {'runs':>4} {'ms/step wall':>13} {'ms/step cpu':>12} "
-          f"{'final ms/step':>14} {'row (min)':>10} {'row cpu (min)':>14}")
-    for row in rows:  # compile the kernels (or load them from numba's cache) before timing
-        measure_row(row, 1, 2)
-    times, cpu_times = [], []
-    for row in rows:
-        runs = row.runs if args.runs is None else args.runs
-        m = measure_row(row, runs, args.steps)
-        times.append(m["row_s"])
-        cpu_times.append(m["row_cpu_s"])
-        final = f"{m['final_wall_ms']:.2f}" if "final_wall_ms" in m else "-"
-        print(f"{row.key:<12} {runs:>4} {m['learn_wall_ms']:>13.2f} {m['learn_cpu_ms']:>12.2f} "
-              f"{final:>14} {m['row_s'] / 60:>10.1f} {m['row_cpu_s'] / 60:>14.1f}", flush=True)
-    print(f"table: {sum(times) / 60:.1f} min on 1 process, "
-          f"{_schedule(times, args.jobs) / 60:.1f} min on {args.jobs} (longest row "
-          f"{max(times) / 60:.1f} min)")
-    print(f"by process CPU (what a free machine would take): {sum(cpu_times) / 60:.1f} min on 1 "
-          f"process, {_schedule(cpu_times, args.jobs) / 60:.1f} min on {args.jobs}")
+    settings = Settings(runs=args.runs, scale=args.scale if args.full else 1.0)
+    print(f"load average at start {os.getloadavg()[0]:.1f} (2 cores: above 2 others are "
+          "running too, which inflates wall times; the CPU figures are per process)")
+    costs: dict[str, float] = {}
+    if args.full:
+        print(f"{'row':<12} {'runs':>4} {'CPU s':>8} {'wall s':>8} {'mean':>7}")
+        for row in rows:
+            c0, w0 = time.process_time(), time.perf_counter()
+            res = run_row(row, settings)
+            costs[row.key] = time.process_time() - c0
+            print(f"{row.key:<12} {settings.runs_of(row):>4} {costs[row.key]:>8.1f} "
+                  f"{time.perf_counter() - w0:>8.1f} {float(np.mean(res.arrays['final'])):>7.3f}",
+                  flush=True)
+    else:
+        for row in rows:  # compile the kernels (or load them from numba's cache) first
+            measure_row(row, Settings(runs=1, scale=0.01), 2, 1)
+        print(f"{'row':<12} {'runs':>4} {'CPU ms/step':>12} {'after learning':>15} "
+              f"{'final ms/step':>14} {'row CPU s':>10}")
+        for row in rows:
+            m = measure_row(row, settings, args.steps, args.episodes)
+            costs[row.key] = m["row_s"]
+            step = m.get("learn_ms", 0.0)
+            after = f"{m['after_ms']:.3f}" if "after_ms" in m else "-"
+            final = f"{m['final_ms']:.2f}" if "final_ms" in m else "-"
+            print(f"{row.key:<12} {settings.runs_of(row):>4} {step:>12.3f} {after:>15} "
+                  f"{final:>14} {m['row_s']:>10.0f}", flush=True)
+    total = sum(costs.values())
+    print(f"table: {total:.0f} CPU s ({total / 60:.1f} min) on 1 process; on {args.jobs} "
+          f"processes as table4 plans it: {schedule(costs, rows, settings, args.jobs):.0f} s "
+          f"(longest task first; an unloaded machine)")
 
 
 if __name__ == "__main__":

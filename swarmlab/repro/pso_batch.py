@@ -47,6 +47,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from robot_agent.core import pso
@@ -54,6 +55,8 @@ from robot_agent.core.controller import WEIGHTS, Control, braitenberg
 from robot_agent.core.fitness import FitnessAccumulator
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
+from swarmlab.repro import stacked
+from swarmlab.repro.stacked import StackedWorlds
 
 __all__ = [
     "AVOIDER",
@@ -101,8 +104,61 @@ def round_layout(particles: int, learners: int) -> np.ndarray:
     return layout
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _score(proximity: np.ndarray, wheels: np.ndarray, idle: np.ndarray,
+           sums: np.ndarray) -> None:
+    """Idle robots' commands set to 0, then `FitnessAccumulator.add`'s sums: sums[0] +=
+    |v_l + v_r| * 0.5, sums[1] += i_max (the same arithmetic)."""
+    p = proximity.reshape(-1, proximity.shape[-1])
+    w = wheels.reshape(-1, 2)
+    off = idle.reshape(-1)
+    for i in range(p.shape[0]):
+        if off.shape[0] and off[i]:
+            w[i, 0] = 0.0
+            w[i, 1] = 0.0
+        top = p[i, 0]
+        for j in range(1, p.shape[1]):
+            top = max(top, p[i, j])
+        sums[0, i] += abs(w[i, 0] + w[i, 1]) * 0.5
+        sums[1, i] += top
+
+
+def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Control,
+                      idle: np.ndarray | None, steps: int,
+                      progress: Progress | None) -> np.ndarray:
+    """`evaluate_arenas` on the compiled mirror of the engine (the same numbers): only the
+    controller (`braitenberg`, NumPy) runs between compiled calls."""
+    shape = (world.worlds, world.robots)
+    world.randomise()
+    world.prepare(1, 0)
+    stacked.step(world.arrays, world.constants, 0, np.zeros((*shape, 2)))  # settling step
+    if progress is not None:
+        progress(1)
+    sums = np.zeros((2, shape[0] * shape[1]))
+    proximity = np.empty((*shape, 9))
+    off = np.zeros(0, dtype=np.bool_) if idle is None else np.ascontiguousarray(idle)
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    chunk = 0
+    for _ in range(steps):
+        world.prepare(1, 1)
+        stacked.read(world.arrays, world.constants, proximity)
+        wheels = np.ascontiguousarray(braitenberg(w, proximity, control))
+        _score(proximity, wheels, off, sums)
+        stacked.step(world.arrays, world.constants, 0, wheels)
+        chunk += 1
+        if progress is not None and chunk == 25:
+            progress(chunk)
+            chunk = 0
+    if progress is not None and chunk:
+        progress(chunk)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f_v = sums[0] / steps
+        f_i = sums[1] / steps
+    return (f_v * (1.0 - f_i)).reshape(shape)  # type: ignore[no-any-return]
+
+
 def evaluate_arenas(
-    world: BatchWorld,
+    world: BatchWorld | StackedWorlds,
     weights: np.ndarray,
     control: Control,
     active: np.ndarray | None = None,
@@ -115,11 +171,15 @@ def evaluate_arenas(
     (worlds, robots) bool which robots drive (the others stand still: an idle slot). The
     evaluation is the agents' one: a settling step (every robot re-posed at random, zero
     speed), then `steps` scored steps, each answering the scan with the controller's command.
+    On a `StackedWorlds` (as `run_pso_batch` uses) the engine's steps and reads and the
+    fitness sums are compiled calls (the same numbers as on its `BatchWorld`).
     """
     shape = (world.worlds, world.robots)
     if weights.shape != (*shape, WEIGHTS):
         raise ValueError(f"weights {weights.shape}: expected {(*shape, WEIGHTS)}")
     idle = None if active is None or bool(np.all(active)) else ~np.asarray(active, dtype=bool)
+    if isinstance(world, StackedWorlds):
+        return _evaluate_stacked(world, weights, control, idle, steps, progress)
     world.randomise_poses()
     world.step(np.zeros((*shape, 2)))  # the settling step: not scored
     if progress is not None:
@@ -195,7 +255,7 @@ def run_pso_batch(
     active = np.ones((rounds, robots), dtype=bool)
     active[:, :learners] = slot_active
     active_w = np.broadcast_to(active, (runs, rounds, robots)).reshape(runs * rounds, robots)
-    world = BatchWorld(config, runs * rounds, world_seed)
+    world = StackedWorlds(config, [runs * rounds], [world_seed])  # = BatchWorld(config, ...)
     counted = np.zeros(runs, dtype=np.int64)
     robot_steps = 0
 
@@ -219,7 +279,7 @@ def run_pso_batch(
 
     # Final performance: every learner tests the swarm best `final_evaluations` times, in
     # parallel arenas (see the module docstring), with the avoiders (if any) around it.
-    finals = BatchWorld(config, runs * final_evaluations, final_seed)
+    finals = StackedWorlds(config, [runs * final_evaluations], [final_seed])
     weights = np.empty((runs, final_evaluations, robots, WEIGHTS))
     weights[:, :, :learners] = best[:, None, None, :]
     weights[:, :, learners:] = others

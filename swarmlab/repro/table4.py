@@ -20,9 +20,17 @@ Mann-Whitney tests) is computed:
 Seeds: every row's generators come from ``--seed``: ``generator(seed, "repro.learner",
 row)`` drives the learning core (the PSO swarm of all runs, or the Q-learners' softmax
 draws and network initialisations), ``"repro.world"`` and ``"repro.final-world"`` (with the
-row's index) seed the batch engines. Runs of a row are batched, so they share these streams:
-the same seed, runs per row and settings give the same table, whatever other rows are
-selected and whatever ``--jobs``.
+row's index) seed the batch engines. The network-Q rows, the long ones, are split into
+blocks of `Row.block` (10) runs, block b with its own streams ``generator(seed,
+"repro.learner", row, b)`` and ``"repro.world", row, b``; the other rows are one block.
+So a row's numbers depend on the seed, its settings and (within a block) its runs, not on
+which other rows are selected, nor on ``--jobs`` or ``--cluster``, which only decide how
+blocks are grouped into tasks (`plan_tasks`) and where those run.
+
+Work: a task is a run of consecutive blocks of one row, stacked in one batch
+(`run_task`); with one process every row is one task, with J processes (or a cluster's J
+worker threads) rows that can be split are cut into tasks of about half a worker's share
+of the whole, and tasks run longest first, so that the workers finish together.
 
 Results: one ``rows/<key>.npz`` per row in the output folder (written as soon as the row is
 done; ``--resume`` keeps those made with the same settings), then ``table4.md``,
@@ -34,7 +42,9 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
+import hashlib
 import io
+import itertools
 import json
 import math
 import multiprocessing as mp
@@ -61,7 +71,7 @@ from swarmlab.repro.pso_batch import (
     pso_steps,
     run_pso_batch,
 )
-from swarmlab.repro.q_batch import q_steps, run_q_batch
+from swarmlab.repro.q_batch import Block, q_steps, run_q_blocks
 from swarmlab.repro.stats import COMPARISONS, compare, summarise
 
 __all__ = [
@@ -69,11 +79,19 @@ __all__ = [
     "Row",
     "RowResult",
     "Settings",
+    "Task",
     "add_table4_arguments",
+    "blocks_of",
     "load_row",
+    "merge_tasks",
+    "plan_tasks",
+    "row_cost",
     "row_samples",
     "run_row",
+    "run_rows",
+    "run_task",
     "table4_main",
+    "task_share",
     "write_report",
 ]
 
@@ -92,6 +110,9 @@ class Row:
     speeds: str
     paper_mean: float | None
     paper_std: float | None
+    # Runs per block for rows split over processes / cluster workers: each block of runs has
+    # its own streams (see "Seeds" above). None: the row's runs are one batch.
+    block: int | None = None
 
     @property
     def index(self) -> int:
@@ -116,9 +137,9 @@ ROWS: tuple[Row, ...] = (
     Row("pso-cd-4", "pso", "cd", 4, 4, 100, "continuous", "discrete", 0.72, 0.03),
     Row("pso-cc-4", "pso", "cc", 4, 4, 100, "continuous", "continuous", 0.73, 0.03),
     Row("qtable-1", "qlearn-table", None, 1, 1, 20, "discrete", "discrete", 0.72, 0.15),
-    Row("qnet-1", "qlearn-nn", None, 1, 1, 100, "continuous", "discrete", 0.73, 0.25),
+    Row("qnet-1", "qlearn-nn", None, 1, 1, 100, "continuous", "discrete", 0.73, 0.25, 10),
     Row("qtable-4", "qlearn-table", None, 4, 4, 20, "discrete", "discrete", 0.55, 0.17),
-    Row("qnet-4", "qlearn-nn", None, 4, 4, 100, "continuous", "discrete", 0.72, 0.22),
+    Row("qnet-4", "qlearn-nn", None, 4, 4, 100, "continuous", "discrete", 0.72, 0.22, 10),
     # Fig. 6's control experiment (not a row of Table IV; the paper gives no mean).
     Row("pso-cc-1+3", "pso", "cc", 4, 1, 100, "continuous", "continuous", None, None),
 )
@@ -168,7 +189,8 @@ class Settings:
                 "final_evaluations": self.final_evaluations,
                 "wheel_acceleration": self.wheel_acceleration,
                 **({"qtable_schedule": self.qtable_schedule} if row.algorithm == "qlearn-table"
-                   else {})}
+                   else {}),
+                **({"block": row.block} if row.block is not None else {})}
 
     def sequential_steps(self, row: Row) -> int:
         if row.algorithm == "pso":
@@ -183,22 +205,58 @@ class RowResult:
     meta: dict[str, Any]
 
 
-def _seed(seed: int, purpose: str, row: Row) -> int:
-    return int(generator(seed, purpose, row.index).integers(2**62))
+def _seed(seed: int, purpose: str, row: Row, *block: int) -> int:
+    return int(generator(seed, purpose, row.index, *block).integers(2**62))
 
 
-def run_row(row: Row, settings: Settings,
-            progress: Callable[[int], None] | None = None) -> RowResult:
-    """Run every run of one row (batched) and return its records."""
+def blocks_of(row: Row, settings: Settings) -> list[int]:
+    """The runs of each block of the row: `row.block` runs each (the last one what is left),
+    or one block of all its runs."""
     runs = settings.runs_of(row)
-    rng = generator(settings.seed, "repro.learner", row.index)
+    if row.block is None:
+        return [runs]
+    return [min(row.block, runs - first) for first in range(0, runs, row.block)]
+
+
+@dataclass(frozen=True)
+class Task:
+    """Blocks ``first .. end - 1`` of a row: the unit of work of a process or cluster worker."""
+
+    key: str
+    first: int
+    end: int
+
+
+def tasks_of(row: Row, settings: Settings, pieces: int = 1) -> list[Task]:
+    """The row's blocks in ``pieces`` tasks of consecutive blocks, as even as possible."""
+    n = len(blocks_of(row, settings))
+    pieces = max(1, min(pieces, n))
+    cuts = [round(i * n / pieces) for i in range(pieces + 1)]
+    return [Task(row.key, a, b) for a, b in itertools.pairwise(cuts)]
+
+
+def run_task(task: Task, settings: Settings,
+             progress: Callable[[int], None] | None = None) -> RowResult:
+    """Run the task's blocks of runs (stacked in one batch) and return their records.
+
+    A row of one block is one batch of all its runs with the row's streams; block b of a
+    split row has its own: ``generator(seed, "repro.learner", row, b)``, engine seed from
+    ``generator(seed, "repro.world", row, b)``. So a run's numbers depend on the seed, the
+    settings and its block, not on how blocks are grouped into tasks.
+    """
+    row = ROW_BY_KEY[task.key]
+    sizes = blocks_of(row, settings)[task.first:task.end]
+    runs = sum(sizes)
     config = settings.world(row)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     arrays: dict[str, np.ndarray]
     if row.algorithm == "pso":
+        if row.block is not None:
+            raise NotImplementedError("PSO rows are one batch")
         assert row.control is not None
         res = run_pso_batch(
-            config, row.control, runs, rng, _seed(settings.seed, "repro.world", row),
+            config, row.control, runs, generator(settings.seed, "repro.learner", row.index),
+            _seed(settings.seed, "repro.world", row),
             _seed(settings.seed, "repro.final-world", row), params=settings.pso_params(),
             learners=row.learners, evaluation_steps=settings.evaluation_steps,
             final_evaluations=settings.final_evaluations, progress=progress)
@@ -212,18 +270,52 @@ def run_row(row: Row, settings: Settings,
         params: qtable.QTableParams | qnet.QNetParams = (
             settings.qtable_params() if row.algorithm == "qlearn-table"
             else settings.qnet_params())
-        qres = run_q_batch(row.algorithm, config, runs, episodes, rng,
-                           _seed(settings.seed, "repro.world", row), params=params,
-                           episode_steps=settings.evaluation_steps, progress=progress)
+        if row.block is None:
+            blocks = [Block(runs, generator(settings.seed, "repro.learner", row.index),
+                            _seed(settings.seed, "repro.world", row))]
+        else:
+            blocks = [Block(n, generator(settings.seed, "repro.learner", row.index, b),
+                            _seed(settings.seed, "repro.world", row, b))
+                      for b, n in zip(range(task.first, task.end), sizes, strict=True)]
+        parts = run_q_blocks(row.algorithm, config, blocks, episodes, params=params,
+                             episode_steps=settings.evaluation_steps, progress=progress)
+        reward = np.concatenate([q.reward for q in parts])
         first, end = final_window(row.algorithm, episodes)
-        per_robot = qres.reward[:, :, first:end].mean(axis=2)
+        per_robot = reward[:, :, first:end].mean(axis=2)
         arrays = {"final": per_robot.mean(axis=1), "final_per_robot": per_robot,
-                  "reward": qres.reward, "f_v": qres.f_v, "f_i": qres.f_i,
-                  "episode_time": qres.episode_time, "window": np.array([first, end])}
-        robot_steps = qres.robot_steps
+                  "reward": reward, "f_v": np.concatenate([q.f_v for q in parts]),
+                  "f_i": np.concatenate([q.f_i for q in parts]),
+                  "episode_time": parts[0].episode_time, "window": np.array([first, end])}
+        robot_steps = sum(q.robot_steps for q in parts)
     meta = settings.row_meta(row)
-    meta.update(wall_s=time.perf_counter() - start, robot_steps=int(robot_steps))
+    meta.update(wall_s=time.perf_counter() - start, cpu_s=time.process_time() - cpu,
+                robot_steps=int(robot_steps), tasks=1)
     return RowResult(row, arrays, meta)
+
+
+# Records of a row's runs, concatenated in run order when its tasks are merged.
+_PER_RUN = ("final", "final_per_robot", "reward", "f_v", "f_i", "final_evaluations",
+            "best_position", "evaluations")
+
+
+def merge_tasks(parts: list[tuple[Task, RowResult]]) -> RowResult:
+    """One row's result from its tasks' (any order): runs in block order, costs summed."""
+    parts = sorted(parts, key=lambda p: p[0].first)
+    first = parts[0][1]
+    if len(parts) == 1:
+        return first
+    arrays = {k: (np.concatenate([r.arrays[k] for _, r in parts]) if k in _PER_RUN else v)
+              for k, v in first.arrays.items()}
+    meta = dict(first.meta)
+    for k in ("wall_s", "cpu_s", "robot_steps", "tasks"):
+        meta[k] = sum(r.meta[k] for _, r in parts)
+    return RowResult(first.row, arrays, meta)
+
+
+def run_row(row: Row, settings: Settings,
+            progress: Callable[[int], None] | None = None) -> RowResult:
+    """Run every run of one row (all its blocks stacked in one batch) and return its records."""
+    return run_task(Task(row.key, 0, len(blocks_of(row, settings))), settings, progress)
 
 
 def save_row(result: RowResult, folder: Path) -> Path:
@@ -285,6 +377,7 @@ def table_rows(results: dict[str, RowResult]) -> list[dict[str, Any]]:
             "paper_mean": row.paper_mean if row.paper_mean is not None else math.nan,
             "paper_std": row.paper_std if row.paper_std is not None else math.nan,
             "diff": diff, "std_episodes": std_ep, "wall_s": res.meta["wall_s"],
+            "cpu_s": float(res.meta.get("cpu_s", math.nan)), "tasks": res.meta.get("tasks", 1),
             "robot_steps": res.meta["robot_steps"]})
     return out
 
@@ -296,7 +389,7 @@ def write_report(results: dict[str, RowResult], out: Path, settings: Settings,
     rows = table_rows(results)
     fields = ["key", "algorithm", "sensors", "speeds", "robots", "learners", "runs", "n",
               "mean", "std", "median", "paper_mean", "paper_std", "diff", "std_episodes",
-              "wall_s", "robot_steps"]
+              "wall_s", "cpu_s", "tasks", "robot_steps"]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
@@ -351,12 +444,15 @@ def write_report(results: dict[str, RowResult], out: Path, settings: Settings,
     missing = [c.name for c in COMPARISONS if c.a not in samples or c.b not in samples]
     if missing:
         lines += ["", "Not computed (rows not run): " + "; ".join(missing) + "."]
-    lines += ["", "## Cost", "", "| row | wall s | robot-steps | robot-steps/s |",
-              "|---|---|---|---|"]
+    lines += ["", "## Cost", "",
+              "Per row, summed over its tasks (a long row is split into tasks of blocks of "
+              "runs, run side by side): wall time of the tasks, their process CPU time.", "",
+              "| row | tasks | wall s | CPU s | robot-steps | robot-steps per CPU s |",
+              "|---|---|---|---|---|---|"]
     for r in rows:
-        rate = r["robot_steps"] / r["wall_s"] if r["wall_s"] > 0 else math.nan
-        lines.append(f"| {r['key']} | {r['wall_s']:.0f} | {r['robot_steps']:.3g} | "
-                     f"{rate:.3g} |")
+        rate = r["robot_steps"] / r["cpu_s"] if r["cpu_s"] > 0 else math.nan
+        lines.append(f"| {r['key']} | {r['tasks']} | {r['wall_s']:.0f} | {_fmt(r['cpu_s'], 0)} "
+                     f"| {r['robot_steps']:.3g} | {rate:.3g} |")
     if figures:
         from swarmlab.repro.figures import write_figures
 
@@ -382,14 +478,45 @@ def print_summary(results: dict[str, RowResult], stream: Any = sys.stdout) -> No
 
 # ----------------------------------------------------------------------------- progress
 
-# Rough cost model for the progress bar's ETA: seconds per sequential step of a row,
-# a fixed part plus a part per robot of the batch (measured on this machine, 2026-12).
-def _cost_per_step(row: Row, settings: Settings) -> float:
+# Cost model: CPU seconds per sequential step of a row's whole batch, a fixed part plus a
+# part per robot stepped (measured on this machine, 2026-12, `./swarm bench repro_rows`):
+# for the progress bar's ETA and for splitting long rows into tasks (never for results).
+def row_cost(row: Row, settings: Settings) -> float:
+    """Estimated CPU seconds of a row (quiet machine)."""
     runs = settings.runs_of(row)
+    steps = settings.sequential_steps(row)
     if row.algorithm == "pso":
         worlds = runs * math.ceil(20 / row.learners)
-        return 3e-4 + 5e-7 * worlds * row.robots
-    return 1e-4 + (3.8e-6 if row.algorithm == "qlearn-nn" else 1.6e-6) * runs * row.robots
+        return steps * (1e-4 + 4.5e-7 * worlds * row.robots)
+    robots = runs * row.robots
+    if row.algorithm == "qlearn-table":
+        return steps * (5e-6 + 5e-7 * robots)
+    learning = min(1.0, settings.qnet_params().learning_episodes / settings.episodes(row))
+    return steps * (5e-6 + robots * (2.5e-7 + 7e-7 * learning + 2.6e-7 * (1.0 - learning)))
+
+
+def task_share(task: Task, settings: Settings) -> float:
+    """The task's share of its row's runs (and of its work)."""
+    sizes = blocks_of(ROW_BY_KEY[task.key], settings)
+    return sum(sizes[task.first:task.end]) / sum(sizes)
+
+
+def plan_tasks(rows: list[Row], settings: Settings, workers: int) -> list[Task]:
+    """The rows' tasks for ``workers`` parallel workers, longest first.
+
+    One task per row on one worker (every block of a row stacked: the cheapest); on more,
+    rows that can be split (`Row.block`) are cut into tasks no longer than about half a
+    worker's share of the whole, so that the workers finish together. Which tasks there are
+    changes only speed, never numbers.
+    """
+    costs = {r.key: row_cost(r, settings) for r in rows}
+    total = sum(costs.values())
+    tasks: list[Task] = []
+    for row in rows:
+        pieces = 1 if workers <= 1 or total <= 0 else \
+            math.ceil(costs[row.key] / (total / (2 * workers)))
+        tasks += tasks_of(row, settings, pieces)
+    return sorted(tasks, key=lambda t: -costs[t.key] * task_share(t, settings))
 
 
 class ProgressBar:
@@ -399,16 +526,17 @@ class ProgressBar:
                  period: float = 30.0) -> None:
         self.rows = rows
         self.total = {r.key: settings.sequential_steps(r) for r in rows}
-        self.weight = {r.key: self.total[r.key] * _cost_per_step(r, settings) for r in rows}
-        self.done = dict.fromkeys(self.total, 0)
+        self.weight = {r.key: row_cost(r, settings) for r in rows}
+        self.done = dict.fromkeys(self.total, 0.0)
         self.finished: set[str] = set()
         self.stream, self.period = stream, period
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self.start = time.perf_counter()
         self._last = -math.inf
 
-    def advance(self, key: str, steps: int) -> None:
-        self.done[key] = min(self.total[key], self.done[key] + steps)
+    def advance(self, key: str, steps: float, share: float = 1.0) -> None:
+        """``steps`` more sequential steps of a task that holds ``share`` of the row's runs."""
+        self.done[key] = min(self.total[key], self.done[key] + steps * share)
         self.show()
 
     def finish(self, key: str) -> None:
@@ -454,63 +582,138 @@ def _hms(s: float) -> str:
 
 # ----------------------------------------------------------------------------- running
 
-def _job(key: str, settings: Settings, q: Any) -> RowResult:
-    """A row in a worker process; progress goes to the parent through `q`."""
+def _job(task: Task, settings: Settings, q: Any) -> RowResult:
+    """A task in a worker process; progress goes to the parent through `q`."""
     pending = 0
+    share = task_share(task, settings)
 
     def progress(n: int) -> None:
         nonlocal pending
         pending += n
         if pending >= 500:
-            q.put((key, pending))
+            q.put((task.key, pending, share))
             pending = 0
 
-    result = run_row(ROW_BY_KEY[key], settings, progress)
-    return result
+    return run_task(task, settings, progress)
+
+
+class _Rows:
+    """Collects tasks' results; a row is done (`on_done`) when all its tasks are."""
+
+    def __init__(self, tasks: list[Task], on_done: Callable[[RowResult], None] | None,
+                 bar: ProgressBar | None) -> None:
+        self.expected = {t.key: sum(1 for u in tasks if u.key == t.key) for t in tasks}
+        self.parts: dict[str, list[tuple[Task, RowResult]]] = {k: [] for k in self.expected}
+        self.results: dict[str, RowResult] = {}
+        self.on_done, self.bar = on_done, bar
+
+    def add(self, task: Task, result: RowResult) -> None:
+        parts = self.parts[task.key]
+        parts.append((task, result))
+        if len(parts) < self.expected[task.key]:
+            return
+        res = merge_tasks(parts)
+        self.results[task.key] = res
+        if self.bar:
+            self.bar.finish(task.key)
+        if self.on_done:
+            self.on_done(res)
 
 
 def run_rows(rows: list[Row], settings: Settings, jobs: int = 1,
              on_done: Callable[[RowResult], None] | None = None,
-             bar: ProgressBar | None = None) -> dict[str, RowResult]:
-    """Run `rows` (in `jobs` processes, longest first) and return their results."""
-    results: dict[str, RowResult] = {}
-    order = sorted(rows, key=lambda r: -(bar.weight[r.key] if bar else 0.0))
-    if jobs <= 1 or len(rows) <= 1:
-        for row in order:
+             bar: ProgressBar | None = None, cluster: str | None = None) -> dict[str, RowResult]:
+    """Run `rows` in `jobs` processes (or on the Dask cluster at ``cluster``), longest
+    tasks first, and return their results: the same numbers whatever `jobs` or the cluster.
+    """
+    if cluster is not None:
+        return _run_on_cluster(rows, settings, cluster, on_done, bar)
+    tasks = plan_tasks(rows, settings, jobs)
+    collect = _Rows(tasks, on_done, bar)
+    if jobs <= 1 or len(tasks) <= 1:
+        for task in tasks:
             progress: Callable[[int], None] | None = None
             if bar is not None:
-                progress = functools.partial(bar.advance, row.key)
-            res = run_row(row, settings, progress)
-            results[row.key] = res
-            if bar:
-                bar.finish(row.key)
-            if on_done:
-                on_done(res)
-        return results
+                progress = functools.partial(bar.advance, task.key,
+                                             share=task_share(task, settings))
+            collect.add(task, run_task(task, settings, progress))
+        return collect.results
     ctx = mp.get_context("spawn")
     with ctx.Manager() as manager:
         q = manager.Queue()
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures: dict[Future[RowResult], str] = {
-                pool.submit(_job, row.key, settings, q): row.key for row in order}
+            futures: dict[Future[RowResult], Task] = {
+                pool.submit(_job, task, settings, q): task for task in tasks}
             pending = set(futures)
             while pending:
                 done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
                 while True:
                     try:
-                        key, n = q.get_nowait()
+                        key, n, share = q.get_nowait()
                     except queue.Empty:
                         break
                     if bar:
-                        bar.advance(key, n)
+                        bar.advance(key, n, share)
                 for fut in done:
-                    res = fut.result()
-                    results[res.row.key] = res
-                    if bar:
-                        bar.finish(res.row.key)
-                    if on_done:
-                        on_done(res)
-    return results
+                    collect.add(futures[fut], fut.result())
+    return collect.results
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """A hash of everything a row's numbers depend on besides its settings: the sources of
+    the learners, the engine and this package, and the numerical libraries' versions."""
+    import numba
+    import scipy
+
+    root = Path(__file__).resolve().parents[2]
+    digest = hashlib.sha256(f"numpy {np.__version__} numba {numba.__version__} "
+                            f"scipy {scipy.__version__}".encode())
+    for folder in ("robot_agent/core", "sim_server/world", "swarm_common", "swarmlab/repro"):
+        for path in sorted((root / folder).glob("*.py")):
+            digest.update(path.name.encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _cluster_task(task: Task, settings: Settings, fingerprint: str) -> RowResult:
+    """`run_task` on a cluster worker, which must run the client's code (same numbers)."""
+    if code_fingerprint() != fingerprint:
+        raise RuntimeError(
+            "this Dask worker's checkout or libraries differ from the client's (its numbers "
+            "would too): start the workers from the same commit with ./swarm exec")
+    return run_task(task, settings)
+
+
+def _run_on_cluster(rows: list[Row], settings: Settings, address: str,
+                    on_done: Callable[[RowResult], None] | None,
+                    bar: ProgressBar | None) -> dict[str, RowResult]:
+    """The tasks as Dask tasks on the scheduler at ``address`` (its workers need this
+    checkout and its venv: `./swarm exec dask worker ADDRESS --nthreads 1`)."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise SystemExit("--cluster needs Dask's distributed package (requirements/"
+                         "direct.txt): run ./swarm setup") from None
+    try:
+        client = Client(address, timeout="30s")
+    except (OSError, TimeoutError) as e:
+        raise SystemExit(f"--cluster {address}: no Dask scheduler there ({e})") from None
+    with client:
+        workers = max(1, sum(client.nthreads().values()))
+        tasks = plan_tasks(rows, settings, workers)
+        collect = _Rows(tasks, on_done, bar)
+        tag = hashlib.sha256(json.dumps(asdict(settings), sort_keys=True).encode()).hexdigest()
+        futures = {client.submit(_cluster_task, task, settings, code_fingerprint(), pure=False,
+                                 key=f"table4-{task.key}-{task.first}-{task.end}-{tag[:12]}",
+                                 priority=len(tasks) - i): task
+                   for i, task in enumerate(tasks)}
+        for fut in as_completed(futures):
+            task = futures[fut]
+            if bar:
+                bar.advance(task.key, bar.total[task.key], task_share(task, settings))
+            collect.add(task, fut.result())
+    return collect.results
 
 
 def add_table4_arguments(p: argparse.ArgumentParser) -> None:
@@ -535,7 +738,12 @@ def add_table4_arguments(p: argparse.ArgumentParser) -> None:
                    help="table-Q's alpha and T decay every control step (default, Table II) or "
                         "per state, each time it is learnt in (an experiment)")
     p.add_argument("--jobs", type=int, default=1,
-                   help="rows run in parallel processes (default 1)")
+                   help="parallel processes (default 1); long rows are split over them, the "
+                        "numbers do not depend on it")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="run the rows (and splits of long rows) as tasks on the Dask "
+                        "scheduler at ADDRESS (e.g. tcp://host:8786) instead of --jobs; "
+                        "same numbers")
     p.add_argument("--resume", action="store_true",
                    help="keep rows already in OUT/rows made with the same settings")
     p.add_argument("--report-only", action="store_true",
@@ -621,13 +829,14 @@ def table4_main(args: argparse.Namespace) -> int:
         results[res.row.key] = res
         lead = "\n" if bar and bar.tty else ""
         mean = float(np.mean(res.arrays["final"]))
-        print(f"{lead}[repro] {res.row.key}: mean {mean:.3f} over {res.meta['runs']} runs in "
-              f"{res.meta['wall_s']:.0f} s", file=sys.stderr, flush=True)
+        print(f"{lead}[repro] {res.row.key}: mean {mean:.3f} over {res.meta['runs']} runs, "
+              f"{res.meta['cpu_s']:.0f} CPU s in {res.meta['tasks']} task(s)", file=sys.stderr,
+              flush=True)
         write_report(results, out, settings, command, time.perf_counter() - start,
                      figures=False)
 
     if todo:
-        run_rows(todo, settings, args.jobs, on_done, bar)
+        run_rows(todo, settings, args.jobs, on_done, bar, cluster=args.cluster)
         assert bar is not None
         bar.close()
     # Rows finished meanwhile by another invocation into the same folder, same settings.

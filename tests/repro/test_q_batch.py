@@ -10,7 +10,7 @@ from robot_agent.core.q_agent import q_agent
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
-from swarmlab.repro.q_batch import q_steps, run_q_batch
+from swarmlab.repro.q_batch import Block, q_steps, run_q_batch, run_q_blocks
 
 
 def _agent_rewards(algorithm: str, params: object, episodes: int, steps: int,
@@ -76,3 +76,46 @@ def test_table_learner_learns() -> None:
     curve = res.reward[:, 0].mean(axis=0)
     assert curve[:3].mean() < 0.45
     assert curve[-5:].mean() > curve[:3].mean() + 0.2
+
+
+@pytest.mark.parametrize(("learner", "config", "params"), [
+    ("qlearn-table", WorldConfig(robots=1), qtable.QTableParams()),
+    ("qlearn-table", WorldConfig(robots=4), qtable.QTableParams(schedule="state")),
+    ("qlearn-nn", WorldConfig(robots=1), qnet.QNetParams(learning_episodes=2)),
+    ("qlearn-nn", WorldConfig(robots=4, wheel_acceleration=7.57),
+     qnet.QNetParams(learning_episodes=2)),
+    ("qlearn-nn", WorldConfig(robots=2, sensor_noise=False, wheel_slip=0.0), qnet.QNetParams()),
+], ids=["table 1", "table 4 per state", "network 1", "network 4 torque", "network no noise"])
+def test_compiled_episodes_equal_the_step_by_step_loop(learner: str, config: WorldConfig,
+                                                       params: object) -> None:
+    # The compiled runner (whole episodes in numba) makes the numbers of the reference loop
+    # (BatchWorld and the cores' act/update, one Python iteration per step), bit for bit.
+    runs = 3 if config.robots < 4 else 9  # 9 x 4 learners: two lane chunks of the network
+    args = (learner, config, runs, 3, generator(5, "t"), 7)
+    fast = run_q_batch(*args, params=params, episode_steps=40)  # type: ignore[arg-type]
+    args = (learner, config, runs, 3, generator(5, "t"), 7)
+    slow = run_q_batch(*args, params=params, episode_steps=40,  # type: ignore[arg-type]
+                       stepwise=True)
+    for name in ("reward", "f_v", "f_i", "episode_time"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+    assert fast.robot_steps == slow.robot_steps
+
+
+@pytest.mark.parametrize("learner", ["qlearn-table", "qlearn-nn"])
+def test_stacked_blocks_are_the_blocks_alone(learner: str) -> None:
+    # Blocks of runs with their own streams give the same numbers stacked in one batch as
+    # each alone: what lets table4 spread a row's blocks over processes or a cluster.
+    config = WorldConfig(robots=4)
+    params = qnet.QNetParams(learning_episodes=2) if learner == "qlearn-nn" else None
+
+    def blocks() -> list[Block]:
+        return [Block(r, generator(3, "b", i), 100 + i) for i, r in enumerate([3, 5, 2])]
+
+    together = run_q_blocks(learner, config, blocks(), 3, params=params,  # type: ignore[arg-type]
+                            episode_steps=30)
+    for block, got in zip(blocks(), together, strict=True):
+        alone = run_q_batch(learner, config, block.runs, 3, block.rng,  # type: ignore[arg-type]
+                            block.world_seed, params=params, episode_steps=30)
+        np.testing.assert_array_equal(got.reward, alone.reward)
+        np.testing.assert_array_equal(got.f_i, alone.f_i)
+        assert got.robot_steps == alone.robot_steps

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,16 @@ import pytest
 
 from swarmlab.repro import add_repro_arguments, repro_main
 from swarmlab.repro.stats import COMPARISONS, compare, mann_whitney, summarise
-from swarmlab.repro.table4 import ROWS, Settings, load_row
+from swarmlab.repro.table4 import (
+    ROW_BY_KEY,
+    ROWS,
+    Settings,
+    blocks_of,
+    load_row,
+    plan_tasks,
+    row_cost,
+    task_share,
+)
 
 TINY = ["--runs", "2", "qtable-1=3", "--scale", "0.005", "--evaluation-steps", "8",
         "--final-evaluations", "2", "--seed", "3", "--no-figures"]
@@ -143,3 +153,62 @@ def test_bad_wheel_acceleration_is_refused_before_any_row(tmp_path: Path) -> Non
     with pytest.raises(SystemExit, match="wheel_acceleration"):
         _run([*TINY, "--rows", "qtable-1", "--wheel-acceleration", "-2", "--out", str(out)])
     assert not out.exists()
+
+
+def _arrays(folder: Path) -> dict[str, dict[str, np.ndarray]]:
+    out = {}
+    for path in sorted((folder / "rows").glob("*.npz")):
+        res = load_row(path)
+        assert res is not None
+        out[res.row.key] = res.arrays
+    return out
+
+
+def test_the_same_numbers_whatever_the_jobs(tmp_path: Path) -> None:
+    # qnet-4's 25 runs are 3 blocks of (10, 10, 5) runs with their own streams; on 2 workers
+    # the plan splits the row into tasks, and the table is the same number for number.
+    argv = [*TINY, "--runs", "2", "qnet-4=25", "--rows", "pso-cc-1", "qtable-1", "qnet-4"]
+    settings = Settings(seed=3, runs=2, row_runs=(("qnet-4", 25),), scale=0.005,
+                        evaluation_steps=8, final_evaluations=2)
+    rows = [ROW_BY_KEY[k] for k in ("pso-cc-1", "qtable-1", "qnet-4")]
+    split = [t for t in plan_tasks(rows, settings, 2) if t.key == "qnet-4"]
+    assert len(split) > 1 and blocks_of(ROW_BY_KEY["qnet-4"], settings) == [10, 10, 5]
+    assert sorted((t.first, t.end) for t in split)[0][0] == 0
+    tables = {}
+    for jobs in (1, 2):
+        out = tmp_path / f"jobs{jobs}"
+        assert _run([*argv, "--jobs", str(jobs), "--out", str(out)]) == 0
+        tables[jobs] = _arrays(out)
+    assert set(tables[1]) == {"pso-cc-1", "qtable-1", "qnet-4"}
+    for key, arrays in tables[1].items():
+        for name, value in arrays.items():
+            np.testing.assert_array_equal(tables[2][key][name], value, err_msg=f"{key} {name}")
+    assert tables[1]["qnet-4"]["reward"].shape == (25, 4, 8)
+
+
+def test_a_block_of_runs_is_the_same_in_any_row_size(tmp_path: Path) -> None:
+    # Blocks of 10 runs: the first 10 runs of a 12-run network row are the 10-run row.
+    finals = {}
+    for runs in (10, 12):
+        out = tmp_path / f"r{runs}"
+        assert _run([*TINY, "--runs", f"qnet-1={runs}", "--rows", "qnet-1", "--out",
+                     str(out)]) == 0
+        finals[runs] = _arrays(out)["qnet-1"]["reward"]
+    np.testing.assert_array_equal(finals[12][:10], finals[10])
+    assert not np.array_equal(finals[12][10:], finals[10][:2])
+
+
+def test_the_plan_covers_every_block_once_longest_first() -> None:
+    settings = Settings()
+    rows = list(ROWS)
+    for workers in (1, 2, 3, 8, 64):
+        tasks = plan_tasks(rows, settings, workers)
+        for row in rows:
+            spans = sorted((t.first, t.end) for t in tasks if t.key == row.key)
+            assert spans[0][0] == 0 and spans[-1][1] == len(blocks_of(row, settings))
+            assert all(a[1] == b[0] for a, b in itertools.pairwise(spans))
+            if row.block is None or workers == 1:
+                assert len(spans) == 1
+        costs = [row_cost(ROW_BY_KEY[t.key], settings) * task_share(t, settings) for t in tasks]
+        assert costs == sorted(costs, reverse=True)
+    assert len([t for t in plan_tasks(rows, settings, 2) if t.key == "qnet-4"]) == 2
