@@ -18,6 +18,15 @@ def _module_of(spec_build: object) -> str:
     return getattr(spec_build, "__module__", "?")
 
 
+def _batched(form: object) -> str:
+    """How the leaderboard runs a learner on the batch engine (LearnerSpec.batched)."""
+    if form is None:
+        return "the generic driver"
+    name = form if isinstance(form, str) else (
+        f"{getattr(form, '__module__', '?')}:{getattr(form, '__qualname__', '?')}")
+    return f"batched form {name}"
+
+
 def list_learners(args: argparse.Namespace) -> int:
     try:
         return _list(args)
@@ -41,7 +50,8 @@ def _list(args: argparse.Namespace) -> int:
             continue
         channels = spec.channels(spec.settings())
         print(f"  curve: {spec.curve}; exchange channels: {channels or 'none'}; rescore: "
-              f"{spec.scoring or 'no'}; settings (--agent-set KEY=VALUE):")
+              f"{spec.scoring or 'no'}; on the batch engine: {_batched(spec.batched)}")
+        print("  settings (--agent-set KEY=VALUE):")
         for f in field_specs(spec.settings):
             default = f.default if not isinstance(f.default, tuple) else list(f.default)
             bounds = f" {f.interval}" if f.interval else ""

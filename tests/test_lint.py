@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ["swarm_common", "swarm_ros", "sim_server", "robot_agent", "swarmlab", "benchmarks",
-            "examples/cma_es/swarmlab_cma_es"]
+            "examples/cma_es/swarmlab_cma_es", "examples/gym_xnes/swarmlab_gym_xnes"]
 
 
 def test_ruff() -> None:

@@ -14,7 +14,8 @@ What a learner *declares* is one `LearnerSpec`, read by everything that runs or 
 its settings class (every field a `--set KEY=VALUE`, a `./swarm run --agent-set` and a ROS
 parameter of the agent node), how to build it, its schedule (`Learner.total_evaluations`),
 how its final performance is computed from its Evaluations (`LearnerSpec.final`), how its
-learning curve is drawn, and how many exchange channels it uses.
+learning curve is drawn, how many exchange channels it uses, and, optionally, its batched form
+on the batch engine (`LearnerSpec.batched`; without one the generic driver runs it there).
 
 Learners are found through the Python entry-point group ``swarmlab.learners``: an entry point
 names a `LearnerSpec` object (``name = "package.module:SPEC"``). The lab's own three (`pso`,
@@ -26,6 +27,7 @@ raises `ConfigError` naming the choices. Pure: no ROS.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
@@ -222,6 +224,13 @@ class LearnerSpec:
     # PSO), "reward" (the mean per-step reward, each command judged on the next scan, as the
     # Q-learners) or "" (the learner scores otherwise: not re-scored).
     scoring: Literal["evaluation", "reward", ""] = ""
+    # Its batched form on the batch engine (`./swarm repro leaderboard`): a function of a
+    # `swarmlab.repro.generic.BatchJob` returning `swarmlab.repro.generic.BatchedRuns`, or
+    # None where it does not cover the job (then the generic driver runs it). Given as the
+    # function or as its import path "package.module:function", imported only when used (the
+    # agent node never loads it). None: no batched form, the generic driver
+    # (`swarmlab.repro.generic`) runs the learner's instances step by step.
+    batched: str | Callable[[Any], Any] | None = None
 
     def setting_names(self) -> list[str]:
         return [f.name for f in dataclasses.fields(self.settings)]
@@ -229,6 +238,25 @@ class LearnerSpec:
     def settings_from(self, values: Mapping[str, Any]) -> Any:
         """The settings of a run's recorded configuration (its `learner` section)."""
         return from_mapping(self.settings, dict(values))
+
+    def batched_form(self) -> Callable[[Any], Any] | None:
+        """The batched form as a function (imported if named by path), or None; ConfigError
+        (one line) if its path does not name a function that imports."""
+        if self.batched is None or callable(self.batched):
+            return self.batched
+        module, sep, attribute = self.batched.partition(":")
+        try:
+            if not sep or not module or not attribute:
+                raise ValueError("expected 'package.module:function'")
+            form = getattr(importlib.import_module(module), attribute)
+        except Exception as exc:
+            why = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            raise ConfigError(f"learner {self.name!r}: its batched form {self.batched!r} does "
+                              f"not load ({why})") from None
+        if not callable(form):
+            raise ConfigError(f"learner {self.name!r}: its batched form {self.batched!r} is a "
+                              f"{type(form).__name__}, not a function")
+        return form  # type: ignore[no-any-return]
 
 
 # --- the registry -----------------------------------------------------------------------------

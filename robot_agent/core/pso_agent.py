@@ -334,4 +334,5 @@ SPEC = LearnerSpec(
             "Section III; ring neighbourhood, personal bests shared over ROS)",
     settings=PsoSettings, build=_build, final=final_tests("the swarm's best on each robot"),
     curve="shared-best", scoring="evaluation",
-    channels=lambda s: int(s.particles), learning_kinds=("candidate", "reevaluation"))
+    channels=lambda s: int(s.particles), learning_kinds=("candidate", "reevaluation"),
+    batched="swarmlab.repro.leaderboard:table4_pso")  # Table IV's CC row (the batch engine)

@@ -15,12 +15,20 @@ as the on-board learner: with one arena and one robot it makes the same world ca
 Seeds: run r's learner of robot i draws from ``generator(seed + r, "agent.<name>", i)``, the
 stream of robot i's agent in a ROS run with ``--seed seed + r``; the engine from
 ``world_seed``.
+
+`BatchJob` is what the leaderboard asks of a learner on the batch engine, and `BatchedRuns`
+what it gets back, from the learner's batched form (`LearnerSpec.batched`) or, without one,
+from `run_generic` here. `summarise` turns every Evaluation of a batch of runs into a
+`BatchedRuns`, with the learner's own kind of curve (`LearnerSpec.curve`): "mean", the mean
+fitness of the learning evaluations against evaluation time per robot; "shared-best", the
+best value shared so far after each iteration (PSO's swarm best, Fig. 3).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -29,13 +37,16 @@ from robot_agent.core.learner import (
     EvaluationResult,
     FinalPerformance,
     LearnerSpec,
+    SharedBest,
     Sharing,
 )
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
+from swarmlab.bag.curves import moving_mean
 
-__all__ = ["GenericResult", "run_learner"]
+__all__ = ["BatchJob", "BatchedRuns", "GenericResult", "run_generic", "run_learner",
+           "summarise"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +56,7 @@ class GenericResult:
     evaluations: list[list[list[EvaluationResult]]]  # [run][robot] in order
     finals: list[FinalPerformance]  # per run, as the learner defines it
     steps: int  # engine steps taken
+    shared: list[list[SharedBest]] = field(default_factory=list)  # [run]: what was shared
 
     def final_values(self) -> np.ndarray:
         """One value per run: the mean of its final performance's values (NaN if none)."""
@@ -72,6 +84,7 @@ def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: 
         learners.append(row)
     evaluations: list[list[list[EvaluationResult]]] = [[[] for _ in range(robots)]
                                                        for _ in range(runs)]
+    shared_of: list[list[SharedBest]] = [[] for _ in range(runs)]
     # Which learners share (a Protocol check is slow: once, not per step).
     sharing = [[a if isinstance(a, Sharing) else None for a in row] for row in learners]
     last_id = np.zeros((runs, robots), dtype=np.int64)
@@ -99,6 +112,7 @@ def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: 
                 wheels[r, i] = (out.left, out.right)
                 evaluations[r][i] += out.finished
                 shared += [(i, s) for s in out.share]
+                shared_of[r] += out.share
                 if out.evaluation != last_id[r, i]:
                     last_id[r, i] = out.evaluation
                     repose[r, i] = not agent.done
@@ -115,4 +129,125 @@ def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: 
     world.close()
     expected = [[int(a.total_evaluations) for a in row] for row in learners]
     finals = [spec.final(evaluations[r], settings, expected[r]) for r in range(runs)]
-    return GenericResult(evaluations, finals, step)
+    return GenericResult(evaluations, finals, step, shared_of)
+
+
+@dataclass(frozen=True)
+class BatchJob:
+    """`runs` independent runs of one learner with `robots` robots each, on the batch engine.
+
+    `settings` are the learner's for this job; `defaults` says they are its defaults (nothing
+    was set), which a batched form that reproduces one fixed protocol (the paper's Table IV
+    rows) needs. `runs` None: the form's own number (the paper's per row; `DEFAULT_RUNS`
+    otherwise). `scale` scales a fixed protocol's schedule (the paper's rows); a form of the
+    learner's own settings may ignore it, as the generic driver does.
+    """
+
+    spec: LearnerSpec
+    settings: Any
+    defaults: bool
+    robots: int
+    runs: int | None
+    seed: int
+    scale: float = 1.0
+    evaluation_steps: int = 625
+
+    DEFAULT_RUNS = 20
+
+    @property
+    def run_count(self) -> int:
+        return self.DEFAULT_RUNS if self.runs is None else int(self.runs)
+
+    @property
+    def world(self) -> WorldConfig:
+        """The engine's world: the default world with `robots` robots."""
+        return WorldConfig(robots=self.robots)
+
+    @property
+    def world_seed(self) -> int:
+        """The engine's seed: ``generator(seed, "leaderboard.world.<name>", robots)``."""
+        return int(generator(self.seed, f"leaderboard.world.{self.spec.name}",
+                             self.robots).integers(2**62))
+
+    def rng(self, run: int, robot: int) -> np.random.Generator:
+        """The learner's generator of robot `robot` in run `run`: that of its agent in a ROS
+        run with ``--seed seed + run``."""
+        return generator(self.seed + run, f"agent.{self.spec.name}", robot)
+
+    def context(self, run: int, robot: int) -> AgentContext:
+        """The `AgentContext` its agent would be built with."""
+        return AgentContext(robot, self.robots, self.seed + run, self.evaluation_steps,
+                            self.rng(run, robot))
+
+
+@dataclass(frozen=True)
+class BatchedRuns:
+    """One learner's runs on the batch engine, as the leaderboard reports them."""
+
+    final: np.ndarray  # (runs,) final performance per run, as the learner defines it (NaN: none)
+    curve_t: np.ndarray  # evaluation time per robot (s) of each point of the curve
+    curve_y: np.ndarray  # the learner's own curve (LearnerSpec.curve), mean over runs
+    budget_s: float  # evaluation time per robot, learning and tests
+    how: str  # e.g. "batched (table4 row pso-cc-4)", "generic driver"
+
+
+def _mean_curve(spec: LearnerSpec, result: GenericResult, t_e: float,
+                window: int) -> tuple[np.ndarray, np.ndarray]:
+    learning = set(spec.learning_kinds)
+    per_run_robot = [[e.fitness for e in evs if not learning or e.kind in learning]
+                     for run in result.evaluations for evs in run]
+    n = min((len(v) for v in per_run_robot), default=0)
+    if not n:
+        return np.zeros(0), np.zeros(0)
+    y = moving_mean(np.mean([v[:n] for v in per_run_robot], axis=0), window)
+    return np.arange(1, n + 1) * t_e, y
+
+
+def _shared_best_curve(spec: LearnerSpec, result: GenericResult,
+                       t_e: float) -> tuple[np.ndarray, np.ndarray]:
+    learning = set(spec.learning_kinds)
+    xs, ys = [], []
+    for run, bests in zip(result.evaluations, result.shared, strict=True):
+        per_iteration: dict[int, dict[int, float]] = {}
+        for b in bests:
+            per_iteration.setdefault(b.iteration, {})[b.particle] = b.fitness
+        latest: dict[int, float] = {}
+        x, y = [], []
+        for it in sorted(per_iteration):
+            latest.update(per_iteration[it])  # a channel not heard of keeps its last best
+            done = [sum(1 for e in evs if (not learning or e.kind in learning)
+                        and e.iteration <= it) for evs in run]
+            x.append(t_e * float(np.mean(done)))  # evaluation time per robot (Eq. 8)
+            y.append(max(latest.values()))
+        xs.append(x)
+        ys.append(y)
+    n = min((len(x) for x in xs), default=0)
+    if not n:
+        return np.zeros(0), np.zeros(0)
+    return (np.mean([x[:n] for x in xs], axis=0), np.mean([y[:n] for y in ys], axis=0))
+
+
+def summarise(spec: LearnerSpec, result: GenericResult, evaluation_steps: int, how: str, *,
+              period: float | None = None, window: int = 20) -> BatchedRuns:
+    """`BatchedRuns` of every Evaluation of a batch of runs (the generic driver's, or a batched
+    form's in the same layout): final values as the learner defines them, its own kind of
+    curve ("mean": a `window`-point moving mean of the learning evaluations' fitness;
+    "shared-best": the best shared value after each iteration, from `result.shared`), and
+    the budget, the evaluations of the busiest robot. Time: `evaluation_steps` x `period`
+    (default: the default world's control period) per evaluation."""
+    t_e = evaluation_steps * (WorldConfig().control_period if period is None else period)
+    if spec.curve == "shared-best" and result.shared and any(result.shared):
+        t, y = _shared_best_curve(spec, result, t_e)
+    else:
+        t, y = _mean_curve(spec, result, t_e, window)
+    evaluations = max((len(evs) for run in result.evaluations for evs in run), default=0)
+    return BatchedRuns(result.final_values(), t, y, evaluations * t_e, how)
+
+
+def run_generic(job: BatchJob, *, max_steps: int | None = None) -> BatchedRuns:
+    """The job through the generic driver: `run_learner` with the job's seeds, summarised."""
+    res = run_learner(job.spec, job.settings, job.world, job.run_count, job.seed,
+                      job.world_seed, evaluation_steps=job.evaluation_steps,
+                      max_steps=max_steps)
+    return summarise(job.spec, res, job.evaluation_steps, "generic driver")
+

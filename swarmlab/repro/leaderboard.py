@@ -5,21 +5,26 @@
 
 For each learner and robot count, `runs` independent runs on the batch engine, each robot
 learning with the learner's own schedule, then its final performance as the learner defines
-it (`LearnerSpec.final`), one value per run. The paper's three learners run through their
-batched forms, exactly as `repro table4` runs their rows (same seeds policy, same numbers:
-pso is the CC row, qlearn-table and qlearn-nn the Q rows); every other learner through the
-generic driver (`swarmlab.repro.generic`), one instance per robot.
+it (`LearnerSpec.final`), one value per run. A learner runs through the batched form its spec
+declares (`LearnerSpec.batched`) where it has one that covers the job, and otherwise through
+the generic driver (`swarmlab.repro.generic`), one instance per robot. The paper's three
+declare theirs here: their Table IV rows, run exactly as `repro table4` runs them (same seeds
+policy, same numbers: pso is the CC row, qlearn-table and qlearn-nn the Q rows), at their
+default settings (with `--set`, or a robot count without a row, the generic driver runs
+them).
 
 Per entry: final performance (mean +- std over runs), the evaluation time each robot spent
-learning (its budget; the paper's PSO and Q rows are the yardstick), the learning curve
-against evaluation time per robot, the time to 90 % of the final level, and the Mann-Whitney
-p-value against the paper's best row of the same robot count (PSO CC: 0.82 with 1 robot,
-0.73 with 4), which is always run. Writes `leaderboard.md`, `leaderboard.csv` and
+learning (its budget; the paper's PSO and Q rows are the yardstick), the learning curve of the
+learner's own kind (`LearnerSpec.curve`: "mean", the moving mean of its learning evaluations'
+fitness; "shared-best", the best shared value after each iteration) against evaluation time
+per robot, the time at which that curve first reaches 90 % of the final level, and the
+Mann-Whitney p-value against the paper's best row of the same robot count (PSO CC: 0.82 with
+1 robot, 0.73 with 4), which is always run. Writes `leaderboard.md`, `leaderboard.csv` and
 `leaderboard.png` into `--out`.
 
-Seeds: paper rows as `repro table4` (``--seed``); a plug-in's run r takes the agents'
+Seeds: paper rows as `repro table4` (``--seed``); any other learner's run r takes the agents'
 streams of a ROS run with seed ``seed + r`` and the engine ``generator(seed,
-"leaderboard.world.<name>", robots)``.
+"leaderboard.world.<name>", robots)`` (`generic.BatchJob`), batched or not.
 """
 
 from __future__ import annotations
@@ -34,90 +39,112 @@ from typing import Any
 
 import numpy as np
 
-from robot_agent.core.learner import LearnerSpec, learner, learners
+from robot_agent.core.learner import learner, learners
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError
 from swarm_common.params import parse_overrides
-from swarm_common.rng import generator
 from swarmlab.bag.curves import moving_mean
-from swarmlab.repro.generic import run_learner
+from swarmlab.repro.generic import BatchedRuns, BatchJob, run_generic
 from swarmlab.repro.stats import mann_whitney, summarise
 from swarmlab.repro.table4 import ROW_BY_KEY, Settings, run_row
 
-__all__ = ["Entry", "add_leaderboard_arguments", "leaderboard_main", "run_entry"]
+__all__ = ["Entry", "add_leaderboard_arguments", "job_of", "leaderboard_main", "run_entry",
+           "table4_pso", "table4_qnet", "table4_qtable"]
 
-# The paper's learners and their batched forms: the Table IV row of a robot count.
-_PAPER_ROWS = {"pso": "pso-cc-{n}", "qlearn-table": "qtable-{n}", "qlearn-nn": "qnet-{n}"}
 _PERIOD = WorldConfig().control_period  # s: the batch engine's worlds use the default
 
 
 @dataclass
 class Entry:
-    """One learner with one robot count: per-run final values and the mean learning curve."""
+    """One learner with one robot count: per-run final values and its mean learning curve."""
 
     name: str
     robots: int
     final: np.ndarray  # one value per run
     curve_t: np.ndarray  # evaluation time per robot (s)
-    curve_y: np.ndarray  # mean fitness of the learning evaluations there
+    curve_y: np.ndarray  # the learner's own curve there (`curve`), mean over runs
     budget_s: float  # evaluation time per robot, learning and tests
     how: str  # "batched (table4 row pso-cc-4)" or "generic driver"
+    curve: str = "mean"  # its kind, LearnerSpec.curve: "mean" or "shared-best"
 
     @property
     def time_to_90(self) -> float:
-        """Evaluation time per robot at which the curve first reaches 90 % of the mean final
-        performance (NaN if it never does)."""
+        """Evaluation time per robot at which the learner's own curve first reaches 90 % of
+        the mean final performance (NaN if it never does)."""
         if not np.isfinite(self.final).any():
             return math.nan
         hit = np.nonzero(self.curve_y >= 0.9 * float(np.nanmean(self.final)))[0]
         return float(self.curve_t[hit[0]]) if len(hit) else math.nan
 
 
-def _paper_entry(name: str, robots: int, settings: Settings) -> Entry:
-    row = ROW_BY_KEY[_PAPER_ROWS[name].format(n=robots)]
-    res = run_row(row, settings)
-    a = res.arrays
+# --- the paper's learners' batched form: their Table IV rows ----------------------------------
+def _table4_row(pattern: str, job: BatchJob) -> BatchedRuns | None:
+    """The Table IV row `pattern` (e.g. "pso-cc-{n}") for the job's robot count, run as `repro
+    table4` runs it; None (the generic driver then) for settings other than the learner's
+    defaults, or a robot count without a row."""
+    row = ROW_BY_KEY.get(pattern.format(n=job.robots))
+    if row is None or not job.defaults:
+        return None
+    settings = Settings(seed=job.seed, runs=job.runs, scale=job.scale,
+                        evaluation_steps=job.evaluation_steps)
+    a = run_row(row, settings).arrays
+    t_e = settings.evaluation_steps * _PERIOD
     if row.algorithm == "pso":
-        # history (iterations, runs): the swarm best after each iteration, at the evaluation
-        # time per robot `wall_clock_time` (Eq. 8).
+        # history (iterations, runs): the swarm best after each iteration (the shared-best
+        # curve), at the evaluation time per robot `wall_clock_time` (Eq. 8).
         y = np.nanmean(a["history"], axis=1)
         t = np.asarray(a["wall_clock_time"], dtype=np.float64)
-        t_e = settings.evaluation_steps * _PERIOD
         budget = float(t[-1]) + settings.final_evaluations * t_e
     else:
-        reward = a["reward"]  # (runs, robots, episodes)
+        reward = a["reward"]  # (runs, robots, episodes): the mean curve
         y = moving_mean(reward.mean(axis=(0, 1)), 20)
-        t = (np.arange(1, reward.shape[2] + 1) * settings.evaluation_steps * _PERIOD)
+        t = np.arange(1, reward.shape[2] + 1) * t_e
         budget = float(t[-1])
-    return Entry(name, robots, np.asarray(a["final"], dtype=np.float64), t, y, budget,
-                 f"batched (table4 row {row.key})")
+    return BatchedRuns(np.asarray(a["final"], dtype=np.float64), t, y, budget,
+                       f"batched (table4 row {row.key})")
 
 
-def _generic_entry(spec: LearnerSpec, values: dict[str, Any], robots: int, runs: int,
-                   seed: int, evaluation_steps: int) -> Entry:
-    settings = spec.settings_from(values)
-    world_seed = int(generator(seed, f"leaderboard.world.{spec.name}", robots).integers(2**62))
-    res = run_learner(spec, settings, WorldConfig(robots=robots), runs, seed, world_seed,
-                      evaluation_steps=evaluation_steps)
-    t_e = evaluation_steps * _PERIOD
-    learning = set(spec.learning_kinds)
-    per_run_robot = [[e.fitness for e in evs if not learning or e.kind in learning]
-                     for run in res.evaluations for evs in run]
-    n = min((len(v) for v in per_run_robot), default=0)
-    y = moving_mean(np.mean([v[:n] for v in per_run_robot], axis=0), 20) if n else np.zeros(0)
-    budget = max((len(evs) for run in res.evaluations for evs in run), default=0) * t_e
-    return Entry(spec.name, robots, res.final_values(), np.arange(1, n + 1) * t_e, y, budget,
-                 "generic driver")
+def table4_pso(job: BatchJob) -> BatchedRuns | None:
+    """pso's batched form (`LearnerSpec.batched`): Table IV's PSO CC row."""
+    return _table4_row("pso-cc-{n}", job)
+
+
+def table4_qtable(job: BatchJob) -> BatchedRuns | None:
+    """qlearn-table's batched form: Table IV's table Q-learning row."""
+    return _table4_row("qtable-{n}", job)
+
+
+def table4_qnet(job: BatchJob) -> BatchedRuns | None:
+    """qlearn-nn's batched form: Table IV's network Q-learning row."""
+    return _table4_row("qnet-{n}", job)
+
+
+# --- one entry ----------------------------------------------------------------------------------
+def job_of(name: str, robots: int, runs: int | None, seed: int, scale: float,
+           overrides: dict[str, Any], evaluation_steps: int = 625) -> BatchJob:
+    """The `BatchJob` of one entry (ConfigError for a bad learner or setting)."""
+    spec = learner(name)
+    return BatchJob(spec, spec.settings_from(overrides), not overrides, robots, runs, seed,
+                    scale, evaluation_steps)
 
 
 def run_entry(name: str, robots: int, runs: int | None, seed: int, scale: float,
               overrides: dict[str, Any], evaluation_steps: int = 625) -> Entry:
-    """One learner at one robot count (ConfigError for a bad learner or setting)."""
-    spec = learner(name)
-    if name in _PAPER_ROWS and not overrides:
-        settings = Settings(seed=seed, runs=runs, scale=scale, evaluation_steps=evaluation_steps)
-        return _paper_entry(name, robots, settings)
-    return _generic_entry(spec, overrides, robots, runs or 20, seed, evaluation_steps)
+    """One learner at one robot count: through its batched form where it declares one that
+    covers the job, else through the generic driver (ConfigError for a bad learner, setting
+    or batched form)."""
+    job = job_of(name, robots, runs, seed, scale, overrides, evaluation_steps)
+    form = job.spec.batched_form()
+    res = form(job) if form is not None else None
+    if res is None:
+        res = run_generic(job)
+    elif not isinstance(res, BatchedRuns):
+        raise ConfigError(f"learner {name!r}: its batched form returned a "
+                          f"{type(res).__name__}, not a BatchedRuns")
+    return Entry(name, robots, np.asarray(res.final, dtype=np.float64),
+                 np.asarray(res.curve_t, dtype=np.float64),
+                 np.asarray(res.curve_y, dtype=np.float64), float(res.budget_s), res.how,
+                 job.spec.curve)
 
 
 def _fmt(x: float, digits: int = 3) -> str:
@@ -139,7 +166,7 @@ def write_report(entries: list[Entry], references: dict[int, Entry], out: Path,
         rows.append({"learner": e.name, "robots": e.robots, "runs": s.n,
                      "final_mean": s.mean, "final_std": s.std,
                      "budget_s_per_robot": e.budget_s, "time_to_90_s": e.time_to_90,
-                     "p_vs_paper_best": p, "how": e.how})
+                     "curve": e.curve, "p_vs_paper_best": p, "how": e.how})
     with open(out / "leaderboard.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -149,17 +176,20 @@ def write_report(entries: list[Entry], references: dict[int, Entry], out: Path,
              "Final performance as each learner defines it (PSO: its swarm best's final tests;"
              " Q-learning: the mean reward of the last episodes), one value per run. p: "
              "two-sided Mann-Whitney U against the paper's best row of the same robot count "
-             "(PSO CC). Budget: evaluation time per robot, learning and final tests.", "",
+             "(PSO CC). Budget: evaluation time per robot, learning and final tests. Time to "
+             "90 %: when the learner's own curve (mean: the moving mean of its learning "
+             "evaluations; shared-best: the best shared value per iteration) first reaches "
+             "90 % of its final level.", "",
              "| rank | learner | robots | runs | final (mean +- std) | budget per robot (s) "
-             "| time to 90 % (s) | p vs PSO CC | run by |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| time to 90 % (s) | curve | p vs PSO CC | run by |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     rank: dict[int, int] = {}
     for r in rows:
         rank[r["robots"]] = rank.get(r["robots"], 0) + 1
         lines.append(f"| {rank[r['robots']]} | {r['learner']} | {r['robots']} | {r['runs']} | "
                      f"{_fmt(r['final_mean'])} +- {_fmt(r['final_std'])} | "
                      f"{_fmt(r['budget_s_per_robot'], 0)} | {_fmt(r['time_to_90_s'], 0)} | "
-                     f"{_fmt_p(r['p_vs_paper_best'])} | {r['how']} |")
+                     f"{r['curve']} | {_fmt_p(r['p_vs_paper_best'])} | {r['how']} |")
     (out / "leaderboard.md").write_text("\n".join(lines) + "\n\n![curves](leaderboard.png)\n")
     if figures:
         _figure(entries, out / "leaderboard.png")
@@ -228,8 +258,8 @@ def _overrides(items: list[str], names: list[str]) -> dict[str, dict[str, Any]]:
 def leaderboard_main(args: argparse.Namespace) -> int:
     try:
         names = list(args.learners or learners())
-        for n in names:
-            learner(n)
+        for n in dict.fromkeys(["pso", *names]):
+            learner(n).batched_form()  # a declared form that does not load: one line, now
         for n in args.robots:
             try:
                 WorldConfig(robots=n)  # the world's own bound
