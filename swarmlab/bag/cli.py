@@ -4,6 +4,7 @@
     ./swarm bag verify PATH                       every CRC and record: intact, or what is damaged
     ./swarm bag curves PATH [PATH ...] -o curves.png   learning curves (several: mean +- std)
     ./swarm bag trajectories PATH -o traj.png [--start S --end S]   ground-truth paths
+    ./swarm bag replay PATH -o run.mp4 [--start S --end S --speed X --fps N]   a video
     ./swarm bag export PATH --csv DIR             one CSV per kind of topic
     ./swarm bag rescore PATH                      recompute every fitness from scans + commands
     ./swarm bag repair PATH [--out DIR]           a valid bag from every intact chunk
@@ -20,7 +21,9 @@ import dataclasses
 import json
 import os
 import sys
+import types
 
+from swarm_common.params import OneLineParser
 from swarmlab.bag.errors import BagError
 
 __all__ = ["add_bag_arguments", "bag_main", "main"]
@@ -52,6 +55,23 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--start", type=float, help="window start, simulated s (default: bag start)")
     p.add_argument("--end", type=float, help="window end, simulated s (default: bag end)")
+
+    p = sub.add_parser("replay", help="the arena from above as a video (.mp4 or .gif): "
+                       "robots, headings, IR rays, trails, evaluations")
+    p.error = types.MethodType(OneLineParser.error, p)  # type: ignore[method-assign]
+    p.add_argument("path", help="bag directory, run folder, or .mcap file")
+    p.add_argument("-o", "--output", required=True, help="video file to write: .mp4 or .gif")
+    p.add_argument("--start", type=float, help="from this simulated time, s (default: the "
+                   "first pose)")
+    p.add_argument("--end", type=float, help="to this simulated time, s (default: the last "
+                   "pose)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="playback factor: simulated s per s of video (default 1: real time)")
+    p.add_argument("--fps", type=float, default=25.0, help="frames per second of video "
+                   "(default 25; at most 50 for .gif)")
+    p.add_argument("--trail", type=float, default=20.0, metavar="S",
+                   help="seconds of path drawn behind each robot (default 20: one "
+                        "evaluation; 0: none)")
 
     p = sub.add_parser("export", help="one CSV per kind of topic")
     p.add_argument("path")
@@ -125,6 +145,18 @@ def _trajectories(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from swarmlab.bag.replay import check_options, write_replay
+
+    check_options(args.output, args.start, args.end, args.speed, args.fps, args.trail)
+    done = write_replay(args.path, args.output, args.start, args.end, args.speed, args.fps,
+                        args.trail)
+    print(f"wrote {args.output}: {done['frames']} frames ({done['video_s']:.1f} s of video at "
+          f"{done['fps']:g} fps, x{done['speed']:g}), t = {done['start_s']:.1f} - "
+          f"{done['end_s']:.1f} s, {done['robots']} robots, in {done['seconds']:.1f} s")
+    return 0
+
+
 def _export(args: argparse.Namespace) -> int:
     from swarmlab.bag.export import export_csv
     from swarmlab.bag.reader import open_bag
@@ -155,8 +187,8 @@ def _repair(args: argparse.Namespace) -> int:
 
 
 _COMMANDS = {"info": _info, "verify": _verify, "curves": _curves,
-             "trajectories": _trajectories, "export": _export, "rescore": _rescore,
-             "repair": _repair}
+             "trajectories": _trajectories, "replay": _replay, "export": _export,
+             "rescore": _rescore, "repair": _repair}
 
 
 def _one_line(text: str) -> str:

@@ -99,8 +99,8 @@ class ViewState:
         """The mean fitness of the last `last` evaluations (None before the first)."""
         if not self.evaluations:
             return None
-        tail = list(self.evaluations)[-last:]
-        return float(sum(e.fitness for e in tail) / len(tail))
+        k = min(last, len(self.evaluations))  # from the deque's right end: O(k)
+        return float(sum(self.evaluations[-j].fitness for j in range(1, k + 1)) / k)
 
     def frame(self) -> dict[str, Any]:
         """Everything the page draws, as JSON-able values (rounded to 0.1 mm)."""
