@@ -1,10 +1,10 @@
 """A run's bag: writing it (for the recorder), reading, verifying, inspecting, plotting,
-re-scoring, repair.
+replaying as video, re-scoring, repair.
 
 Pure rosbags + mcap + numpy (+ matplotlib for the pictures): no ROS import, so the tools run
 on any machine with the bag alone. The layering runs one way: records (the MCAP format) ->
 findings -> summary -> chunk -> scan -> verify -> reader -> series ->
-info/curves/trajectories/export/rescore; definitions -> writer -> repair; all -> cli.
+info/curves/trajectories/replay/export/rescore; definitions -> writer -> repair; all -> cli.
 """
 
 from swarmlab.bag.errors import BagError, BagNotClosedError, DiskFullError, MissingDataError

@@ -73,8 +73,15 @@ def _run(out: Path, args: list[str]) -> Iterator[subprocess.Popen[bytes]]:
     """`python -m swarmlab run ARGS --out OUT`; on the way out, it and every process in its
     processes.json are killed by pid if still there, whatever the test did."""
     cmd = [sys.executable, "-m", "swarmlab", "run", *args, "--seed", "3", "--out", str(out)]
-    runner = subprocess.Popen(cmd, env=toolchain.environment(), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, start_new_session=True)
+    # Under nohup (SIGHUP ignored, which a child inherits and the runner rightly keeps) the
+    # runner would never hear the SIGHUP this test sends: a handled signal is reset to the
+    # default in the child on exec, so handle it here while the runner starts.
+    previous = signal.signal(signal.SIGHUP, lambda *_: None)
+    try:
+        runner = subprocess.Popen(cmd, env=toolchain.environment(), stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, start_new_session=True)
+    finally:
+        signal.signal(signal.SIGHUP, previous)
     try:
         yield runner
     finally:
