@@ -27,16 +27,17 @@ _ANGLES = KHEPERA.sensor_angles
 
 
 def ray_segments(pose: np.ndarray, proximity: np.ndarray) -> np.ndarray:
-    """(9, 4) segments x0, y0, x1, y1 of the IR rays of a robot at pose (x, y, theta) that
-    reads `proximity` (9, in [0, 1]): from the body surface out to the sensed obstacle
-    (1 - p) * PROXIMITY_RANGE away, or to the full range when nothing is sensed (p = 0)."""
-    x, y, theta = (float(v) for v in pose[:3])
-    a = theta + _ANGLES
-    c, s = np.cos(a), np.sin(a)
+    """(..., 9, 4) segments x0, y0, x1, y1 of the IR rays of robots at poses (..., 3) (x, y,
+    theta) that read `proximity` (..., 9, in [0, 1]): from the body surface out to the sensed
+    obstacle (1 - p) * PROXIMITY_RANGE away, or to the full range when nothing is sensed."""
+    pose = np.asarray(pose, dtype=np.float64)
     p = np.clip(np.nan_to_num(np.asarray(proximity, dtype=np.float64), nan=0.0), 0.0, 1.0)
+    a = pose[..., 2:3] + _ANGLES
+    c, s = np.cos(a), np.sin(a)
     r0 = KHEPERA.sensor_radius
     r1 = r0 + (1.0 - p) * PROXIMITY_RANGE
-    return np.column_stack([x + r0 * c, y + r0 * s, x + r1 * c, y + r1 * s])
+    x, y = pose[..., 0:1], pose[..., 1:2]
+    return np.stack([x + r0 * c, y + r0 * s, x + r1 * c, y + r1 * s], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -103,19 +104,24 @@ class ViewState:
         return float(sum(self.evaluations[-j].fitness for j in range(1, k + 1)) / k)
 
     def frame(self) -> dict[str, Any]:
-        """Everything the page draws, as JSON-able values (rounded to 0.1 mm)."""
+        """Everything the page draws, as JSON-able values (rounded to 0.1 mm), built with
+        whole-array operations (the viewer makes 20 a second on the run's cores)."""
+        n = self.robots
+        poses = self.poses[:n]
+        prox = np.zeros((n, len(_ANGLES)))
+        for i, p in self.proximity.items():
+            if i < n:
+                prox[i] = p
+        rays = ray_segments(poses, prox)
+        xyt = np.round(poses, 4).tolist()
+        rays_out = np.round(rays, 4).tolist()
+        prox_out = np.round(np.clip(np.nan_to_num(prox, nan=0.0), 0.0, 1.0), 3).tolist()
         robots = []
-        for i in range(self.robots):
-            pose = self.poses[i]
-            prox = self.proximity.get(i, np.zeros(len(_ANGLES)))
-            rays = ray_segments(pose, prox)
+        for i in range(n):
             last = self.last.get(i)
             robots.append({
-                "robot": i,
-                "x": round(float(pose[0]), 4), "y": round(float(pose[1]), 4),
-                "theta": round(float(pose[2]), 4),
-                "proximity": [round(float(v), 3) for v in prox],
-                "rays": [[round(float(v), 4) for v in ray] for ray in rays],
+                "robot": i, "x": xyt[i][0], "y": xyt[i][1], "theta": xyt[i][2],
+                "proximity": prox_out[i], "rays": rays_out[i],
                 "evaluation": self.under_way(i),
                 "last_fitness": None if last is None else round(last.fitness, 4),
             })
