@@ -103,8 +103,8 @@ def pingpong_argv(robots: int, steps: int) -> list[str]:
 def measure(server: list[str], robots: int, steps: int, timeout: float = 600.0,
             viewer: bool = False) -> Measurement:
     """Run `server` (argv of `python -m`) with `robots` scripted agents for `steps` steps;
-    with `viewer`, a live viewer watched by a WebSocket client too (the server should wait
-    for one extra scan reader, the viewer's, so that it watches every measured step)."""
+    with `viewer`, a live viewer watched by a WebSocket client too (both started first, so
+    that the viewer is there by the time the agents are)."""
     with DomainLease() as lease, tempfile.TemporaryDirectory() as logs:
         group = ProcessGroup(env=ros_environment(lease.domain), log_dir=Path(logs))
         watcher: _Watcher | None = None
@@ -245,10 +245,9 @@ def _viewer_main(args: argparse.Namespace) -> int:
     for n in args.robots:
         alone: list[Measurement] = []
         watched: list[Measurement] = []
-        for _ in range(args.repeats):  # watched: the world waits for the viewer's readers
+        for _ in range(args.repeats):
             alone.append(measure(world_argv(n, args.steps), n, args.steps))
-            watched.append(measure(world_argv(n, args.steps, "extra_subscribers=1"), n,
-                                   args.steps, viewer=True))
+            watched.append(measure(world_argv(n, args.steps), n, args.steps, viewer=True))
         ratios = [w.steps_per_s / a.steps_per_s for w, a in zip(watched, alone, strict=True)]
         a_med = statistics.median(m.steps_per_s for m in alone)
         w_med = statistics.median(m.steps_per_s for m in watched)

@@ -7,6 +7,9 @@ Topics (robot i = 0 .. robots-1):
   /robot_<i>/cmd_vel     geometry_msgs/Twist      real-time driving by any ROS client
   /world/poses           geometry_msgs/PoseArray  ground truth (x, y, heading), every
                                                   `poses_every` steps (while subscribed)
+  /world/snapshot        swarm_msgs/WorldSnapshot poses and scans of one step, at most
+                                                  `snapshot_rate` per wall second (while
+                                                  subscribed): what viewers read
   /world/status          diagnostic_msgs/DiagnosticStatus  step, misses, rejected commands, lost
   /diagnostics           diagnostic_msgs/DiagnosticArray   the same, with levels, per robot
 
@@ -33,7 +36,7 @@ from geometry_msgs.msg import Pose, PoseArray, Twist
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
-from swarm_msgs.msg import ProximityScan, WheelSpeeds
+from swarm_msgs.msg import ProximityScan, WheelSpeeds, WorldSnapshot
 
 from sim_server.commands import CommandGate
 from sim_server.main import ros_settings
@@ -49,6 +52,7 @@ from swarm_ros.topics import (
     QOS,
     QOS_ALIVE,
     QOS_LIVE,
+    SNAPSHOT,
     STATUS,
     cmd_vel_topic,
     proximity_topic,
@@ -112,6 +116,9 @@ class WorldServer(Node):
         self.clock_pub = self.create_publisher(Clock, "/clock", QOS_ALIVE)
         self.clock = Clock()
         self.poses_pub = self.create_publisher(PoseArray, POSES, QOS)
+        self.snapshot_pub = self.create_publisher(WorldSnapshot, SNAPSHOT, 1)
+        self.snapshot = WorldSnapshot()
+        self._next_snapshot = 0.0
         self.status_pub = self.create_publisher(DiagnosticStatus, STATUS, 10)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self.scan_pubs = [self.create_publisher(ProximityScan, proximity_topic(i), QOS)
@@ -211,6 +218,16 @@ class WorldServer(Node):
         every = self.server.poses_every
         if every and step % every == 0 and self.poses_pub.get_subscription_count():
             self.poses_pub.publish(self._poses_message(sec, nsec))
+        rate = self.server.snapshot_rate
+        if rate and (now := time.monotonic()) >= self._next_snapshot:
+            self._next_snapshot = now + 1.0 / rate  # throttled by the wall clock: what is
+            if self.snapshot_pub.get_subscription_count():  # published, not the run
+                snap = self.snapshot
+                snap.header.stamp.sec, snap.header.stamp.nanosec = sec, nsec
+                snap.step = step
+                snap.poses = self.world.poses()[:, :3].ravel().tolist()
+                snap.proximity = proximity.ravel()
+                self.snapshot_pub.publish(snap)
 
     def _poses_message(self, sec: int, nsec: int) -> PoseArray:
         msg = self.pose_array

@@ -28,6 +28,9 @@ class ServerConfig:
     command_expiry: float = 0.5
     # Publish /world/poses every this many steps, while some reader subscribes (0: never).
     poses_every: int = 1
+    # Publish /world/snapshot (poses and scans of one step, for viewers) at most this many
+    # times a wall second, while some reader subscribes (0: never).
+    snapshot_rate: float = 20.0
     # Stop after this many steps (0: run until stopped).
     max_steps: int = 0
     # Lockstep: also wait for this many more readers of every scan topic (e.g. 1 for the
@@ -50,6 +53,7 @@ class ServerConfig:
         check_range(name, "startup_timeout", self.startup_timeout, 0.0, 86400.0, low_open=True)
         check_range(name, "command_expiry", self.command_expiry, 0.0, 60.0, low_open=True)
         check_range(name, "poses_every", self.poses_every, 0, 10**9)
+        check_range(name, "snapshot_rate", self.snapshot_rate, 0.0, 1000.0)
         check_range(name, "max_steps", self.max_steps, 0, 2**62)
         check_range(name, "extra_subscribers", self.extra_subscribers, 0, 100)
         if len(self.initial_poses) % 3:

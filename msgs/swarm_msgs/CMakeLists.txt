@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ParticleBest.msg"
   "msg/Evaluation.msg"
   "msg/RunInfo.msg"
+  "msg/WorldSnapshot.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

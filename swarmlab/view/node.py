@@ -2,11 +2,14 @@
 
     ./swarm view [--domain N] [--port 8765] [--http-port 8080] [--rate 20]
 
-A ROS node like any other on the run's domain. Its readers are best effort with a history
-of one (the world's reliable writers never wait for them) and it never spins an executor:
-every 1/rate s it takes the newest poses and scans that DDS kept for it, and every new
-Evaluation, so a viewer costs the lockstep loop a reader, not a Python callback per
-message (`./swarm bench lockstep --viewer` measures it). Robots are found from the poses.
+A ROS node like any other on the run's domain. It reads the world's `/world/snapshot`
+(poses and scans of one step, which the world publishes at most `snapshot_rate` times a
+wall second and only while someone subscribes) rather than every step's poses and scans:
+those come at the lockstep rate, thousands a second, and receiving them took the viewer
+more CPU than drawing. Its reader is best effort with a history of one, and it never spins
+an executor: every 1/rate s it takes the newest snapshot and every new Evaluation.
+`./swarm bench lockstep --viewer` measures what it costs the lockstep. Robots are found
+from the snapshot.
 
 It serves, with the Foxglove SDK (a well-kept implementation of the protocol Foxglove
 speaks; nothing of ours on the wire):
@@ -55,7 +58,8 @@ def add_view_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arena-size", type=float, default=None,
                    help="arena side in m (default: the world's arena_size parameter)")
     p.add_argument("--robots", type=int, default=0,
-                   help="subscribe to robots 0..N-1 at once (default: as the poses show them)")
+                   help="subscribe to robots 0..N-1's evaluations at once (default: as the "
+                        "snapshots show them)")
     p.add_argument("--for", dest="duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this many wall seconds (default: until interrupted)")
 
@@ -116,58 +120,50 @@ def _serve_page(host: str, port: int, ws_port: int, state: ViewState) -> Threadi
 
 
 class Viewer:
-    """The ROS side: takes the newest messages at each frame (no executor, no callbacks)."""
+    """The ROS side: takes the newest snapshot and every new Evaluation at each frame (no
+    executor, no callbacks)."""
 
     def __init__(self, node: Any, state: ViewState) -> None:
-        from geometry_msgs.msg import PoseArray
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from swarm_msgs.msg import WorldSnapshot
 
-        from swarm_ros.topics import POSES, QOS
+        from swarm_ros.topics import QOS, SNAPSHOT
 
         self.node, self.state = node, state
-        self.latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
-                                 history=HistoryPolicy.KEEP_LAST,
-                                 durability=DurabilityPolicy.VOLATILE)
+        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                            history=HistoryPolicy.KEEP_LAST,
+                            durability=DurabilityPolicy.VOLATILE)
         self.history = QOS  # evaluations: every one, and those before we came
-        self.poses = node.create_subscription(PoseArray, POSES, lambda _m: None, self.latest)
-        self.robot_subs: list[tuple[Any, Any]] = []
+        self.snapshots = node.create_subscription(WorldSnapshot, SNAPSHOT, lambda _m: None,
+                                                  latest)
+        self.evaluation_subs: list[Any] = []
 
     def add_robots(self, robots: int) -> None:
-        from swarm_msgs.msg import Evaluation, ProximityScan
+        from swarm_msgs.msg import Evaluation
 
-        from swarm_ros.topics import evaluation_topic, proximity_topic
+        from swarm_ros.topics import evaluation_topic
 
-        nothing = lambda _m: None  # noqa: E731 (never called: messages are taken, not spun)
-        while len(self.robot_subs) < robots:
-            i = len(self.robot_subs)
-            self.robot_subs.append((
-                self.node.create_subscription(ProximityScan, proximity_topic(i), nothing,
-                                              self.latest),
-                self.node.create_subscription(Evaluation, evaluation_topic(i), nothing,
-                                              self.history)))
-
-    @staticmethod
-    def _take(sub: Any) -> Any:
-        """The newest message DDS holds for `sub`, or None."""
-        newest = None
-        while (got := sub.handle.take_message(sub.msg_type, False)) is not None:
-            newest = got[0]
-        return newest
+        while len(self.evaluation_subs) < robots:
+            self.evaluation_subs.append(self.node.create_subscription(
+                Evaluation, evaluation_topic(len(self.evaluation_subs)), lambda _m: None,
+                self.history))  # never called: messages are taken, not spun
 
     def poll(self) -> list[EvaluationPoint]:
         """Take what arrived since the last poll; the evaluations that finished."""
-        msg = self._take(self.poses)
-        if msg is not None:
-            poses = np.array([[p.position.x, p.position.y,
-                               2.0 * np.arctan2(p.orientation.z, p.orientation.w)]
-                              for p in msg.poses]).reshape(-1, 3)
-            stamp = msg.header.stamp
+        snap = None
+        sub = self.snapshots
+        while (got := sub.handle.take_message(sub.msg_type, False)) is not None:
+            snap = got[0]
+        if snap is not None:
+            poses = np.asarray(snap.poses, dtype=np.float64).reshape(-1, 3)
+            proximity = np.asarray(snap.proximity, dtype=np.float64).reshape(len(poses), -1)
+            stamp = snap.header.stamp
             self.state.on_poses(stamp.sec + stamp.nanosec * 1e-9, poses)
-            self.add_robots(len(msg.poses))
+            for i, p in enumerate(proximity):
+                self.state.on_scan(i, snap.step, p)
+            self.add_robots(len(poses))
         done: list[EvaluationPoint] = []
-        for i, (scans, evaluations) in enumerate(self.robot_subs):
-            if (scan := self._take(scans)) is not None:
-                self.state.on_scan(i, scan.step, np.asarray(scan.proximity))
+        for evaluations in self.evaluation_subs:
             while (got := evaluations.handle.take_message(evaluations.msg_type, False)):
                 e = got[0]
                 point = EvaluationPoint(robot=int(e.robot), evaluation=int(e.evaluation),

@@ -58,6 +58,39 @@ def _viewer(processes: ProcessGroup) -> tuple[Spawned, str, int]:
     return view, found[0].group(1), int(found[0].group(2))
 
 
+@pytest.mark.parametrize("rate", [10.0, 0.0])
+def test_the_world_publishes_snapshots_at_most_at_their_rate(processes, probe,
+                                                             rate: float) -> None:
+    from geometry_msgs.msg import PoseArray
+    from swarm_msgs.msg import WorldSnapshot
+
+    from swarm_ros.topics import POSES, QOS, SNAPSHOT
+
+    poses = probe.collect(PoseArray, POSES, QOS)
+    snaps = probe.collect(WorldSnapshot, SNAPSHOT, 1)
+    processes.spawn("world", ["sim_server", "--robots", "2", "--seed", "3",
+                              "--set", f"snapshot_rate={rate}"])
+    for i in range(2):
+        processes.spawn(f"agent_{i}", ["robot_agent.scripted", "--robot", str(i),
+                                       "--left", "0.5", "--right", "0.3"])
+    probe.spin_until(lambda: len(poses) > 500, 60, "500 steps")
+    t0, n0, k0 = time.monotonic(), len(snaps), len(poses)
+    probe.spin_until(lambda: len(poses) > k0 + 2000, 60, "2000 more steps")
+    elapsed, got = time.monotonic() - t0, len(snaps) - n0
+    if rate == 0:
+        assert not snaps
+        return
+    assert 1 <= got <= rate * elapsed + 2, (got, elapsed)  # not one per step (>= 2000)
+    by_step = {int(round((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9) / 0.032)): m
+               for m in poses}
+    snap = snaps[-1]
+    assert len(snap.poses) == 6 and len(snap.proximity) == 18
+    match = by_step[int(round((snap.header.stamp.sec + snap.header.stamp.nanosec * 1e-9)
+                              / 0.032))]
+    assert snap.poses[0] == pytest.approx(match.poses[0].position.x, abs=1e-12)
+    assert snap.poses[4] == pytest.approx(match.poses[1].position.y, abs=1e-12)
+
+
 def test_a_protocol_client_gets_the_scene_the_frames_and_the_evaluations(processes) -> None:
     from websockets.sync.client import connect
 
