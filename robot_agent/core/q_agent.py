@@ -227,7 +227,7 @@ class QTableAgent(QAgent):
                  episode_steps: int = 625) -> None:
         super().__init__(params, rng, episodes, episode_steps)
         self.table_params = params
-        self.table = qtable.init(params)
+        self.table = qtable.init(params, rng=rng)  # draws only with q_init_noise > 0
 
     def _observe(self, proximity: np.ndarray) -> Any:
         return int(qtable.encode_state(proximity, self.table_params.threshold))
@@ -238,6 +238,9 @@ class QTableAgent(QAgent):
 
     def _act(self, observed: Any) -> int:
         return int(qtable.act(self.rng, self.table, observed))
+
+    def _end_episode(self) -> None:
+        qtable.end_episode(self.table, self.table_params)
 
     def _learner_state(self) -> Any:
         return self.table

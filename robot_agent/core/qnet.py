@@ -20,6 +20,13 @@ their current value: zero error), then ``backprop_repeats`` (k = 4) gradient ste
 T <- max(T / 1.000007, temperature_min). After ``learning_episodes`` episodes (counted by
 `end_episode`) alpha is 0: the target equals the output and nothing more is learnt.
 
+Readings the paper leaves open (options, defaults as above; `./swarm repro ablation`):
+``outputs="raw"`` uses the sigmoid outputs as the Q-values themselves (no 1 / (1 - gamma)),
+with the unscaled target (1 - alpha) y + alpha (r + gamma max y') clipped to [0, 1], as a
+straightforward implementation would; ``schedule="episode"`` decays alpha and T once per
+episode (`end_episode`) instead of every step; ``init_scale`` and ``output_bias0`` (added
+to the output biases: > 0 is an optimistic start) set the initial network.
+
 Arrays have arbitrary leading ("run") dimensions: weights (..., 18, 9) etc.
 """
 
@@ -35,7 +42,7 @@ from robot_agent.core.controller import PROXIMITY_SENSORS
 from robot_agent.core.qtable import action_wheels as _table_action_wheels
 from robot_agent.core.qtable import check_levels
 from robot_agent.core.softmax import sample_softmax
-from swarm_common.config import check_range
+from swarm_common.config import ConfigError, check_range
 
 __all__ = [
     "Gradients",
@@ -77,9 +84,18 @@ class QNetParams:
     learning_rate: float = 0.1
     init_scale: float = 0.5  # initial weights and biases uniform in [-init_scale, init_scale]
     levels: tuple[float, ...] = (-1.0, 0.0, 1.0)  # speed levels per wheel
+    outputs: str = "scaled"  # "scaled": Q = y / (1 - gamma); "raw": Q = y, targets clipped to 1
+    schedule: str = "step"  # "step": alpha and T decay every step; "episode": once per episode
+    output_bias0: float = 0.0  # added to the initial output biases (> 0: optimistic values)
 
     def __post_init__(self) -> None:
         name = type(self).__name__
+        if self.outputs not in ("scaled", "raw"):
+            raise ConfigError(f"{name}.outputs = {self.outputs!r}: expected 'scaled' or 'raw'")
+        if self.schedule not in ("step", "episode"):
+            raise ConfigError(f"{name}.schedule = {self.schedule!r}: expected 'step' or "
+                              "'episode'")
+        check_range(name, "output_bias0", self.output_bias0, -100.0, 100.0)
         check_range(name, "hidden", self.hidden, 1, 10_000)
         check_range(name, "gamma", self.gamma, 0.0, 1.0, high_open=True)
         check_range(name, "alpha0", self.alpha0, 0.0, 1.0)
@@ -96,6 +112,15 @@ class QNetParams:
     @property
     def actions(self) -> int:
         return len(self.levels) ** 2
+
+    @property
+    def raw(self) -> bool:
+        return self.outputs == "raw"
+
+    @property
+    def divisor(self) -> float:
+        """Q = y / divisor: 1 - gamma (scaled outputs) or 1 (raw)."""
+        return 1.0 if self.raw else 1.0 - self.gamma
 
 
 @dataclass
@@ -137,11 +162,15 @@ def init(
     def draw(*dims: int) -> np.ndarray:
         return rng.uniform(-s, s, (*shape, *dims))
 
+    hidden_weights, hidden_bias, output_weights = draw(h, PROXIMITY_SENSORS), draw(h), draw(a, h)
+    output_bias = draw(a)
+    if params.output_bias0:
+        output_bias += params.output_bias0
     return QNetState(
-        hidden_weights=draw(h, PROXIMITY_SENSORS),
-        hidden_bias=draw(h),
-        output_weights=draw(a, h),
-        output_bias=draw(a),
+        hidden_weights=hidden_weights,
+        hidden_bias=hidden_bias,
+        output_weights=output_weights,
+        output_bias=output_bias,
         alpha=np.full(shape, params.alpha0 if params.learning_episodes > 0 else 0.0),
         temperature=np.full(shape, params.temperature0),
         steps=np.zeros(shape, dtype=np.int64),
@@ -202,7 +231,7 @@ def q_values(state: QNetState, params: QNetParams, proximity: np.ndarray) -> np.
     NumPy, broadcasting proximity against the learners; `act` computes the same compiled.
     """
     q = forward(state, proximity)[1]
-    np.divide(q, 1.0 - params.gamma, out=q)
+    np.divide(q, params.divisor, out=q)
     return q
 
 
@@ -248,7 +277,7 @@ def act(
     one uniform draw per run; no state change."""
     shape = state.alpha.shape
     q = np.empty((*shape, params.actions))
-    qnet_kernel.q_values(*_flat(state), _inputs(proximity, shape), 1.0 - params.gamma,
+    qnet_kernel.q_values(*_flat(state), _inputs(proximity, shape), params.divisor,
                          q.reshape(-1, params.actions))
     return sample_softmax(rng, q, state.temperature)
 
@@ -269,11 +298,15 @@ def q_target(
     proximity_next: np.ndarray,
 ) -> np.ndarray:
     """The scaled Q-learning target (...) of the chosen output, Eq. 9 in units of y:
-    (1 - alpha) y(s, a) + alpha ((1 - gamma) r + gamma max_a' y(s', a'))."""
+    (1 - alpha) y(s, a) + alpha ((1 - gamma) r + gamma max_a' y(s', a')); with raw outputs
+    (1 - alpha) y(s, a) + alpha (r + gamma max_a' y(s', a')) clipped to [0, 1]."""
     g, alpha = params.gamma, state.alpha
     y = forward(state, proximity)[1]
     y_a = np.take_along_axis(y, np.asarray(action)[..., None], axis=-1)[..., 0]
     bootstrap = forward(state, proximity_next)[1].max(axis=-1)
+    if params.raw:
+        target = (1.0 - alpha) * y_a + alpha * (np.asarray(reward) + g * bootstrap)
+        return np.clip(target, 0.0, 1.0)  # type: ignore[no-any-return]
     return (1.0 - alpha) * y_a + alpha * ((1.0 - g) * np.asarray(reward) + g * bootstrap)
 
 
@@ -293,23 +326,38 @@ def update(
     (`qnet_kernel.learn`, in closed form). Runs whose alpha is 0 do not learn (their target
     would equal their output: zero error).
     """
-    alpha, temperature, steps = state.alpha, state.temperature, state.steps
+    alpha, steps = state.alpha, state.steps
     shape = alpha.shape
     action_array = _per_learner(action, shape, np.int64)
     if action_array.size and (action_array.min() < 0 or action_array.max() >= params.actions):
         raise ValueError(f"action out of range [0, {params.actions}): {action!r}")
     qnet_kernel.learn(*_flat(state), alpha.reshape(-1), _inputs(proximity, shape), action_array,
                       _per_learner(reward, shape, np.float64), _inputs(proximity_next, shape),
-                      params.gamma, params.learning_rate, params.backprop_repeats)
-    learning = alpha > 0.0
-    np.divide(alpha, params.alpha_decay, out=alpha, where=learning)
-    np.divide(temperature, params.temperature_decay, out=temperature)
-    np.maximum(temperature, params.temperature_min, out=temperature)
+                      params.gamma, params.learning_rate, params.backprop_repeats, params.raw)
+    if params.schedule == "step":
+        _decay(state, params)
     steps += 1
 
 
+def _decay(state: QNetState, params: QNetParams, mask: np.ndarray | None = None) -> None:
+    """One step of both schedules (where ``mask``): alpha <- alpha / decay where it is > 0,
+    T <- max(T / decay, temperature_min)."""
+    alpha, temperature = state.alpha, state.temperature
+    learning = alpha > 0.0 if mask is None else (alpha > 0.0) & mask
+    np.divide(alpha, params.alpha_decay, out=alpha, where=learning)
+    if mask is None:
+        np.divide(temperature, params.temperature_decay, out=temperature)
+        np.maximum(temperature, params.temperature_min, out=temperature)
+    else:
+        np.copyto(temperature, np.maximum(temperature / params.temperature_decay,
+                                          params.temperature_min), where=mask)
+
+
 def end_episode(state: QNetState, params: QNetParams, mask: np.ndarray | None = None) -> None:
-    """Count one finished episode (in every run, or where ``mask``); learning stops (alpha = 0)
+    """Count one finished episode (in every run, or where ``mask``); with
+    ``schedule="episode"`` the one decay of alpha and T first; learning stops (alpha = 0)
     once ``learning_episodes`` episodes have ended."""
+    if params.schedule == "episode":
+        _decay(state, params, mask)
     np.add(state.episodes, 1, out=state.episodes, where=True if mask is None else mask)
     state.alpha[state.episodes >= params.learning_episodes] = 0.0

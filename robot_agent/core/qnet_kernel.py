@@ -174,11 +174,13 @@ def _forward_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarra
 def _learn_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
                  alpha: np.ndarray, c: int, x: np.ndarray, z: np.ndarray, h: np.ndarray,
                  y: np.ndarray, action: np.ndarray, reward: np.ndarray, x_next: np.ndarray,
-                 gamma: float, lr: float, repeats: int, s: np.ndarray) -> None:
+                 gamma: float, lr: float, repeats: int, s: np.ndarray, raw: bool) -> None:
     """One Q-learning step of every lane of chunk c whose alpha > 0, in place.
 
     z[c], h[c], y[c]: the forward pass of x[c] at the current weights (z, h are used as
-    scratch). ``s``: scratch (6, max(H, A, 6), LANES) (`scratch`).
+    scratch). ``s``: scratch (6, max(H, A, 6), LANES) (`scratch`). ``raw``: the target of
+    raw outputs (`qnet.QNetParams.outputs`), (1 - alpha) y + alpha (r + gamma max y')
+    clipped to [0, 1].
     """
     hidden, actions = w1.shape[2], w2.shape[2]
     learning = False
@@ -204,13 +206,22 @@ def _learn_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
     # monotonic: the max of the outputs is the sigmoid of the max pre-activation).
     _hidden(w1, b1, c, x_next, c, z_next, h_next)
     _outputs(w2, b2, c, h_next, acc)
-    for lane in range(LANES):
-        top = -np.inf
-        for o in range(actions):
-            top = max(top, acc[o, lane])
-        al = alpha[c, lane]
-        v[3, lane] = (1.0 - al) * v[1, lane] + al * (
-            (1.0 - gamma) * reward[c, lane] + gamma * sigmoid(top))
+    if raw:
+        for lane in range(LANES):
+            top = -np.inf
+            for o in range(actions):
+                top = max(top, acc[o, lane])
+            al = alpha[c, lane]
+            t = (1.0 - al) * v[1, lane] + al * (reward[c, lane] + gamma * sigmoid(top))
+            v[3, lane] = min(max(t, 0.0), 1.0)
+    else:
+        for lane in range(LANES):
+            top = -np.inf
+            for o in range(actions):
+                top = max(top, acc[o, lane])
+            al = alpha[c, lane]
+            v[3, lane] = (1.0 - al) * v[1, lane] + al * (
+                (1.0 - gamma) * reward[c, lane] + gamma * sigmoid(top))
     for j in range(hidden):
         for lane in range(LANES):
             delta_sum[j, lane] = 0.0
@@ -334,7 +345,7 @@ def _output_one(w2: np.ndarray, b2: np.ndarray, i: int, h: np.ndarray, o: int) -
 def _learn_one(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
                alpha: np.ndarray, i: int, x: np.ndarray, action: np.ndarray,
                reward: np.ndarray, x_next: np.ndarray, gamma: float, lr: float, repeats: int,
-               s: np.ndarray) -> None:
+               s: np.ndarray, raw: bool) -> None:
     """`_forward_chunk` of x then `_learn_chunk` for learner i alone, in the flat layout:
     the same statements in the same order, so the same numbers. ``s``: scratch (6, H)."""
     al = alpha[i]
@@ -356,7 +367,11 @@ def _learn_one(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
     top = -np.inf  # the bootstrap, at the weights before the step (as in `_learn_chunk`)
     for o in range(w2.shape[1]):
         top = max(top, _output_one(w2, b2, i, h_next, o))
-    target = (1.0 - al) * y + al * ((1.0 - gamma) * reward[i] + gamma * sigmoid(top))
+    if raw:
+        target = (1.0 - al) * y + al * (reward[i] + gamma * sigmoid(top))
+        target = min(max(target, 0.0), 1.0)
+    else:
+        target = (1.0 - al) * y + al * ((1.0 - gamma) * reward[i] + gamma * sigmoid(top))
     for j in range(hidden):
         delta_sum[j] = 0.0
     for k in range(repeats):
@@ -423,7 +438,8 @@ def q_values_lanes(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarra
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def learn_lanes(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
                 alpha: np.ndarray, x: np.ndarray, action: np.ndarray, reward: np.ndarray,
-                x_next: np.ndarray, gamma: float, lr: float, repeats: int) -> None:
+                x_next: np.ndarray, gamma: float, lr: float, repeats: int,
+                raw: bool = False) -> None:
     """`learn` in the lanes layout (`pack`): w1 (C, 9, H, LANES), b1 (C, H, LANES), w2 (C, H,
     A, LANES), b2 (C, A, LANES), alpha (C, LANES), x and x_next (C, 9, LANES), action
     (C, LANES) ints, reward (C, LANES)."""
@@ -436,7 +452,7 @@ def learn_lanes(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
     for c in range(chunks):
         _forward_chunk(w1, b1, w2, b2, c, x, z, h, y, acc)
         _learn_chunk(w1, b1, w2, b2, alpha, c, x, z, h, y, action, reward, x_next, gamma, lr,
-                     repeats, s)
+                     repeats, s, raw)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -457,18 +473,20 @@ def q_values(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, x: 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def learn(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, alpha: np.ndarray,
           x: np.ndarray, action: np.ndarray, reward: np.ndarray, x_next: np.ndarray,
-          gamma: float, lr: float, repeats: int) -> None:
+          gamma: float, lr: float, repeats: int, raw: bool = False) -> None:
     """One Q-learning step per learner with alpha > 0, in place (the schedules are the caller's).
 
     Flat layout (as `q_values`), learner by learner: alpha (L,), x and x_next (L, 9),
     action (L,) ints, reward (L,). The target of the chosen output, in the scaled units of
     `qnet` (y = (1 - gamma) Q), is fixed first, from the weights before the step:
     ``(1 - alpha) y_a + alpha ((1 - gamma) r + gamma max_a' y(x_next, a'))``; then
-    ``repeats`` gradient steps of size ``lr`` on ``0.5 (y_a - target)^2``.
+    ``repeats`` gradient steps of size ``lr`` on ``0.5 (y_a - target)^2``. ``raw``: raw
+    outputs' target, ``(1 - alpha) y_a + alpha (r + gamma max_a' y')`` clipped to [0, 1].
     """
     s = np.empty((6, w1.shape[1]))
     for i in range(w1.shape[0]):
-        _learn_one(w1, b1, w2, b2, alpha, i, x, action, reward, x_next, gamma, lr, repeats, s)
+        _learn_one(w1, b1, w2, b2, alpha, i, x, action, reward, x_next, gamma, lr, repeats, s,
+                   raw)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

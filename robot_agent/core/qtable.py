@@ -12,6 +12,11 @@ then, every step, alpha <- max(alpha / 1.0001, 0.3) and T <- max(T / 1.0008, 0.0
 (``schedule="step"``, the reading of Table II we use). ``schedule="state"`` keeps an alpha and
 a T per state instead, decayed each time that state is learnt in: a reading under which rare
 states keep exploring (an experiment on the paper's slow convergence, not the default).
+``schedule="episode"`` decays them once per episode instead (`end_episode`), with the same
+factors: the reading "k counts episodes" (an experiment too, `./swarm repro ablation`).
+
+Initial values (not in the paper): Q = ``q_init`` everywhere (default 0), plus uniform noise
+in +-``q_init_noise`` (default 0: none) drawn from the generator given to `init`.
 
 Every array of `QTableState` has arbitrary leading ("run") dimensions; `act` and `update` take
 states/actions/rewards of that leading shape and work in place, without per-step allocation
@@ -38,6 +43,7 @@ __all__ = [
     "act",
     "action_wheels",
     "encode_state",
+    "end_episode",
     "init",
     "update",
 ]
@@ -69,12 +75,17 @@ class QTableParams:
     temperature_min: float = 0.05  # floor of the softmax temperature
     threshold: float = SENSOR_THRESHOLD  # proximity >= threshold is an obstacle bit
     levels: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)  # speed levels per wheel
-    schedule: str = "step"  # "step": alpha and T decay every step; "state": per state
+    schedule: str = "step"  # alpha and T decay: "step" every step, "state" per state, "episode"
+    q_init: float = 0.0  # initial Q of every state and action (the paper gives none)
+    q_init_noise: float = 0.0  # plus uniform noise in +-q_init_noise (0: none)
 
     def __post_init__(self) -> None:
         name = type(self).__name__
-        if self.schedule not in ("step", "state"):
-            raise ConfigError(f"{name}.schedule = {self.schedule!r}: expected 'step' or 'state'")
+        if self.schedule not in ("step", "state", "episode"):
+            raise ConfigError(f"{name}.schedule = {self.schedule!r}: expected 'step', 'state' "
+                              "or 'episode'")
+        check_range(name, "q_init", self.q_init, -100.0, 100.0)
+        check_range(name, "q_init_noise", self.q_init_noise, 0.0, 100.0)
         check_range(name, "gamma", self.gamma, 0.0, 1.0, high_open=True)
         check_range(name, "alpha0", self.alpha0, 0.0, 1.0, low_open=True)
         check_range(name, "alpha_decay", self.alpha_decay, 1.0)
@@ -105,12 +116,22 @@ class QTableState:
     steps: np.ndarray
 
 
-def init(params: QTableParams, batch_shape: tuple[int, ...] = ()) -> QTableState:
-    """A fresh learner per run of ``batch_shape``: Q = 0, alpha = alpha0, T = temperature0."""
+def init(params: QTableParams, batch_shape: tuple[int, ...] = (),
+         rng: np.random.Generator | None = None) -> QTableState:
+    """A fresh learner per run of ``batch_shape``: Q = q_init (0), alpha = alpha0,
+    T = temperature0. With ``q_init_noise`` > 0, plus uniform(-noise, noise) drawn from
+    ``rng`` (required then; nothing is drawn otherwise)."""
     shape = tuple(batch_shape)
     schedules = (*shape, STATES) if params.schedule == "state" else shape
+    q = np.zeros((*shape, STATES, params.actions))
+    if params.q_init:
+        q += params.q_init
+    if params.q_init_noise:
+        if rng is None:
+            raise ValueError("QTableParams.q_init_noise > 0 needs a generator (init's rng)")
+        q += rng.uniform(-params.q_init_noise, params.q_init_noise, q.shape)
     return QTableState(
-        q=np.zeros((*shape, STATES, params.actions)),
+        q=q,
         alpha=np.full(schedules, params.alpha0),
         temperature=np.full(schedules, params.temperature0),
         steps=np.zeros(shape, dtype=np.int64),
@@ -206,7 +227,8 @@ def update(
         raise ValueError("QTableState.q must be C-contiguous (in-place flat update)")
     alpha, temperature, steps = state.alpha, state.temperature, state.steps
     per_state = _per_state(state)
-    if (not per_state and q.ndim == 2 and alpha.ndim == 0 and temperature.ndim == 0
+    per_step = params.schedule != "episode"
+    if (per_step and not per_state and q.ndim == 2 and alpha.ndim == 0 and temperature.ndim == 0
             and steps.ndim == 0 and is_index(s) and is_index(a) and is_index(s_next)
             and isinstance(r, (float, int))):
         # One learner, scalar arguments: the same arithmetic on floats (bit-identical).
@@ -237,7 +259,21 @@ def update(
                                                        params.temperature_min)[..., None],
                           axis=-1)
         return
+    if per_step:
+        _decay(state, params)
+
+
+def _decay(state: QTableState, params: QTableParams) -> None:
+    """One step of both schedules: alpha <- max(alpha / decay, min), T likewise."""
+    alpha, temperature = state.alpha, state.temperature
     np.divide(alpha, params.alpha_decay, out=alpha)
     np.maximum(alpha, params.alpha_min, out=alpha)
     np.divide(temperature, params.temperature_decay, out=temperature)
     np.maximum(temperature, params.temperature_min, out=temperature)
+
+
+def end_episode(state: QTableState, params: QTableParams) -> None:
+    """At the end of an episode: with ``schedule="episode"`` the one decay of alpha and T
+    (the same factors as per step); otherwise nothing."""
+    if params.schedule == "episode":
+        _decay(state, params)

@@ -3,6 +3,7 @@
     ./swarm repro table4 [--runs N] [--rows KEY ...] [--seed S] [--out DIR] [--scale F]
                          [--jobs J] [--resume] [--report-only]
     ./swarm repro leaderboard [--learners NAME ...] [--robots 1 4] [--runs N] [--scale F]
+    ./swarm repro ablation [--readings NAME|A+B ...] [--runs N] [--scale F] [--jobs J]
 
 Pure numpy (the batch world and the learning cores); nothing here imports ROS.
 """
@@ -27,6 +28,11 @@ def add_repro_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("leaderboard", help="every installed learner under the paper's "
                        "protocol: final performance, curves, time to 90 %%, Mann-Whitney")
     add_leaderboard_arguments(p)
+    from swarmlab.repro.ablation import add_ablation_arguments
+
+    p = sub.add_parser("ablation", help="Table IV's rows under the readings the paper leaves "
+                       "open, alone and combined (issue #15)")
+    add_ablation_arguments(p)
 
 
 def repro_main(args: argparse.Namespace) -> int:
@@ -38,4 +44,8 @@ def repro_main(args: argparse.Namespace) -> int:
         from swarmlab.repro.leaderboard import leaderboard_main
 
         return leaderboard_main(args)
+    if args.repro_command == "ablation":
+        from swarmlab.repro.ablation import ablation_main
+
+        return ablation_main(args)
     raise SystemExit(f"unknown repro command {args.repro_command!r}")

@@ -145,7 +145,9 @@ class _NetParams(NamedTuple):
     alpha_decay: float
     temperature_decay: float
     temperature_min: float
-    divisor: float  # 1 - gamma: Q = y / divisor
+    divisor: float  # Q = y / divisor: 1 - gamma (scaled outputs) or 1 (raw)
+    raw: bool  # the raw outputs' target (`qnet.QNetParams.outputs`)
+    per_step: bool  # the schedules decay every step (else once per episode, in Python)
 
 
 class _Table(NamedTuple):
@@ -165,6 +167,7 @@ class _TableParams(NamedTuple):
     temperature_min: float
     threshold: float
     per_state: bool
+    per_step: bool  # False: schedule "episode", the decay once per episode (in Python)
 
 
 class _Loop(NamedTuple):
@@ -222,6 +225,8 @@ def _table_learn(t: _Table, p: _TableParams, cur: int, reward: np.ndarray) -> No
             bootstrap = max(bootstrap, t.q[i, s_next, b])
         rate = t.alpha[i, s] if p.per_state else t.alpha[i, 0]
         t.q[i, s, a] = (1.0 - rate) * t.q[i, s, a] + rate * (reward[i] + p.gamma * bootstrap)
+        if not p.per_step:
+            continue
         k = s if p.per_state else 0
         t.alpha[i, k] = max(rate / p.alpha_decay, p.alpha_min)
         t.temperature[i, k] = max(t.temperature[i, k] / p.temperature_decay,
@@ -315,8 +320,8 @@ def _net_step(net: _Net, p: _NetParams, cur: int, loop: _Loop, k: int, reward: n
             qnet_kernel._learn_chunk(net.w1, net.b1, net.w2, net.b2, net.alpha, c,
                                      net.x[1 - cur], net.z, net.h, net.y, net.action,
                                      net.reward, net.x[cur], p.gamma, p.learning_rate, p.repeats,
-                                     net.s)
-            for lane in range(lanes):
+                                     net.s, p.raw)
+            for lane in range(lanes if p.per_step else 0):  # else once per episode
                 if net.alpha[c, lane] > 0.0:
                     net.alpha[c, lane] /= p.alpha_decay
                 net.temperature[c, lane] = max(net.temperature[c, lane] / p.temperature_decay,
@@ -391,7 +396,9 @@ def run_q_blocks(
     action_now = np.zeros(total, dtype=np.int64)
     if learner == "qlearn-table":
         tp = params if isinstance(params, qtable.QTableParams) else qtable.QTableParams()
-        init = qtable.init(tp, (total,))
+        inits = [qtable.init(tp, (b.runs * n,), b.rng) for b in blocks]
+        init = qtable.QTableState(*(np.concatenate([getattr(x, f) for x in inits])
+                                    for f in ("q", "alpha", "temperature", "steps")))
         per_state = tp.schedule == "state"
         table = _Table(q=init.q, alpha=init.alpha.reshape(total, -1),
                        temperature=init.temperature.reshape(total, -1),
@@ -399,7 +406,7 @@ def run_q_blocks(
                        action=np.zeros(total, dtype=np.int64), cum=np.empty(tp.actions))
         table_params = _TableParams(float(tp.gamma), float(tp.alpha_decay), float(tp.alpha_min),
                                     float(tp.temperature_decay), float(tp.temperature_min),
-                                    float(tp.threshold), per_state)
+                                    float(tp.threshold), per_state, tp.schedule != "episode")
         levels = tp.levels
     else:
         np_ = params if isinstance(params, qnet.QNetParams) else qnet.QNetParams()
@@ -425,7 +432,7 @@ def run_q_blocks(
         net_params = _NetParams(float(np_.gamma), float(np_.learning_rate),
                                 int(np_.backprop_repeats), float(np_.alpha_decay),
                                 float(np_.temperature_decay), float(np_.temperature_min),
-                                float(1.0 - np_.gamma))
+                                float(np_.divisor), np_.raw, np_.schedule == "step")
         levels = np_.levels
     loop = loop._replace(levels=np.asarray(levels, dtype=np.float64))
 
@@ -440,9 +447,17 @@ def run_q_blocks(
         if learner == "qlearn-table":
             _table_episode(worlds.arrays, worlds.constants, table, table_params, loop,
                            episode_steps, reward_now)
+            if not table_params.per_step:  # qtable.end_episode
+                np.maximum(table.alpha / tp.alpha_decay, tp.alpha_min, out=table.alpha)
+                np.maximum(table.temperature / tp.temperature_decay, tp.temperature_min,
+                           out=table.temperature)
         else:
             _net_episode(worlds.arrays, worlds.constants, net, net_params, loop, episode_steps,
                          reward_now, action_now)
+            if not net_params.per_step:  # qnet.end_episode's decay
+                np.divide(net.alpha, np_.alpha_decay, out=net.alpha, where=net.alpha > 0.0)
+                np.maximum(net.temperature / np_.temperature_decay, np_.temperature_min,
+                           out=net.temperature)
             if e + 1 >= np_.learning_episodes:  # qnet.end_episode
                 net.alpha[...] = 0.0
         records[:, :, e] = loop.sums / episode_steps
@@ -484,7 +499,7 @@ def _run_stepwise(
     net: qnet.QNetState | None = None
     if learner == "qlearn-table":
         tp = params if isinstance(params, qtable.QTableParams) else qtable.QTableParams()
-        table = qtable.init(tp, shape)
+        table = qtable.init(tp, shape, rng)
         levels = np.asarray(tp.levels, dtype=np.float64)
     elif learner == "qlearn-nn":
         np_ = params if isinstance(params, qnet.QNetParams) else qnet.QNetParams()
@@ -542,6 +557,8 @@ def _run_stepwise(
             f_i[:, :, e - 1] = sums[2] / episode_steps
             if net is not None:
                 qnet.end_episode(net, np_)
+            if table is not None:
+                qtable.end_episode(table, tp)
             prev_obs = None
             if e == episodes:
                 break

@@ -160,9 +160,15 @@ class Settings:
     final_evaluations: int = FINAL_EVALUATIONS
     wheel_acceleration: float = 0.0  # WorldConfig's; 0: the kinematic drive
     qtable_schedule: str = "step"  # QTableParams.schedule: "step" (Table II per step), "state"
+    # Further learner settings (name, value) over the defaults (`./swarm repro ablation`'s
+    # readings); empty for Table IV.
+    qtable_options: tuple[tuple[str, Any], ...] = ()
+    qnet_options: tuple[tuple[str, Any], ...] = ()
+    world_options: tuple[tuple[str, Any], ...] = ()  # further WorldConfig settings
 
     def world(self, row: Row) -> WorldConfig:
-        return WorldConfig(robots=row.robots, wheel_acceleration=self.wheel_acceleration)
+        return WorldConfig(**{"robots": row.robots, "wheel_acceleration": self.wheel_acceleration,
+                              **dict(self.world_options)})
 
     def runs_of(self, row: Row) -> int:
         override = dict(self.row_runs).get(row.key)
@@ -177,10 +183,12 @@ class Settings:
         return max(1, round(EPISODES[row.algorithm] * self.scale))
 
     def qtable_params(self) -> qtable.QTableParams:
-        return qtable.QTableParams(schedule=self.qtable_schedule)
+        return qtable.QTableParams(**{"schedule": self.qtable_schedule,
+                                      **dict(self.qtable_options)})
 
     def qnet_params(self) -> qnet.QNetParams:
-        return qnet.QNetParams(learning_episodes=max(1, round(1000 * self.scale)))
+        return qnet.QNetParams(**{"learning_episodes": max(1, round(1000 * self.scale)),
+                                  **dict(self.qnet_options)})
 
     def row_meta(self, row: Row) -> dict[str, Any]:
         """The settings that make a row's numbers (for --resume)."""
@@ -190,6 +198,12 @@ class Settings:
                 "wheel_acceleration": self.wheel_acceleration,
                 **({"qtable_schedule": self.qtable_schedule} if row.algorithm == "qlearn-table"
                    else {}),
+                **({"qtable_options": [list(o) for o in self.qtable_options]}
+                   if self.qtable_options and row.algorithm == "qlearn-table" else {}),
+                **({"qnet_options": [list(o) for o in self.qnet_options]}
+                   if self.qnet_options and row.algorithm == "qlearn-nn" else {}),
+                **({"world_options": [list(o) for o in self.world_options]}
+                   if self.world_options else {}),
                 **({"block": row.block} if row.block is not None else {})}
 
     def sequential_steps(self, row: Row) -> int:

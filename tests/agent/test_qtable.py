@@ -142,7 +142,7 @@ def test_per_state_schedules_decay_only_the_state_learnt_in() -> None:
     assert (st.alpha[untouched] == 1.0).all() and (st.temperature[untouched] == 20.0).all()
     assert list(st.steps) == [1, 1]
     with pytest.raises(ValueError, match="schedule"):
-        qtable.QTableParams(schedule="episode")
+        qtable.QTableParams(schedule="visit")
 
 
 def test_per_state_temperature_drives_the_choice_in_that_state() -> None:

@@ -81,12 +81,11 @@ def test_the_world_publishes_snapshots_at_most_at_their_rate(processes, probe,
         assert not snaps
         return
     assert 1 <= got <= rate * elapsed + 2, (got, elapsed)  # not one per step (>= 2000)
-    by_step = {int(round((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9) / 0.032)): m
+    by_step = {round((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9) / 0.032): m
                for m in poses}
     snap = snaps[-1]
     assert len(snap.poses) == 6 and len(snap.proximity) == 18
-    match = by_step[int(round((snap.header.stamp.sec + snap.header.stamp.nanosec * 1e-9)
-                              / 0.032))]
+    match = by_step[round((snap.header.stamp.sec + snap.header.stamp.nanosec * 1e-9) / 0.032)]
     assert snap.poses[0] == pytest.approx(match.poses[0].position.x, abs=1e-12)
     assert snap.poses[4] == pytest.approx(match.poses[1].position.y, abs=1e-12)
 
