@@ -88,6 +88,7 @@ def teleop_main(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import Twist
     from rclpy.signals import SignalHandlerOptions
 
+    from swarm_ros.process import wait_acked
     from swarm_ros.topics import cmd_vel_topic
 
     def _quit(signum: int, frame: object) -> None:
@@ -124,7 +125,7 @@ def teleop_main(args: argparse.Namespace) -> int:
         if saved is not None:
             termios.tcsetattr(fd, termios.TCSADRAIN, saved)
         pub.publish(Twist())  # leave it standing
-        pub.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
+        wait_acked([pub], 1.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

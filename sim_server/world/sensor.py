@@ -17,6 +17,7 @@ __all__ = [
     "distance_from_raw",
     "proximity_from_distance",
     "raw_from_distance",
+    "ray_segments",
 ]
 
 # distance (m), raw value, relative noise std — Webots' Khepera III model.
@@ -75,3 +76,23 @@ def proximity_from_distance(
         return np.clip(1.0 - np.asarray(distance, dtype=np.float64) / PROXIMITY_RANGE, 0.0, 1.0)
     d = distance_from_raw(raw_from_distance(np.asarray(distance, dtype=np.float64), rng))
     return np.clip(1.0 - d / PROXIMITY_RANGE, 0.0, 1.0)
+
+
+def ray_segments(pose: np.ndarray, proximity: np.ndarray, min_length: float = 0.0) -> np.ndarray:
+    """(..., 9, 4) segments x0, y0, x1, y1 of the IR rays of robots at poses (..., 3) (x, y,
+    heading) that read `proximity` (..., 9; NaN and values outside [0, 1] are clipped): from
+    the body surface out to the sensed obstacle (1 - p) * PROXIMITY_RANGE away (at least
+    `min_length`, for drawing a touching sensor), or to the full range when nothing is
+    sensed. For pictures of what a robot senses (the live view, replays)."""
+    from sim_server.world.khepera import KHEPERA
+
+    pose = np.asarray(pose, dtype=np.float64)
+    p = np.clip(np.nan_to_num(np.asarray(proximity, dtype=np.float64), nan=0.0), 0.0, 1.0)
+    a = pose[..., 2:3] + KHEPERA.sensor_angles
+    c, s = np.cos(a), np.sin(a)
+    r0 = KHEPERA.sensor_radius
+    reach = np.where(p > 0, np.maximum((1.0 - p) * PROXIMITY_RANGE, min_length),
+                     PROXIMITY_RANGE)
+    x, y = pose[..., 0:1], pose[..., 1:2]
+    return np.stack([x + r0 * c, y + r0 * s, x + (r0 + reach) * c, y + (r0 + reach) * s],
+                    axis=-1)

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from sim_server.world.khepera import KHEPERA
-from sim_server.world.sensor import PROXIMITY_RANGE
+from sim_server.world.sensor import ray_segments
 from swarmlab.bag.errors import BagError, MissingDataError
 from swarmlab.bag.reader import Bag, open_bag
 from swarmlab.bag.series import PROXIMITY, EvaluationRecord, load_evaluations, load_poses
@@ -54,8 +54,6 @@ FLASH_S = 0.8  # s of video that a finished evaluation's banner stays up
 FLASH_MAX_S = 5.0  # ... but at most this many simulated seconds (fast playback)
 SUPERSAMPLE = 2  # frames are drawn at twice the size, then scaled down (antialiasing)
 _RADIUS = KHEPERA.body_radius
-_SENSOR_RADIUS = KHEPERA.sensor_radius
-_ANGLES = KHEPERA.sensor_angles
 _MIN_RAY = 0.005  # m: a touching sensor's ray (length 0) is drawn this long
 
 
@@ -394,13 +392,9 @@ class Renderer:
         for r in range(d.robots):
             k = int(np.searchsorted(d.scan_stamps[r], t_ns, side="right")) - 1
             p = d.scans[r][k] if k >= 0 else np.zeros(9)
-            reach = np.where(p > 0, np.maximum((1.0 - p) * PROXIMITY_RANGE, _MIN_RAY),
-                             PROXIMITY_RANGE)
-            angle = h[r] + _ANGLES
-            c, s = np.cos(angle), np.sin(angle)
-            ax0, ay0 = self._px(x[r] + _SENSOR_RADIUS * c, y[r] + _SENSOR_RADIUS * s)
-            ax1, ay1 = self._px(x[r] + (_SENSOR_RADIUS + reach) * c,
-                                y[r] + (_SENSOR_RADIUS + reach) * s)
+            rays = ray_segments(np.array([x[r], y[r], h[r]]), p, min_length=_MIN_RAY)
+            ax0, ay0 = self._px(rays[:, 0], rays[:, 1])
+            ax1, ay1 = self._px(rays[:, 2], rays[:, 3])
             shade = np.clip(np.round(p * 255), 0, 255).astype(int)
             for j in np.argsort(p, kind="stable").tolist():  # the nearest on top
                 draw.line([(ax0[j], ay0[j]), (ax1[j], ay1[j])],

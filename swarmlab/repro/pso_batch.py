@@ -123,6 +123,25 @@ def _score(proximity: np.ndarray, wheels: np.ndarray, idle: np.ndarray,
         sums[1, i] += top
 
 
+class _Chunked:
+    """Reports control steps to `progress` in chunks of 25 (a call per step would cost more
+    than the step's arithmetic for small batches)."""
+
+    def __init__(self, progress: Progress | None, every: int = 25) -> None:
+        self.progress, self.every, self.pending = progress, every, 0
+
+    def tick(self) -> None:
+        self.pending += 1
+        if self.progress is not None and self.pending == self.every:
+            self.progress(self.pending)
+            self.pending = 0
+
+    def close(self) -> None:
+        if self.progress is not None and self.pending:
+            self.progress(self.pending)
+            self.pending = 0
+
+
 def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Control,
                       idle: np.ndarray | None, steps: int,
                       progress: Progress | None) -> np.ndarray:
@@ -138,19 +157,15 @@ def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Contro
     proximity = np.empty((*shape, 9))
     off = np.zeros(0, dtype=np.bool_) if idle is None else np.ascontiguousarray(idle)
     w = np.ascontiguousarray(weights, dtype=np.float64)
-    chunk = 0
+    steps_done = _Chunked(progress)
     for _ in range(steps):
         world.prepare(1, 1)
         stacked.read(world.arrays, world.constants, proximity)
         wheels = np.ascontiguousarray(braitenberg(w, proximity, control))
         _score(proximity, wheels, off, sums)
         stacked.step(world.arrays, world.constants, 0, wheels)
-        chunk += 1
-        if progress is not None and chunk == 25:
-            progress(chunk)
-            chunk = 0
-    if progress is not None and chunk:
-        progress(chunk)
+        steps_done.tick()
+    steps_done.close()
     with np.errstate(invalid="ignore", divide="ignore"):
         f_v = sums[0] / steps
         f_i = sums[1] / steps
@@ -187,7 +202,7 @@ def evaluate_arenas(
     fitness = FitnessAccumulator(shape)
     proximity = np.empty((*shape, 9))
     w = np.ascontiguousarray(weights, dtype=np.float64)
-    chunk = 0
+    steps_done = _Chunked(progress)
     for _ in range(steps):
         world.proximity(out=proximity)
         wheels = braitenberg(w, proximity, control)
@@ -195,12 +210,8 @@ def evaluate_arenas(
             wheels[idle] = 0.0
         fitness.add(proximity, wheels)
         world.step(wheels)
-        chunk += 1
-        if progress is not None and chunk == 25:
-            progress(chunk)
-            chunk = 0
-    if progress is not None and chunk:
-        progress(chunk)
+        steps_done.tick()
+    steps_done.close()
     return fitness.result()[0]
 
 

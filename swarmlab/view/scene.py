@@ -5,8 +5,8 @@ robot, the finished evaluations) and turns it into a frame: a JSON-able dict wit
 robot's pose, heading and nine IR rays (from the sensor surface along the beam, as far as
 the reading says an obstacle is, coloured by proximity), for our page and for Foxglove's Raw
 Messages and Plot panels. `scene_update` turns the same frame into a Foxglove `SceneUpdate`
-for its 3D panel. The ray geometry is the world's own (`sim_server.world.khepera`,
-`sensor.PROXIMITY_RANGE`), so what is drawn is what the robot senses.
+for its 3D panel. The ray geometry is the world's own (`sim_server.world.sensor.ray_segments`,
+shared with `bag replay`), so what is drawn is what the robot senses.
 """
 
 from __future__ import annotations
@@ -19,25 +19,11 @@ from typing import Any
 import numpy as np
 
 from sim_server.world.khepera import KHEPERA
-from sim_server.world.sensor import PROXIMITY_RANGE
+from sim_server.world.sensor import ray_segments
 
 __all__ = ["EvaluationPoint", "ViewState", "ray_segments", "scene_update"]
 
 _ANGLES = KHEPERA.sensor_angles
-
-
-def ray_segments(pose: np.ndarray, proximity: np.ndarray) -> np.ndarray:
-    """(..., 9, 4) segments x0, y0, x1, y1 of the IR rays of robots at poses (..., 3) (x, y,
-    theta) that read `proximity` (..., 9, in [0, 1]): from the body surface out to the sensed
-    obstacle (1 - p) * PROXIMITY_RANGE away, or to the full range when nothing is sensed."""
-    pose = np.asarray(pose, dtype=np.float64)
-    p = np.clip(np.nan_to_num(np.asarray(proximity, dtype=np.float64), nan=0.0), 0.0, 1.0)
-    a = pose[..., 2:3] + _ANGLES
-    c, s = np.cos(a), np.sin(a)
-    r0 = KHEPERA.sensor_radius
-    r1 = r0 + (1.0 - p) * PROXIMITY_RANGE
-    x, y = pose[..., 0:1], pose[..., 1:2]
-    return np.stack([x + r0 * c, y + r0 * s, x + r1 * c, y + r1 * s], axis=-1)
 
 
 @dataclass(frozen=True)

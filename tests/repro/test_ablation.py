@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 
 from robot_agent.core import qnet, qtable
-from robot_agent.core.q_agent import q_agent
-from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
 from swarmlab.repro import add_repro_arguments, repro_main
@@ -25,6 +23,7 @@ from swarmlab.repro.ablation import (
 )
 from swarmlab.repro.q_batch import run_q_batch
 from swarmlab.repro.table4 import ROW_BY_KEY, Settings
+from tests.repro.test_q_batch import _agent_rewards
 
 OPTIONS = [
     ("qlearn-table", qtable.QTableParams(schedule="episode")),
@@ -59,20 +58,7 @@ def test_batch_of_one_equals_the_agent(learner: str, params: object) -> None:
     res = run_q_batch(learner, WorldConfig(robots=1), 1, episodes,  # type: ignore[arg-type]
                       generator(seed, "test.learner"), seed, params=params,  # type: ignore[arg-type]
                       episode_steps=steps)
-    world = BatchWorld(WorldConfig(robots=1), 1, seed)
-    agent = q_agent(learner, params, generator(seed, "test.learner"), episodes,  # type: ignore[arg-type]
-                    episode_steps=steps)
-    episode, rewards, step = 0, [], 0
-    while not agent.done:
-        out = agent.on_scan(step, world.proximity()[0, 0])
-        rewards += [r.fitness for r in out.finished]
-        if agent.done:
-            break
-        if out.evaluation != episode:
-            episode = out.evaluation
-            world.randomise_poses()
-        world.step(np.array([[[out.left, out.right]]]))
-        step += 1
+    rewards = _agent_rewards(learner, params, episodes, steps, seed)
     np.testing.assert_allclose(res.reward[0, 0], rewards, rtol=0, atol=1e-12)
 
 
