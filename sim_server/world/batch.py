@@ -158,6 +158,13 @@ class BatchWorld:
         self._speed = np.zeros((w, n, 2))
         self._wheels = np.empty((w, n, 2))
         self._slip = np.empty((w, n, 2))
+        # Commands not yet applied (`config.actuation_delay`): a ring, the oldest at _due.
+        self._pending = np.zeros((config.actuation_delay, w, n, 2))
+        self._due = 0
+        # The state before the last step (x, y, cos, sin) and its heading change, for
+        # `realised_speed`; NaN before the first step.
+        self._before = np.full((4, w, n), np.nan)
+        self._turn = np.zeros((w, n))
 
         # Scratch for proximity(): beam distances, and the noise model's buffers.
         size = w * n * m
@@ -198,6 +205,7 @@ class BatchWorld:
         self._y[...] = p[..., 1]
         self._th[...] = p[..., 2]
         self._speed.fill(0.0)  # placed at rest
+        self._pending.fill(0.0)
         _wrap(self._th)
         np.cos(self._th, out=self._c)
         np.sin(self._th, out=self._s)
@@ -265,7 +273,9 @@ class BatchWorld:
         `config.wheel_slip = s > 0` each wheel's realised speed is multiplied by an independent
         U(1 - s, 1 + s) factor, drawn once per control step. With `config.wheel_acceleration`
         > 0 the realised speed then moves from the last step's towards that target by at most
-        `config.speed_change_limit` (robots are placed at rest).
+        `config.speed_change_limit` (robots are placed at rest). With
+        `config.actuation_delay = d` the step drives the commands given d steps earlier
+        (zeros for a robot placed since) and keeps these for later.
         """
         cmd = np.asarray(wheels, dtype=np.float64)
         if cmd.shape != (self.worlds, self.robots, 2):
@@ -273,7 +283,12 @@ class BatchWorld:
                 f"wheels have shape {cmd.shape}; expected ({self.worlds}, {self.robots}, 2)"
             )
         wh = self._wheels
-        np.copyto(wh, cmd)
+        if self._pending.shape[0]:
+            np.copyto(wh, self._pending[self._due])
+            np.copyto(self._pending[self._due], cmd)
+            self._due = (self._due + 1) % self._pending.shape[0]
+        else:
+            np.copyto(wh, cmd)
         if not np.isfinite(wh).all():
             wh[~np.isfinite(wh)] = 0.0
         np.clip(wh, -1.0, 1.0, out=wh)
@@ -291,11 +306,27 @@ class BatchWorld:
             np.clip(change, -limit, limit, out=change)
             np.add(self._speed, change, out=wh)
             np.copyto(self._speed, wh)
+        self._before[0], self._before[1] = self._x, self._y
+        self._before[2], self._before[3] = self._c, self._s
+        np.subtract(wh[..., 1], wh[..., 0], out=self._turn)
+        self._turn *= KHEPERA.max_speed / KHEPERA.wheel_separation * self.config.control_period
         kernels.advance(self._x, self._y, self._th, self._c, self._s, wh, KHEPERA.max_speed,
                 KHEPERA.wheel_separation, self._dt, self.config.physics_substeps, self._radius,
-                self._limit, _CONTACT_TOLERANCE, _CONTACT_ITERATIONS)
+                self._limit, _CONTACT_TOLERANCE, _CONTACT_ITERATIONS,
+                self.config.contact_friction)
         self._step_count += 1
         self._reading_valid = False
+
+    def realised_speed(self) -> np.ndarray:
+        """Each robot's forward speed over the last step, from its motion, normalised like
+        a command: (worlds, robots), (v_l + v_r) / 2 of the wheel speeds that move the body
+        as it moved (encoders of wheels that do not slip on the floor). A free robot's is
+        its realised command's (v_l + v_r) / 2 (slip, torque limit and delay included); one
+        blocked by an obstacle reads only what it achieved. NaN before the first step."""
+        out = np.empty((self.worlds, self.robots))
+        kernels.realised_speeds(self._x, self._y, self._before, self._turn,
+                                self.config.control_period, KHEPERA.max_speed, out)
+        return out
 
     def close(self) -> None:
         """Nothing to release (numpy arrays only); present for `interface.World`."""
@@ -344,6 +375,7 @@ class BatchWorld:
         rng = self._pose_rng
         x, y = self._x, self._y
         self._speed[mask] = 0.0  # placed at rest
+        self._pending[:, mask] = 0.0
         placed = ~mask  # the obstacles a new robot must clear
         for i in range(self.robots):
             todo = np.flatnonzero(mask[:, i])

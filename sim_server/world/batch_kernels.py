@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["advance", "beam_distances", "noisy_proximity"]
+__all__ = ["advance", "beam_distances", "noisy_proximity", "realised_speeds"]
 
 # Taylor coefficients in h^2 of sin(h) / h and cos(h), to h^8 and h^10: the truncation error is
 # below 1e-19 for |h| <= 0.125.
@@ -131,6 +131,40 @@ def _resolve_world(x: np.ndarray, y: np.ndarray, w: int, r: float, lim: float,
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
+def _rub(x: np.ndarray, y: np.ndarray, w: int, start: np.ndarray, mu: float,
+         lim: float) -> None:
+    """Coulomb friction of world w's contacts after a substep's projection, in place.
+
+    The projection moved robot i by c (from its free end ``start[i, 2:]``) along the contact
+    normal; that is the normal impulse's displacement, so friction takes up to mu |c| off the
+    tangential part of the robot's substep displacement (from ``start[i, :2]``): a robot
+    pushing an obstacle within atan(mu) of its normal stays put, beyond it slides on, slower.
+    (Position-based friction as in Mueller et al., Position Based Dynamics. Between two
+    robots it acts on each robot's own motion, not their relative one: the same for a robot
+    pushing one at rest.) Then clamped to the walls again.
+    """
+    n = x.shape[1]
+    for i in range(n):
+        cx = x[w, i] - start[i, 2]
+        cy = y[w, i] - start[i, 3]
+        c2 = cx * cx + cy * cy
+        if c2 <= 1e-24:
+            continue  # not in contact (or touching without pushing): no normal force
+        c = math.sqrt(c2)
+        nx = cx / c
+        ny = cy / c
+        dx = x[w, i] - start[i, 0]
+        dy = y[w, i] - start[i, 1]
+        dn = dx * nx + dy * ny
+        tx = dx - dn * nx
+        ty = dy - dn * ny
+        t = math.sqrt(tx * tx + ty * ty)
+        keep = 0.0 if t <= mu * c else 1.0 - mu * c / t
+        x[w, i] = _clamp(start[i, 0] + dn * nx + keep * tx, lim)
+        y[w, i] = _clamp(start[i, 1] + dn * ny + keep * ty, lim)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
 def _horner(h2: float, coefficients: np.ndarray) -> float:
     """sum_i coefficients[i] h2^i."""
     out = coefficients[-1]
@@ -143,10 +177,11 @@ def _horner(h2: float, coefficients: np.ndarray) -> float:
 def advance(x: np.ndarray, y: np.ndarray, th: np.ndarray, c: np.ndarray, s: np.ndarray,
             wheels: np.ndarray, max_speed: float, separation: float, dt: float,
             substeps: int, radius: float, limit: float, tolerance: float,
-            iterations: int) -> None:
+            iterations: int, friction: float = 0.0) -> None:
     """One control period of every world, in place: ``substeps`` substeps of ``dt`` at the
     realised normalised wheel speeds ``wheels`` (worlds, robots, 2), each followed by the
-    contact projection of its world.
+    contact projection of its world (and, with ``friction`` mu > 0, Coulomb friction:
+    `_rub`).
 
     Per substep a robot turns w dt and moves the chord of that arc, v dt sinc(w dt / 2),
     along the substep's mid heading: exact for free motion, as in the PyBullet world. The
@@ -166,6 +201,7 @@ def advance(x: np.ndarray, y: np.ndarray, th: np.ndarray, c: np.ndarray, s: np.n
     sw = np.empty(n)
     cm = np.empty(n)
     sm = np.empty(n)
+    start = np.empty((n, 4))  # with friction: each substep's start and free end (x, y)
     turn_scale = max_speed / separation * dt
     chord_scale = 0.5 * max_speed * dt
     for w in range(worlds):
@@ -191,10 +227,20 @@ def advance(x: np.ndarray, y: np.ndarray, th: np.ndarray, c: np.ndarray, s: np.n
             sm[i] = s[w, i] * ch[i] + c[w, i] * sh[i]
             th[w, i] += turn * substeps
         for sub in range(substeps):
+            if friction > 0.0:
+                for i in range(n):
+                    start[i, 0] = x[w, i]
+                    start[i, 1] = y[w, i]
             for i in range(n):
                 x[w, i] += chord[i] * cm[i]
                 y[w, i] += chord[i] * sm[i]
+            if friction > 0.0:
+                for i in range(n):
+                    start[i, 2] = x[w, i]
+                    start[i, 3] = y[w, i]
             _resolve_world(x, y, w, radius, limit, touch, iterations, dk, move)
+            if friction > 0.0:
+                _rub(x, y, w, start, friction, limit)
             if sub + 1 < substeps:
                 for i in range(n):
                     cm[i], sm[i] = (cm[i] * cw[i] - sm[i] * sw[i],
@@ -215,6 +261,28 @@ def advance(x: np.ndarray, y: np.ndarray, th: np.ndarray, c: np.ndarray, s: np.n
                 if a <= -math.pi:
                     a = math.pi
             th[w, i] = a
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
+def realised_speeds(x: np.ndarray, y: np.ndarray, before: np.ndarray, turn: np.ndarray,
+                    period: float, max_speed: float, out: np.ndarray) -> None:
+    """out (worlds, robots) <- each robot's normalised forward speed over the last control
+    period from its motion: `sim_server.world.odometry.realised_speed` (the same formula,
+    compiled for the engine and its mirror; the PyBullet world uses that one and does not
+    import numba). ``before`` (4, worlds, robots): x, y, cos, sin before the period; ``turn``
+    its heading change (rad)."""
+    worlds, n = x.shape
+    for w in range(worlds):
+        for i in range(n):
+            half = 0.5 * turn[w, i]
+            ch = math.cos(half)
+            sh = math.sin(half)
+            c0 = before[2, w, i]
+            s0 = before[3, w, i]
+            along = (x[w, i] - before[0, w, i]) * (c0 * ch - s0 * sh)
+            along += (y[w, i] - before[1, w, i]) * (s0 * ch + c0 * sh)
+            chord = 1.0 if half == 0.0 else sh / half
+            out[w, i] = along / (chord * period * max_speed)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -25,6 +25,15 @@ class WorldConfig:
     # 0: none, a command is realised within its control step (the kinematic model). Webots'
     # torque-limited Khepera III motors allow ~7.6 (`KHEPERA.motor_acceleration`).
     wheel_acceleration: float = 0.0
+    # Control steps between a command's arrival and its effect (0: the step it arrives in). A
+    # delayed robot drives its commands of `actuation_delay` steps earlier; placed robots start
+    # at rest with nothing pending.
+    actuation_delay: int = 0
+    # Coulomb friction coefficient of the robots' contacts with walls and with each other;
+    # 0: frictionless, a robot pushing an obstacle slides along it. Webots' default contact
+    # (ContactProperties coulombFriction) is 1: a robot pushing a wall within 45 degrees of
+    # its normal stays stuck.
+    contact_friction: float = 0.0
     randomise_poses: bool = True  # a new evaluation / episode id randomises the pose
     pose_clearance: float = 0.01  # m kept free around a random pose (walls and robots)
 
@@ -37,6 +46,12 @@ class WorldConfig:
         check_range(name, "wheel_slip", self.wheel_slip, 0.0, 1.0, high_open=True)
         check_range(name, "pose_clearance", self.pose_clearance, 0.0, 0.1)
         check_range(name, "wheel_acceleration", self.wheel_acceleration, 0.0, 1000.0)
+        delay = self.actuation_delay
+        if isinstance(delay, bool) or not float(delay).is_integer():
+            raise ConfigError(f"{name}.actuation_delay = {self.actuation_delay!r}: expected a "
+                              "whole number of control steps")
+        check_range(name, "actuation_delay", self.actuation_delay, 0, 10)
+        check_range(name, "contact_friction", self.contact_friction, 0.0, 10.0)
         free = (self.arena_size - 2 * (0.064 + self.pose_clearance)) ** 2
         if self.robots * (2 * 0.064 + self.pose_clearance) ** 2 > 0.5 * free:
             raise ConfigError(

@@ -36,6 +36,7 @@ import pybullet as pb
 from sim_server.world import sensor
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
+from sim_server.world.odometry import realised_speed
 from swarm_common.rng import generator
 
 __all__ = ["RAY_EPSILON", "WALL_HEIGHT", "WALL_THICKNESS", "PyBulletWorld"]
@@ -96,6 +97,11 @@ class PyBulletWorld:
         self._separation = KHEPERA.wheel_separation
         self._dt = config.control_period / config.physics_substeps
         self._speeds = [[0.0, 0.0] for _ in range(n)]  # realised, for wheel_acceleration
+        # Commands not yet applied (`config.actuation_delay`), oldest first, each (robots, 2).
+        self._pending = [[[0.0, 0.0] for _ in range(n)] for _ in range(config.actuation_delay)]
+        # Poses before the last step and the heading change, for `realised_speed`.
+        self._before = np.full((n, 3), np.nan)
+        self._turns = np.zeros(n)
         self._angles = KHEPERA.sensor_angles  # (9,)
         self._step_count = 0
         # Ground truth (robots, 3), refreshed once per control step from Bullet, and the same
@@ -120,6 +126,8 @@ class PyBulletWorld:
 
     def _build(self) -> None:
         cid = self._client
+        # Bullet's friction of a contact is the product of its two bodies' coefficients.
+        self._friction = math.sqrt(self.config.contact_friction)
         pb.resetSimulation(physicsClientId=cid)
         pb.setGravity(0.0, 0.0, 0.0, physicsClientId=cid)
         pb.setPhysicsEngineParameter(
@@ -151,8 +159,8 @@ class PyBulletWorld:
                 physicsClientId=cid,
             )
             pb.changeDynamics(
-                body, -1, lateralFriction=0.0, spinningFriction=0.0, rollingFriction=0.0,
-                restitution=0.0, physicsClientId=cid,
+                body, -1, lateralFriction=self._friction, spinningFriction=0.0,
+                rollingFriction=0.0, restitution=0.0, physicsClientId=cid,
             )
             self._walls.append(body)
 
@@ -174,8 +182,8 @@ class PyBulletWorld:
                 physicsClientId=cid,
             )
             pb.changeDynamics(
-                body, -1, lateralFriction=0.0, spinningFriction=0.0, rollingFriction=0.0,
-                restitution=0.0, linearDamping=0.0, angularDamping=0.0,
+                body, -1, lateralFriction=self._friction, spinningFriction=0.0,
+                rollingFriction=0.0, restitution=0.0, linearDamping=0.0, angularDamping=0.0,
                 # A huge inertia: contacts can practically neither tilt the robot (with its
                 # own inertia a rim contact absorbs impulse in roll and lets the robot sink
                 # ~1 cm into a wall) nor turn it (frictionless normals pass through the axis
@@ -281,11 +289,16 @@ class PyBulletWorld:
         `config.wheel_slip = s > 0` each wheel's realised speed is multiplied by an independent
         U(1 - s, 1 + s) factor, drawn once per control step. With `config.wheel_acceleration`
         > 0 the realised speed then moves from the last step's towards that target by at most
-        `config.speed_change_limit` (robots are placed at rest).
+        `config.speed_change_limit` (robots are placed at rest). With
+        `config.actuation_delay = d` the step drives the commands given d steps earlier
+        (zeros for a robot placed since) and keeps these for later.
         """
         w = np.asarray(wheels, dtype=np.float64)
         if w.shape != (self._n, 2):
             raise ValueError(f"wheels have shape {w.shape}; expected ({self._n}, 2)")
+        if self._pending:
+            self._pending.append(w.tolist())
+            w = np.asarray(self._pending.pop(0), dtype=np.float64)
         slip = self.config.wheel_slip
         if slip > 0.0:
             factors = self._slip_rng.uniform(1.0 - slip, 1.0 + slip, size=w.shape).tolist()
@@ -299,6 +312,7 @@ class PyBulletWorld:
         chords = []  # linear speed along the chord of each substep's arc, m/s
         omegas = []  # rad/s
         starts = []  # heading at the middle of the first substep
+        turns = []  # rad per control period
         for (left, right), (slip_l, slip_r), heading, realised in zip(
             w.tolist(), factors, self._poses[:, 2].tolist(), self._speeds, strict=True
         ):
@@ -310,6 +324,7 @@ class PyBulletWorld:
                 realised[0], realised[1] = left, right
             v = half_v * (left + right)
             om = turn * (right - left)
+            turns.append(om * self.config.control_period)
             half_turn = 0.5 * om * dt
             # Chord of the arc over one substep: length v*dt*sin(h)/h with h = w*dt/2, along
             # the substep's mid heading. As the velocity of the substep, it makes free motion
@@ -332,8 +347,21 @@ class PyBulletWorld:
                 )
             step_simulation(cid)
         self._step_count += 1
+        self._before = self._poses.copy()
+        self._turns = np.asarray(turns)
         self._read_poses()
         self._reading = None
+
+    def realised_speed(self) -> np.ndarray:
+        """Each robot's forward speed over the last step, from its motion, normalised like
+        a command: (robots,), (v_l + v_r) / 2 of the wheel speeds that move the body as it
+        moved (encoders of wheels that do not slip on the floor). A free robot's is its
+        realised command's (slip, torque limit and delay included); one blocked by an
+        obstacle reads only what it achieved. NaN before the first step."""
+        b = self._before
+        return realised_speed(self._poses[:, 0] - b[:, 0], self._poses[:, 1] - b[:, 1],
+                              np.cos(b[:, 2]), np.sin(b[:, 2]), self._turns,
+                              self.config.control_period)
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
@@ -450,6 +478,8 @@ class PyBulletWorld:
         )
         pb.resetBaseVelocity(body, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), physicsClientId=cid)
         self._speeds[i] = [0.0, 0.0]  # placed at rest
+        for pending in self._pending:
+            pending[i] = [0.0, 0.0]
 
     def _read_poses(self) -> None:
         """Refresh the pose cache from Bullet; put robots back on their plane, upright, if

@@ -98,6 +98,14 @@ READINGS: dict[str, Reading] = {r.name: r for r in (
             "physics substeps kept at 8 ms; PSO rows run too)",
             world=(("control_period", 0.064), ("physics_substeps", 8),
                    ("evaluation_steps", 312))),
+    Reading("delay1", "world: one-step actuation delay, each command applied one control step "
+            "later (actuation_delay 1; PSO rows run too)", world=(("actuation_delay", 1),)),
+    Reading("friction", "world: contacts with Coulomb friction 1 (Webots' default contact): "
+            "a robot pushing an obstacle within 45 degrees of its normal stays stuck "
+            "(contact_friction 1; PSO rows run too)", world=(("contact_friction", 1.0),)),
+    Reading("encoder", "reward and fitness speed term from the robot's realised motion "
+            "(encoders of wheels that do not slip), not the commanded speeds (PSO rows too)",
+            world=(("reward_speeds", "encoder"),)),
 )}
 DEFAULT_READINGS = tuple(READINGS)
 

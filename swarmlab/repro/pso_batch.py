@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numba
 import numpy as np
@@ -64,6 +65,8 @@ __all__ = [
     "FINAL_EVALUATIONS",
     "Progress",
     "PsoBatchResult",
+    "RewardSpeeds",
+    "check_reward_speeds",
     "evaluate_arenas",
     "pso_steps",
     "round_layout",
@@ -71,6 +74,15 @@ __all__ = [
 ]
 
 Progress = Callable[[int], None]  # told the number of control steps just stepped
+# Where the fitness's (the reward's) speed term |v_l + v_r| / 2 comes from: the commanded
+# wheel speeds (the paper's, the agents') or the robot's realised motion over the step
+# ("encoder": `BatchWorld.realised_speed`; an ablation reading, batch engine only).
+RewardSpeeds = Literal["command", "encoder"]
+
+
+def check_reward_speeds(value: object) -> None:
+    if value not in ("command", "encoder"):
+        raise ValueError(f"reward_speeds = {value!r}: expected 'command' or 'encoder'")
 
 EVALUATION_STEPS = 625  # 20 s of 32 ms control periods
 FINAL_EVALUATIONS = 40
@@ -106,9 +118,10 @@ def round_layout(particles: int, learners: int) -> np.ndarray:
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _score(proximity: np.ndarray, wheels: np.ndarray, idle: np.ndarray,
-           sums: np.ndarray) -> None:
+           sums: np.ndarray, commanded: bool) -> None:
     """Idle robots' commands set to 0, then `FitnessAccumulator.add`'s sums: sums[0] +=
-    |v_l + v_r| * 0.5, sums[1] += i_max (the same arithmetic)."""
+    |v_l + v_r| * 0.5 (if ``commanded``; else `_score_realised` adds the speed term after
+    the step), sums[1] += i_max (the same arithmetic)."""
     p = proximity.reshape(-1, proximity.shape[-1])
     w = wheels.reshape(-1, 2)
     off = idle.reshape(-1)
@@ -119,8 +132,17 @@ def _score(proximity: np.ndarray, wheels: np.ndarray, idle: np.ndarray,
         top = p[i, 0]
         for j in range(1, p.shape[1]):
             top = max(top, p[i, j])
-        sums[0, i] += abs(w[i, 0] + w[i, 1]) * 0.5
+        if commanded:
+            sums[0, i] += abs(w[i, 0] + w[i, 1]) * 0.5
         sums[1, i] += top
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _score_realised(forward: np.ndarray, sums: np.ndarray) -> None:
+    """sums[0] += |realised forward speed| of the step just made ("encoder")."""
+    f = forward.reshape(-1)
+    for i in range(f.shape[0]):
+        sums[0, i] += abs(f[i])
 
 
 class _Chunked:
@@ -145,6 +167,7 @@ class _Chunked:
 def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Control,
                       idle: np.ndarray | None, steps: int,
                       progress: Progress | None) -> np.ndarray:
+    encoder = world.constants.odometry
     """`evaluate_arenas` on the compiled mirror of the engine (the same numbers): only the
     controller (`braitenberg`, NumPy) runs between compiled calls."""
     shape = (world.worlds, world.robots)
@@ -162,8 +185,10 @@ def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Contro
         world.prepare(1, 1)
         stacked.read(world.arrays, world.constants, proximity)
         wheels = np.ascontiguousarray(braitenberg(w, proximity, control))
-        _score(proximity, wheels, off, sums)
+        _score(proximity, wheels, off, sums, not encoder)
         stacked.step(world.arrays, world.constants, 0, wheels)
+        if encoder:
+            _score_realised(world.arrays.forward, sums)
         steps_done.tick()
     steps_done.close()
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -179,6 +204,7 @@ def evaluate_arenas(
     active: np.ndarray | None = None,
     steps: int = EVALUATION_STEPS,
     progress: Progress | None = None,
+    reward_speeds: RewardSpeeds = "command",
 ) -> np.ndarray:
     """One evaluation in every arena of `world` at once: fitness (worlds, robots), Eq. 1-3.
 
@@ -188,12 +214,18 @@ def evaluate_arenas(
     speed), then `steps` scored steps, each answering the scan with the controller's command.
     On a `StackedWorlds` (as `run_pso_batch` uses) the engine's steps and reads and the
     fitness sums are compiled calls (the same numbers as on its `BatchWorld`).
+    ``reward_speeds`` "encoder": the speed term from the robots' realised motion (on a
+    `StackedWorlds`, which must keep it: `StackedWorlds(..., odometry=True)`).
     """
+    check_reward_speeds(reward_speeds)
     shape = (world.worlds, world.robots)
     if weights.shape != (*shape, WEIGHTS):
         raise ValueError(f"weights {weights.shape}: expected {(*shape, WEIGHTS)}")
     idle = None if active is None or bool(np.all(active)) else ~np.asarray(active, dtype=bool)
     if isinstance(world, StackedWorlds):
+        if world.constants.odometry != (reward_speeds == "encoder"):
+            raise ValueError(f"reward_speeds = {reward_speeds!r} on a StackedWorlds made with "
+                             f"odometry = {world.constants.odometry}")
         return _evaluate_stacked(world, weights, control, idle, steps, progress)
     world.randomise_poses()
     world.step(np.zeros((*shape, 2)))  # the settling step: not scored
@@ -208,8 +240,15 @@ def evaluate_arenas(
         wheels = braitenberg(w, proximity, control)
         if idle is not None:
             wheels[idle] = 0.0
-        fitness.add(proximity, wheels)
-        world.step(wheels)
+        if reward_speeds == "command":
+            fitness.add(proximity, wheels)
+            world.step(wheels)
+        else:
+            world.step(wheels)
+            forward = world.realised_speed()
+            if idle is not None:
+                forward[idle] = 0.0  # as their commands: an idle slot's speed term is 0
+            fitness.add(proximity, np.repeat(forward[..., None], 2, axis=-1))
         steps_done.tick()
     steps_done.close()
     return fitness.result()[0]
@@ -243,6 +282,7 @@ def run_pso_batch(
     evaluation_steps: int = EVALUATION_STEPS,
     final_evaluations: int = FINAL_EVALUATIONS,
     progress: Progress | None = None,
+    reward_speeds: RewardSpeeds = "command",
 ) -> PsoBatchResult:
     """`runs` independent PSO runs of `control` controllers in arenas of `config.robots` robots.
 
@@ -250,8 +290,10 @@ def run_pso_batch(
     the other ``config.robots - learners`` run ``avoider`` (default `AVOIDER`) and are not
     scored. ``rng`` drives the PSO core (one generator for the whole batch, as `pso.run`
     with ``batch_shape=(runs,)``); ``world_seed`` and ``final_seed`` seed the learning and
-    the final-evaluation engines.
+    the final-evaluation engines. ``reward_speeds``: see `evaluate_arenas`.
     """
+    check_reward_speeds(reward_speeds)
+    odometry = reward_speeds == "encoder"
     params = params or pso.PsoParams()
     robots = config.robots
     learners = robots if learners is None else learners
@@ -266,7 +308,8 @@ def run_pso_batch(
     active = np.ones((rounds, robots), dtype=bool)
     active[:, :learners] = slot_active
     active_w = np.broadcast_to(active, (runs, rounds, robots)).reshape(runs * rounds, robots)
-    world = StackedWorlds(config, [runs * rounds], [world_seed])  # = BatchWorld(config, ...)
+    world = StackedWorlds(config, [runs * rounds], [world_seed],  # = BatchWorld(config, ...)
+                          odometry=odometry)
     counted = np.zeros(runs, dtype=np.int64)
     robot_steps = 0
 
@@ -277,7 +320,7 @@ def run_pso_batch(
         weights[:, :, :learners] = positions[:, np.maximum(layout, 0)]
         weights[:, :, learners:] = others
         f = evaluate_arenas(world, weights.reshape(runs * rounds, robots, WEIGHTS), control,
-                            active_w, evaluation_steps, progress)
+                            active_w, evaluation_steps, progress, reward_speeds)
         f = f.reshape(runs, rounds, robots)[:, :, :learners]
         out = np.full((runs, params.particles), np.nan)
         out[:, layout[slot_active]] = f[:, slot_active]
@@ -290,12 +333,12 @@ def run_pso_batch(
 
     # Final performance: every learner tests the swarm best `final_evaluations` times, in
     # parallel arenas (see the module docstring), with the avoiders (if any) around it.
-    finals = StackedWorlds(config, [runs * final_evaluations], [final_seed])
+    finals = StackedWorlds(config, [runs * final_evaluations], [final_seed], odometry=odometry)
     weights = np.empty((runs, final_evaluations, robots, WEIGHTS))
     weights[:, :, :learners] = best[:, None, None, :]
     weights[:, :, learners:] = others
     f = evaluate_arenas(finals, weights.reshape(-1, robots, WEIGHTS), control, None,
-                        evaluation_steps, progress)
+                        evaluation_steps, progress, reward_speeds)
     f = f.reshape(runs, final_evaluations, robots)[:, :, :learners]
     final_evals = f.reshape(runs, final_evaluations * learners)
     counted += final_evaluations * learners

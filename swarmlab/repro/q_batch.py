@@ -50,7 +50,12 @@ from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarmlab.repro import stacked
 from swarmlab.repro.jitcache import depends_on
-from swarmlab.repro.pso_batch import EVALUATION_STEPS, Progress
+from swarmlab.repro.pso_batch import (
+    EVALUATION_STEPS,
+    Progress,
+    RewardSpeeds,
+    check_reward_speeds,
+)
 from swarmlab.repro.stacked import StackedWorlds
 
 # The compiled episodes inline the network's routines and call the engine's mirror.
@@ -100,18 +105,25 @@ def run_q_batch(
     episode_steps: int = EVALUATION_STEPS,
     progress: Progress | None = None,
     stepwise: bool = False,
+    reward_speeds: RewardSpeeds = "command",
 ) -> QBatchResult:
     """`runs` independent Q-learning runs of `episodes` episodes, `config.robots` learners each.
 
     ``rng`` drives the learners (network initialisation, then one softmax draw per learner
     and step, batched); ``world_seed`` seeds the engine (a `BatchWorld` of `runs` arenas).
     ``stepwise``: the reference loop, one Python iteration per control step (same numbers).
+    ``reward_speeds``: the reward's speed term |v_l + v_r| / 2 from the action's commanded
+    speeds ("command", the paper's) or from the robot's realised motion over the step
+    ("encoder": `BatchWorld.realised_speed`, what the wheels' encoders would read).
     """
+    check_reward_speeds(reward_speeds)
     if stepwise:
         return _run_stepwise(learner, config, runs, episodes, rng, world_seed, params=params,
-                             episode_steps=episode_steps, progress=progress)
+                             episode_steps=episode_steps, progress=progress,
+                             reward_speeds=reward_speeds)
     return run_q_blocks(learner, config, [Block(runs, rng, world_seed)], episodes,
-                        params=params, episode_steps=episode_steps, progress=progress)[0]
+                        params=params, episode_steps=episode_steps, progress=progress,
+                        reward_speeds=reward_speeds)[0]
 
 
 # ----------------------------------------------------------------------------- compiled
@@ -214,6 +226,14 @@ def _drive(loop: _Loop, action: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
+def _realised(loop: _Loop, a: stacked.Arrays) -> None:
+    """The speed terms of the last actions from the robots' realised motion ("encoder")."""
+    forward = a.forward.reshape(-1)
+    for i in range(loop.speed.shape[0]):
+        loop.speed[i] = abs(forward[i])
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
 def _table_learn(t: _Table, p: _TableParams, cur: int, reward: np.ndarray) -> None:
     """Eq. 9 for every learner (`qtable.update`'s arithmetic): the previous state's action
     value moves towards reward + gamma max Q(current state, .), then the schedules decay."""
@@ -286,6 +306,8 @@ def _table_episode(a: stacked.Arrays, k: stacked.Constants, t: _Table, p: _Table
         _table_act(t, p, cur, loop, j)
         _drive(loop, t.action)
         stacked.step(a, k, j + 1, loop.command)
+        if k.odometry:
+            _realised(loop, a)
     cur ^= 1
     stacked.read(a, k, loop.scan)
     _table_observe(t, p, cur, loop.scan)
@@ -354,6 +376,8 @@ def _net_episode(a: stacked.Arrays, k: stacked.Constants, net: _Net, p: _NetPara
             action[i] = net.action[i // LANES, i % LANES]
         _drive(loop, action)
         stacked.step(a, k, j + 1, loop.command)
+        if k.odometry:
+            _realised(loop, a)
     cur ^= 1
     stacked.read(a, k, loop.scan)
     _net_observe(net, cur, loop.scan)
@@ -370,14 +394,17 @@ def run_q_blocks(
     params: qtable.QTableParams | qnet.QNetParams | None = None,
     episode_steps: int = EVALUATION_STEPS,
     progress: Progress | None = None,
+    reward_speeds: RewardSpeeds = "command",
 ) -> list[QBatchResult]:
     """`run_q_batch` of every block, stacked in one compiled run: block b's result is
     `run_q_batch(learner, config, b.runs, episodes, b.rng, b.world_seed, ...)`'s."""
     if learner not in ("qlearn-table", "qlearn-nn"):
         raise ValueError(f"learner = {learner!r}: expected 'qlearn-table' or 'qlearn-nn'")
+    check_reward_speeds(reward_speeds)
     n = config.robots
     runs = [b.runs for b in blocks]
-    worlds = StackedWorlds(config, runs, [b.world_seed for b in blocks])
+    worlds = StackedWorlds(config, runs, [b.world_seed for b in blocks],
+                           odometry=reward_speeds == "encoder")
     total = worlds.worlds * n
     start = worlds.block_start
     # Learner i (arena w, robot r: i = w n + r) draws the uniform of step k from its block's
@@ -489,6 +516,7 @@ def _run_stepwise(
     params: qtable.QTableParams | qnet.QNetParams | None = None,
     episode_steps: int = EVALUATION_STEPS,
     progress: Progress | None = None,
+    reward_speeds: RewardSpeeds = "command",
 ) -> QBatchResult:
     """`run_q_batch` step by step: `BatchWorld` and the cores' `act` and `update`, one call
     each per control step (the reference the compiled runner is tested against)."""
@@ -586,6 +614,8 @@ def _run_stepwise(
             speed *= 0.5
             prev_obs, prev_action = obs, action
             world.step(wheels)
+            if reward_speeds == "encoder":
+                np.abs(world.realised_speed(), out=speed)
             chunk += 1
             if progress is not None and chunk >= 25:
                 progress(chunk)

@@ -39,7 +39,12 @@ import numpy as np
 from sim_server.world import batch as engine
 from sim_server.world import batch_kernels, sensor
 from sim_server.world.batch import BatchWorld
-from sim_server.world.batch_kernels import advance, beam_distances, noisy_proximity
+from sim_server.world.batch_kernels import (
+    advance,
+    beam_distances,
+    noisy_proximity,
+    realised_speeds,
+)
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
 from swarm_common.rng import generator
@@ -52,7 +57,8 @@ __all__ = ["Arrays", "Constants", "StackedWorlds", "check_config", "read", "step
 BEAMS = KHEPERA.sensors
 # The WorldConfig fields whose meaning `step` and `read` reproduce.
 _KNOWN = {"robots", "arena_size", "control_period", "physics_substeps", "sensor_noise",
-          "wheel_slip", "wheel_acceleration", "randomise_poses", "pose_clearance"}
+          "wheel_slip", "wheel_acceleration", "randomise_poses", "pose_clearance",
+          "actuation_delay", "contact_friction"}
 
 
 def check_config(config: WorldConfig) -> None:
@@ -88,6 +94,11 @@ class Arrays(NamedTuple):
     near_z: np.ndarray
     near_v: np.ndarray
     near_i: np.ndarray
+    pending: np.ndarray  # (d, W, n, 2) commands not yet applied (actuation delay d)
+    due: np.ndarray  # (1,) the oldest of them
+    before: np.ndarray  # (4, W, n) x, y, cos, sin before the last step (with odometry)
+    turn: np.ndarray  # (W, n) its heading change
+    forward: np.ndarray  # (W, n) realised forward speeds of the last step (with odometry)
 
 
 class Constants(NamedTuple):
@@ -113,6 +124,9 @@ class Constants(NamedTuple):
     two_slip: float
     one_minus_slip: float
     speed_limit: float  # inf: the kinematic drive
+    friction: float  # contact friction coefficient
+    odometry: bool  # keep `forward`, the realised speeds (BatchWorld.realised_speed)
+    period: float  # control period
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
@@ -154,6 +168,8 @@ def step(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
     """One control period with normalised wheel commands (W, n, 2), as `BatchWorld.step`;
     ``t``: the step's index in the episode's slip uniforms."""
     robots = a.x.shape[1]
+    delay = a.pending.shape[0]
+    due = a.due[0]
     for b in range(a.block_start.shape[0] - 1):
         w0, w1 = a.block_start[b], a.block_start[b + 1]
         base = a.slip_start[b] + t * (w1 - w0) * robots * 2
@@ -161,6 +177,8 @@ def step(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
             for i in range(robots):
                 for j in range(2):
                     v = command[w, i, j]
+                    if delay:
+                        v, a.pending[due, w, i, j] = a.pending[due, w, i, j], v
                     if not math.isfinite(v):
                         v = 0.0
                     v = min(max(v, -1.0), 1.0)
@@ -175,8 +193,21 @@ def step(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
                         v = a.speed[w, i, j] + change
                         a.speed[w, i, j] = v
                     a.wheels[w, i, j] = v
+    if delay:
+        a.due[0] = (due + 1) % delay
+    if k.odometry:
+        turn_scale = k.max_speed / k.separation * k.period
+        for w in range(a.x.shape[0]):
+            for i in range(robots):
+                a.before[0, w, i] = a.x[w, i]
+                a.before[1, w, i] = a.y[w, i]
+                a.before[2, w, i] = a.c[w, i]
+                a.before[3, w, i] = a.s[w, i]
+                a.turn[w, i] = (a.wheels[w, i, 1] - a.wheels[w, i, 0]) * turn_scale
     advance(a.x, a.y, a.th, a.c, a.s, a.wheels, k.max_speed, k.separation, k.dt, k.substeps,
-            k.radius, k.limit, k.tolerance, k.iterations)
+            k.radius, k.limit, k.tolerance, k.iterations, k.friction)
+    if k.odometry:
+        realised_speeds(a.x, a.y, a.before, a.turn, k.period, k.max_speed, a.forward)
 
 
 class StackedWorlds:
@@ -188,7 +219,9 @@ class StackedWorlds:
     `prepare(steps, reads)` (the random numbers), then the compiled loop.
     """
 
-    def __init__(self, config: WorldConfig, runs: list[int], seeds: list[int]) -> None:
+    def __init__(self, config: WorldConfig, runs: list[int], seeds: list[int],
+                 odometry: bool = False) -> None:
+        """``odometry``: keep each step's realised forward speeds in ``arrays.forward``."""
         check_config(config)
         if not runs or len(runs) != len(seeds) or min(runs) < 1:
             raise ValueError(f"runs {runs} and seeds {seeds}: one positive count per seed")
@@ -211,7 +244,9 @@ class StackedWorlds:
             normals=np.empty(0), normal_pos=np.zeros(len(runs), dtype=np.int64),
             slip=np.empty(0), slip_start=np.zeros(len(runs), dtype=np.int64),
             near_d=np.empty(size), near_z=np.empty(size), near_v=np.empty(size),
-            near_i=np.empty(size, dtype=np.int64))
+            near_i=np.empty(size, dtype=np.int64),
+            pending=np.zeros((config.actuation_delay, w, n, 2)), due=np.zeros(1, dtype=np.int64),
+            before=np.zeros((4, w, n)), turn=np.zeros((w, n)), forward=np.zeros((w, n)))
         slip = float(config.wheel_slip)
         self.constants = Constants(
             half_size=float(config.half_size), radius=float(KHEPERA.body_radius),
@@ -225,7 +260,9 @@ class StackedWorlds:
             cutoff=float(engine.NOISE_CUTOFF), max_range=float(sensor.MAX_RANGE),
             cell=float(engine._CELL), raw_top=float(engine._RAW_TOP),
             proximity_range=float(sensor.PROXIMITY_RANGE), slip=slip, two_slip=2.0 * slip,
-            one_minus_slip=1.0 - slip, speed_limit=float(config.speed_change_limit))
+            one_minus_slip=1.0 - slip, speed_limit=float(config.speed_change_limit),
+            friction=float(config.contact_friction), odometry=bool(odometry),
+            period=float(config.control_period))
         self._normal_end = np.zeros(len(runs), dtype=np.int64)
         self._normal_region = np.zeros(len(runs) + 1, dtype=np.int64)
         self._load_poses()
@@ -255,6 +292,7 @@ class StackedWorlds:
             poser.randomise_poses()
         self._load_poses()
         self.arrays.speed.fill(0.0)
+        self.arrays.pending.fill(0.0)
 
     def prepare(self, steps: int, reads: int) -> None:
         """Draw the slip uniforms of the next ``steps`` steps (step t of them is `step`'s t)

@@ -165,6 +165,7 @@ class Settings:
     qtable_options: tuple[tuple[str, Any], ...] = ()
     qnet_options: tuple[tuple[str, Any], ...] = ()
     world_options: tuple[tuple[str, Any], ...] = ()  # further WorldConfig settings
+    reward_speeds: str = "command"  # the fitness's speed term: "command" or "encoder"
 
     def world(self, row: Row) -> WorldConfig:
         return WorldConfig(**{"robots": row.robots, "wheel_acceleration": self.wheel_acceleration,
@@ -204,6 +205,8 @@ class Settings:
                    if self.qnet_options and row.algorithm == "qlearn-nn" else {}),
                 **({"world_options": [list(o) for o in self.world_options]}
                    if self.world_options else {}),
+                **({"reward_speeds": self.reward_speeds}
+                   if self.reward_speeds != "command" else {}),
                 **({"block": row.block} if row.block is not None else {})}
 
     def sequential_steps(self, row: Row) -> int:
@@ -273,7 +276,8 @@ def run_task(task: Task, settings: Settings,
             _seed(settings.seed, "repro.world", row),
             _seed(settings.seed, "repro.final-world", row), params=settings.pso_params(),
             learners=row.learners, evaluation_steps=settings.evaluation_steps,
-            final_evaluations=settings.final_evaluations, progress=progress)
+            final_evaluations=settings.final_evaluations, progress=progress,
+            reward_speeds=settings.reward_speeds)  # type: ignore[arg-type]
         arrays = {"final": res.final, "final_evaluations": res.final_evaluations,
                   "history": res.history, "best_position": res.best_position,
                   "evaluation_time": res.evaluation_time,
@@ -292,7 +296,8 @@ def run_task(task: Task, settings: Settings,
                             _seed(settings.seed, "repro.world", row, b))
                       for b, n in zip(range(task.first, task.end), sizes, strict=True)]
         parts = run_q_blocks(row.algorithm, config, blocks, episodes, params=params,
-                             episode_steps=settings.evaluation_steps, progress=progress)
+                             episode_steps=settings.evaluation_steps, progress=progress,
+                             reward_speeds=settings.reward_speeds)  # type: ignore[arg-type]
         reward = np.concatenate([q.reward for q in parts])
         first, end = final_window(row.algorithm, episodes)
         per_robot = reward[:, :, first:end].mean(axis=2)

@@ -13,6 +13,7 @@ from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
 from swarmlab.repro import pso_batch
 from swarmlab.repro.pso_batch import AVOIDER, evaluate_arenas, round_layout, run_pso_batch
+from swarmlab.repro.stacked import StackedWorlds
 
 TARGET = np.linspace(-5.0, 5.0, 20)
 
@@ -30,8 +31,9 @@ class FakeArenas:
 
     def __call__(self, world: BatchWorld, weights: np.ndarray, control: str,
                  active: np.ndarray | None = None, steps: int = 625,
-                 progress: Any = None) -> np.ndarray:
+                 progress: Any = None, reward_speeds: str = "command") -> np.ndarray:
         assert weights.shape == (world.worlds, world.robots, 20)
+        assert reward_speeds == "command"
         self.calls.append({"worlds": world.worlds, "weights": weights.copy(),
                            "active": None if active is None else np.array(active)})
         f = _score(weights)
@@ -139,3 +141,35 @@ def test_evaluate_arenas_scores_eq_1_to_3() -> None:
     assert f.shape == (3, 2)
     assert np.all(f[:, 1] == 0.0)  # idle: zero speed
     assert np.all((f[:, 0] > 0.0) & (f[:, 0] <= 1.0))  # f_v = 1, times 1 - mean i_max
+
+
+def test_encoder_fitness_is_the_same_on_the_engine_and_its_mirror() -> None:
+    # evaluate_arenas with the speed term from the realised motion: the compiled mirror
+    # scores what the engine scores, bit for bit.
+    config = WorldConfig(robots=2, contact_friction=1.0, actuation_delay=1)
+    rng = np.random.default_rng(3)
+    weights = rng.normal(0.0, 20.0, (6, 2, 20))
+    active = np.array([[True, False]] + [[True, True]] * 5)
+    engine = evaluate_arenas(BatchWorld(config, 6, 5), weights, "cc", active, 50,
+                             reward_speeds="encoder")
+    mirror = evaluate_arenas(StackedWorlds(config, [6], [5], odometry=True), weights, "cc",
+                             active, 50, reward_speeds="encoder")
+    np.testing.assert_array_equal(engine, mirror)
+    assert engine[0, 1] == 0.0  # idle
+    with pytest.raises(ValueError, match="odometry"):
+        evaluate_arenas(StackedWorlds(config, [6], [5]), weights, "cc", active, 50,
+                        reward_speeds="encoder")
+
+
+def test_encoder_fitness_counts_only_the_motion_achieved() -> None:
+    # One robot per arena, no slip: the walls can only take motion away, so the encoder
+    # fitness is at most the commanded one, the same where a robot never met a wall, and
+    # lower where it pushed one (with friction it stays stuck).
+    config = WorldConfig(robots=1, contact_friction=1.0, wheel_slip=0.0, sensor_noise=False)
+    weights = np.random.default_rng(4).normal(0.0, 20.0, (16, 1, 20))
+    realised = evaluate_arenas(BatchWorld(config, 16, 5), weights, "cc", None, 150,
+                               reward_speeds="encoder")
+    commanded = evaluate_arenas(BatchWorld(config, 16, 5), weights, "cc", None, 150)
+    assert np.all(realised <= commanded + 1e-12)
+    assert np.sum(realised < commanded - 0.01) >= 4
+    assert np.sum(np.isclose(realised, commanded, rtol=0, atol=1e-9)) >= 1

@@ -85,17 +85,24 @@ def test_table_learner_learns() -> None:
     ("qlearn-nn", WorldConfig(robots=4, wheel_acceleration=7.57),
      qnet.QNetParams(learning_episodes=2)),
     ("qlearn-nn", WorldConfig(robots=2, sensor_noise=False, wheel_slip=0.0), qnet.QNetParams()),
-], ids=["table 1", "table 4 per state", "network 1", "network 4 torque", "network no noise"])
+    ("qlearn-table", WorldConfig(robots=4, actuation_delay=1, contact_friction=1.0),
+     qtable.QTableParams()),
+    ("qlearn-nn", WorldConfig(robots=2, actuation_delay=1, wheel_acceleration=7.57),
+     qnet.QNetParams(learning_episodes=2)),
+], ids=["table 1", "table 4 per state", "network 1", "network 4 torque", "network no noise",
+        "table 4 delay friction encoder", "network 2 delay torque encoder"])
 def test_compiled_episodes_equal_the_step_by_step_loop(learner: str, config: WorldConfig,
                                                        params: object) -> None:
     # The compiled runner (whole episodes in numba) makes the numbers of the reference loop
     # (BatchWorld and the cores' act/update, one Python iteration per step), bit for bit.
     runs = 3 if config.robots < 4 else 9  # 9 x 4 learners: two lane chunks of the network
+    speeds = "encoder" if config.actuation_delay else "command"
     args = (learner, config, runs, 3, generator(5, "t"), 7)
-    fast = run_q_batch(*args, params=params, episode_steps=40)  # type: ignore[arg-type]
+    fast = run_q_batch(*args, params=params, episode_steps=40,  # type: ignore[arg-type]
+                       reward_speeds=speeds)
     args = (learner, config, runs, 3, generator(5, "t"), 7)
     slow = run_q_batch(*args, params=params, episode_steps=40,  # type: ignore[arg-type]
-                       stepwise=True)
+                       stepwise=True, reward_speeds=speeds)
     for name in ("reward", "f_v", "f_i", "episode_time"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
     assert fast.robot_steps == slow.robot_steps
@@ -119,3 +126,24 @@ def test_stacked_blocks_are_the_blocks_alone(learner: str) -> None:
         np.testing.assert_array_equal(got.reward, alone.reward)
         np.testing.assert_array_equal(got.f_i, alone.f_i)
         assert got.robot_steps == alone.robot_steps
+
+
+def test_encoder_speeds_are_what_the_robots_achieved() -> None:
+    # The reward's speed term from the realised motion: a free robot's is its command's (a
+    # lone robot far from the walls of a 10 m arena, no slip: the same run), a robot in a
+    # small arena with sticky walls achieves much less than it commands (its actions all
+    # drive it forward: wheel speeds 0.9 or 1).
+    free = WorldConfig(robots=1, arena_size=10.0, wheel_slip=0.0)
+    runs = {speeds: run_q_batch("qlearn-table", free, 2, 2, generator(5, "t"), 7,
+                                episode_steps=60, reward_speeds=speeds)
+            for speeds in ("command", "encoder")}
+    np.testing.assert_allclose(runs["encoder"].f_v, runs["command"].f_v, rtol=0, atol=1e-9)
+    boxed = WorldConfig(robots=1, arena_size=0.4, contact_friction=1.0)
+    ahead = qtable.QTableParams(levels=(0.9, 1.0))
+    runs = {speeds: run_q_batch("qlearn-table", boxed, 8, 2, generator(5, "t"), 7,
+                                params=ahead, episode_steps=200, reward_speeds=speeds)
+            for speeds in ("command", "encoder")}
+    assert runs["encoder"].f_v.mean() < 0.5 * runs["command"].f_v.mean()
+    with pytest.raises(ValueError, match="reward_speeds = 'odometer'"):
+        run_q_batch("qlearn-table", boxed, 1, 1, generator(5, "t"), 7,
+                    reward_speeds="odometer")  # type: ignore[arg-type]

@@ -28,10 +28,13 @@ def _episode(a: stacked.Arrays, k: stacked.Constants, commands: np.ndarray,
     WorldConfig(robots=3, wheel_acceleration=7.57),
     WorldConfig(robots=2, sensor_noise=False, wheel_slip=0.0),
     WorldConfig(robots=2, randomise_poses=False),
-], ids=["4 robots", "1 robot", "torque-limited", "no noise, no slip", "fixed poses"])
+    WorldConfig(robots=4, actuation_delay=2, contact_friction=1.0, wheel_acceleration=7.57),
+], ids=["4 robots", "1 robot", "torque-limited", "no noise, no slip", "fixed poses",
+        "delay, friction, torque"])
 def test_blocks_are_their_batch_worlds(config: WorldConfig) -> None:
     runs, seeds, steps = [3, 1, 5], [11, 12, 13], 40
-    mirror = StackedWorlds(config, runs, seeds)
+    odometry = config.actuation_delay > 0
+    mirror = StackedWorlds(config, runs, seeds, odometry=odometry)
     engines = [BatchWorld(config, r, s) for r, s in zip(runs, seeds, strict=True)]
     rng = np.random.default_rng(0)
     n = config.robots
@@ -55,6 +58,9 @@ def test_blocks_are_their_batch_worlds(config: WorldConfig) -> None:
                 e.step(commands[t, start:start + runs[b]])
                 np.testing.assert_array_equal(scans[t, start:start + runs[b]], e.proximity())
                 start += runs[b]
+        if odometry:  # the last step's realised speeds, as the engine's
+            np.testing.assert_array_equal(
+                mirror.arrays.forward, np.concatenate([e.realised_speed() for e in engines]))
         poses = np.concatenate([e.poses() for e in engines])
         a = mirror.arrays
         np.testing.assert_array_equal(np.stack([a.x, a.y, a.th], axis=-1), poses)

@@ -60,19 +60,21 @@ def evaluate(world: PyBulletWorld | BatchWorld, weights: np.ndarray) -> np.ndarr
     return (speed / STEPS) * (1.0 - near / STEPS)
 
 
-def pybullet_fitness(weights: np.ndarray, evaluations: int, seed: int) -> np.ndarray:
+def pybullet_fitness(weights: np.ndarray, evaluations: int, seed: int,
+                     config: WorldConfig | None = None) -> np.ndarray:
     """(evaluations, robots) fitness on PyBullet, a new random pose before each."""
     out = []
-    with PyBulletWorld(WorldConfig(), seed) as world:
+    with PyBulletWorld(config or WorldConfig(), seed) as world:
         for _ in range(evaluations):
             world.randomise_poses()
             out.append(evaluate(world, weights))
     return np.array(out)
 
 
-def batch_fitness(weights: np.ndarray, evaluations: int, seed: int) -> np.ndarray:
+def batch_fitness(weights: np.ndarray, evaluations: int, seed: int,
+                  config: WorldConfig | None = None) -> np.ndarray:
     """(evaluations, robots) fitness on the batch engine, one world per evaluation."""
-    return evaluate(BatchWorld(WorldConfig(), evaluations, seed), weights)
+    return evaluate(BatchWorld(config or WorldConfig(), evaluations, seed), weights)
 
 
 # ----------------------------------------------------------------------------- sensing
@@ -224,3 +226,82 @@ def test_wheel_acceleration_is_validated() -> None:
     with pytest.raises(ValueError, match="wheel_acceleration"):
         WorldConfig(wheel_acceleration=-1.0)
     assert WorldConfig().speed_change_limit == math.inf
+
+
+def _one(backend: str, config: WorldConfig, pose: list[float]) -> BatchWorld | PyBulletWorld:
+    world: BatchWorld | PyBulletWorld
+    if backend == "batch":
+        world = BatchWorld(config, 1, 0)
+        world.set_poses(np.array([[pose]]))
+    else:
+        world = PyBulletWorld(config, 0)
+        world.set_poses(np.array([pose]))
+    return world
+
+
+@pytest.mark.parametrize("backend", ["batch", "pybullet"])
+def test_actuation_delay_applies_each_command_later(backend: str) -> None:
+    # actuation_delay = 2: a step drives the command of two steps before; placing a robot
+    # drops what was pending (it starts at rest, as with the torque limit).
+    config = WorldConfig(robots=1, sensor_noise=False, wheel_slip=0.0, actuation_delay=2)
+    world = _one(backend, config, [-0.3, 0.0, 0.0])
+    full = KHEPERA.max_speed * config.control_period
+    commands = [1.0, 0.5, -1.0, 0.0, "place", 1.0, 1.0, 1.0]
+    expected = [0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 1.0]
+    moves = []
+    try:
+        for c in commands:
+            if c == "place":
+                world.set_poses(world.poses())
+                continue
+            before = float(world.poses().reshape(-1)[0])
+            world.step(np.full((*world.poses().shape[:-1], 2), c))
+            moves.append((float(world.poses().reshape(-1)[0]) - before) / full)
+            np.testing.assert_allclose(world.realised_speed().reshape(-1), moves[-1],
+                                       rtol=0, atol=1e-9)  # free: the realised speed
+    finally:
+        world.close()
+    np.testing.assert_allclose(moves, expected, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["batch", "pybullet"])
+@pytest.mark.parametrize(("friction", "angle"), [(0.0, 30), (0.0, 60), (1.0, 30), (1.0, 60),
+                                                 (0.5, 60), (1.0, 80)])
+def test_contact_friction_is_coulombs(backend: str, friction: float, angle: float) -> None:
+    # A robot driving into a wall at `angle` from its normal: frictionless it slides along
+    # the wall at v sin(angle); with Coulomb friction mu, at v (sin - mu cos), or not at all
+    # (stuck) within atan(mu). Its realised (encoder) speed is the slide along its heading.
+    config = WorldConfig(robots=1, sensor_noise=False, wheel_slip=0.0,
+                         contact_friction=friction)
+    theta = math.radians(angle)
+    world = _one(backend, config, [config.centre_limit - 1e-4, 0.0, theta])
+    steps = 10
+    try:
+        for _ in range(steps):
+            world.step(np.full((*world.poses().shape[:-1], 2), 1.0))
+        slide = float(world.poses().reshape(-1)[1]) / (steps * KHEPERA.max_speed
+                                                       * config.control_period)
+        realised = float(world.realised_speed().reshape(-1)[0])
+    finally:
+        world.close()
+    expected = max(0.0, math.sin(theta) - friction * math.cos(theta))
+    # Bullet's impulse solver is within ~0.04 of Coulomb's law here, the projection ~0.01.
+    assert slide == pytest.approx(expected, abs=0.04 if backend == "pybullet" else 0.01)
+    assert realised == pytest.approx(expected * math.sin(theta),
+                                     abs=0.04 if backend == "pybullet" else 0.01)
+
+
+def test_friction_agrees_on_both_backends() -> None:
+    # A hand-made avoider with friction on both backends: the same fitness distribution
+    # (arena means, two-sample test, as without friction above).
+    config = WorldConfig(contact_friction=1.0)
+    pb = pybullet_fitness(GOOD, 20, 23, config).mean(axis=1)
+    bt = batch_fitness(GOOD, 200, 23, config).mean(axis=1)
+    assert abs(pb.mean() - bt.mean()) < 0.05 and stats.mannwhitneyu(pb, bt).pvalue > 0.01
+
+
+def test_new_world_options_are_validated() -> None:
+    for bad in ({"actuation_delay": -1}, {"actuation_delay": 1.5}, {"actuation_delay": 11},
+                {"contact_friction": -0.1}, {"contact_friction": float("nan")}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            WorldConfig(**bad)
