@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from robot_agent.core import qnet, qtable
-from swarmlab.repro import table4
+from swarmlab.repro import figures, table4
 from swarmlab.repro.pso_batch import EVALUATION_STEPS, FINAL_EVALUATIONS
 from swarmlab.repro.stats import summarise
 from swarmlab.repro.table4 import ROW_BY_KEY, ROWS, Row, RowResult, Settings, Task
@@ -429,6 +429,9 @@ def add_ablation_arguments(p: argparse.ArgumentParser) -> None:
                    help="final evaluations of PSO's swarm best (default 40)")
     p.add_argument("--resume", action="store_true",
                    help="keep rows already in OUT/cells made with the same settings")
+    p.add_argument("--figures", nargs="*", default=[], metavar="CELL",
+                   help="cells (of those run) whose Q curves OUT/q_curves.png draws beside "
+                   "the baseline's and the paper's reported levels (Figs. 7-10)")
 
 
 def ablation_main(args: argparse.Namespace) -> int:
@@ -442,6 +445,11 @@ def ablation_main(args: argparse.Namespace) -> int:
         cell = parse_cell(text)
         if cell not in cells:
             cells.append(cell)
+    drawn = [parse_cell(text).name for text in args.figures]
+    missing = [name for name in drawn if name not in {c.name for c in cells}]
+    if missing:
+        raise SystemExit(f"--figures {' '.join(missing)}: not among the cells run "
+                         f"(add them to --readings)")
     rows = [ROW_BY_KEY[k] for k in (args.rows or DEFAULT_ROWS)]
     base = Settings(seed=args.seed, runs=args.runs, scale=args.scale,
                     evaluation_steps=args.evaluation_steps,
@@ -456,4 +464,12 @@ def ablation_main(args: argparse.Namespace) -> int:
     text = write_report(results, out, command, base, time.perf_counter() - start)
     print(text)
     print(f"wrote {out / 'ablation.md'}, {out / 'ablation.csv'}", file=sys.stderr)
+    paper = {r.key: (r.paper_mean, r.paper_std) for r in rows
+             if r.paper_mean is not None and r.paper_std is not None}
+    # The baseline's rows, and each drawn cell's own rows or (untouched) the baseline's.
+    curves = {"ours (baseline)": results["baseline"]}
+    for name in drawn:
+        curves[name] = {**results["baseline"], **results[name]}
+    if figures.q_comparison(curves, out / "q_curves.png", paper):
+        print(f"wrote {out / 'q_curves.png'}", file=sys.stderr)
     return 0

@@ -10,7 +10,7 @@ import numpy as np
 if TYPE_CHECKING:
     from swarmlab.repro.table4 import RowResult
 
-__all__ = ["write_figures"]
+__all__ = ["PAPER_CONVERGENCE", "q_comparison", "write_figures"]
 
 _PSO_BOXES = (("pso-cc-1", "CC 1"), ("pso-cd-1", "CD 1"), ("pso-dd-1", "DD 1"),
               ("pso-cc-4", "CC 4"), ("pso-cd-4", "CD 4"), ("pso-dd-4", "DD 4"))
@@ -23,6 +23,12 @@ _Q_FIGS = (("fig7_qtable_1robot.png", "qtable-1",
            ("fig9_qnet_1robot.png", "qnet-1", "Fig. 9: network Q-learning, 1 robot"),
            ("fig10_qnet_4robots.png", "qnet-4",
             "Fig. 10: network Q-learning, 4 robots (mean of the robots)"))
+
+
+# What the paper's text says of its Q curves' convergence (s of evaluation time): Fig. 7
+# "converges at around 8000 seconds" (episode 400), Fig. 9 "after the first 25000 seconds",
+# Fig. 10 "nearly the same as in the single robot case"; Fig. 8 keeps improving after 8000 s.
+PAPER_CONVERGENCE = {"qtable-1": 8000.0, "qnet-1": 25000.0, "qnet-4": 25000.0}
 
 
 def _pyplot() -> Any:
@@ -131,3 +137,52 @@ def write_figures(results: dict[str, RowResult], out: Path) -> list[str]:
             _q_curve(results[key], title, out / name)
             names.append(name)
     return names
+
+
+def q_comparison(curves: dict[str, dict[str, RowResult]], path: Path,
+                 paper: dict[str, tuple[float, float]]) -> bool:
+    """Figs. 7-10 side by side (2 x 2 panels), one mean reward curve per entry of ``curves``
+    ({label: {row key: result}}; runs and robots averaged, a 10-episode trailing mean), with
+    what the paper reports beside them: its Table IV mean +- std (``paper``: {row key: (mean,
+    std)}) as a band over the final window, and its convergence time (`PAPER_CONVERGENCE`)."""
+    keys = [key for _, key, _ in _Q_FIGS]
+    if not any(key in rows for rows in curves.values() for key in keys):
+        return False
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
+    for ax, (_, key, title) in zip(axes.ravel(), _Q_FIGS, strict=True):
+        window: tuple[float, float] | None = None
+        for i, (label, rows) in enumerate(curves.items()):
+            res = rows.get(key)
+            if res is None:
+                continue
+            a = res.arrays
+            curve = np.asarray(a["reward"], dtype=float).mean(axis=(0, 1))
+            x = np.asarray(a["episode_time"], dtype=float)
+            k = min(10, curve.size)
+            smooth = np.convolve(curve, np.ones(k) / k, mode="valid")
+            ax.plot(x[k - 1:], smooth, lw=1.2 if i == 0 else 1.0, label=label,
+                    color="0.35" if i == 0 else None)
+            first = int(a["window"][0])
+            window = (float(x[first] - x[0]), float(x[-1]))
+        if key in paper and window is not None:
+            mean, std = paper[key]
+            ax.fill_between(window, mean - std, mean + std, color="tab:red", alpha=0.12, lw=0)
+            ax.hlines(mean, *window, color="tab:red", lw=1.5,
+                      label=f"paper: {mean:.2f} +- {std:.2f}")
+        if key in PAPER_CONVERGENCE:
+            ax.axvline(PAPER_CONVERGENCE[key], color="tab:red", lw=0.8, ls="--",
+                       label="paper: converged by")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("evaluation time (s)")
+        ax.set_ylabel("mean reward per episode")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        if window is None:
+            ax.text(0.5, 0.5, "row not run", ha="center", transform=ax.transAxes)
+        else:
+            ax.legend(loc="lower right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True

@@ -86,6 +86,11 @@ def test_cells_apply_and_combine_readings() -> None:
     assert world.wheel_acceleration == 7.57 and slow.evaluation_steps == 312
     assert parse_cell("baseline") == Cell(())
     assert parse_cell("torque").world and not parse_cell("raw+episode").world
+    physics = cell_settings(parse_cell("delay1+friction+encoder"), base)
+    world = physics.world(ROW_BY_KEY["pso-cc-4"])
+    assert (world.actuation_delay, world.contact_friction) == (1, 1.0)
+    assert physics.reward_speeds == "encoder" and parse_cell("encoder").world
+    assert physics.row_meta(ROW_BY_KEY["qtable-1"])["reward_speeds"] == "encoder"
     with pytest.raises(SystemExit, match="unknown"):
         parse_cell("raw+nonsense")
     with pytest.raises(SystemExit, match="learning_rate"):
@@ -139,6 +144,23 @@ def test_end_to_end(tmp_path: Path) -> None:
     with (out / "ablation.csv").open() as f:
         again = {(r["cell"], r["row"]): r for r in csv.DictReader(f)}
     assert again == got
+
+
+def test_new_world_readings_and_the_q_curves_figure(tmp_path: Path) -> None:
+    # The world readings run every row (PSO too) and change them; --figures draws the
+    # baseline's and a cell's Q curves beside the paper's levels.
+    out = tmp_path / "w"
+    argv = [*TINY, "--readings", "friction+encoder", "delay1", "--figures",
+            "friction+encoder", "--out", str(out)]
+    assert _run(argv) == 0
+    with (out / "ablation.csv").open() as f:
+        got = {(r["cell"], r["row"]): r for r in csv.DictReader(f)}
+    for cell in ("friction+encoder", "delay1"):
+        assert got[cell, "pso-dd-1"]["source"] == cell
+        assert got[cell, "qtable-1"]["mean"] != got["baseline", "qtable-1"]["mean"]
+    assert (out / "q_curves.png").stat().st_size > 10_000
+    with pytest.raises(SystemExit, match="not among the cells"):
+        _run([*TINY, "--readings", "delay1", "--figures", "friction", "--out", str(out)])
 
 
 def test_report_of_q_rows_only(tmp_path: Path) -> None:
