@@ -19,7 +19,9 @@ Model:
   overlapping pairs apart along their centre line until they touch, half each (equal masses),
   or mass-weighted when one of them is pinned to a wall and can only slide along it. That is
   frictionless, inelastic contact: a robot driving into an obstacle slides along it, and a
-  robot pushing a resting one moves both at half speed. Pairs are resolved together (Jacobi);
+  robot pushing a resting one moves both at half speed. With `config.contact_friction` mu,
+  position-based Coulomb friction then takes up to mu times the projection's push off each
+  touching robot's sliding (`batch_kernels._rub`). Pairs are resolved together (Jacobi);
   chains of three or more robots take a few passes (`_CONTACT_ITERATIONS`), and what is left
   (well under a millimetre, while robots keep pushing) carries over to the next substep.
 - Sensors: nine rays per robot from the body surface (`KHEPERA.sensor_radius`) at the sensor

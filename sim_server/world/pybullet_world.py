@@ -4,8 +4,10 @@ Geometry: a square arena of side `config.arena_size` centred on the origin, boun
 static box walls 0.1 m high whose inner faces are at +-half_size. A robot is the Khepera's
 cylinder (radius 0.064 m, height 0.062 m, standing on z = 0, mass 0.69 kg), given to Bullet as
 the cylindrical part of a vertical capsule (see `_ROBOT_GEOM`). There is no gravity and no
-floor: the robots move in the plane, and every contact is frictionless and inelastic, so a robot
-pushing against a wall or another robot slides along it (as the batch engine's projection does).
+floor: the robots move in the plane, and every contact is inelastic and, by default,
+frictionless, so a robot pushing against a wall or another robot slides along it (as the batch
+engine's projection does); `config.contact_friction` mu gives every body Bullet's lateral
+friction sqrt(mu) (Bullet multiplies a pair's coefficients): Coulomb friction mu.
 
 Motion: differential drive. Each control period (`config.control_period`) is split into
 `config.physics_substeps` physics steps; before each one every robot's base velocity is set to
