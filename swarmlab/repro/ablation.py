@@ -279,7 +279,13 @@ def _row_stats(res: RowResult) -> dict[str, Any]:
     final = res.arrays["final"]
     s = summarise(final)
     out: dict[str, Any] = {"runs": int(final.size), "mean": s.mean, "std": s.std,
-                           "std_episodes": math.nan, "convergence": None, "low_runs": None}
+                           "std_episodes": math.nan, "convergence": None, "low_runs": None,
+                           "hidden_saturation": math.nan, "output_saturation": math.nan,
+                           "diverged": None}
+    if "hidden_saturation" in res.arrays:  # network rows (made since session 6)
+        out["hidden_saturation"] = float(np.mean(res.arrays["hidden_saturation"]))
+        out["output_saturation"] = float(np.mean(res.arrays["output_saturation"]))
+        out["diverged"] = int(np.sum(res.arrays["diverged"]))
     if row.algorithm != "pso":
         first, end = (int(x) for x in res.arrays["window"])
         out["std_episodes"] = float(np.std(res.arrays["reward"][:, :, first:end]))
@@ -321,7 +327,8 @@ def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: s
     out.mkdir(parents=True, exist_ok=True)
     records = summary_rows(results)
     fields = ["cell", "row", "source", "runs", "mean", "std", "std_episodes", "convergence",
-              "low_runs", "paper_mean", "paper_std", "diff"]
+              "low_runs", "hidden_saturation", "output_saturation", "diverged", "paper_mean",
+              "paper_std", "diff"]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n", extrasaction="ignore")
     writer.writeheader()
@@ -370,6 +377,22 @@ def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: s
             cols.append("—" if rec is None else "=" if rec["source"] != c else
                         f"{_f(rec['convergence'])} / {rec['low_runs']}")
         lines.append(f"| {c} | " + " | ".join(cols) + " |")
+    net_keys = [k for k in ("qnet-1", "qnet-4") if k in q_keys]
+    if net_keys:
+        lines += ["", "## Network rows: saturated hidden / output units, diverged runs", "",
+                  f"Fractions of pre-activations beyond +-{table4.SATURATED:g} (a sigmoid "
+                  "slope below 0.0066) on a fixed probe set of scans, mean over runs; runs "
+                  "with non-finite weights. `—`: not recorded (rows made before session 6).",
+                  "", "| cell | " + " | ".join(net_keys) + " |",
+                  "|---|" + "---|" * len(net_keys)]
+        for c in cells:
+            cols = []
+            for k in net_keys:
+                rec = by.get((c, k))
+                cols.append("—" if rec is None else "=" if rec["source"] != c else
+                            f"{_f(rec['hidden_saturation'])} / "
+                            f"{_f(rec['output_saturation'])} / {_f(rec['diverged'])}")
+            lines.append(f"| {c} | " + " | ".join(cols) + " |")
     if pso_keys:
         lines += ["", "## PSO rows: mean ± std over runs (diff to the paper); `=` the "
                   "baseline's rows (a learner-side reading leaves PSO as it is)", "",
@@ -466,10 +489,13 @@ def ablation_main(args: argparse.Namespace) -> int:
     print(f"wrote {out / 'ablation.md'}, {out / 'ablation.csv'}", file=sys.stderr)
     paper = {r.key: (r.paper_mean, r.paper_std) for r in rows
              if r.paper_mean is not None and r.paper_std is not None}
-    # The baseline's rows, and each drawn cell's own rows or (untouched) the baseline's.
+    # The baseline's rows, and the rows each drawn cell changes (the others are the
+    # baseline's curves).
     curves = {"ours (baseline)": results["baseline"]}
+    by_name = {c.name: c for c in cells}
     for name in drawn:
-        curves[name] = {**results["baseline"], **results[name]}
+        curves[name] = {key: res for key, res in results[name].items()
+                        if by_name[name].touches(ROW_BY_KEY[key])}
     if figures.q_comparison(curves, out / "q_curves.png", paper):
         print(f"wrote {out / 'q_curves.png'}", file=sys.stderr)
     return 0

@@ -162,7 +162,7 @@ def q_comparison(curves: dict[str, dict[str, RowResult]], path: Path,
             k = min(10, curve.size)
             smooth = np.convolve(curve, np.ones(k) / k, mode="valid")
             ax.plot(x[k - 1:], smooth, lw=1.2 if i == 0 else 1.0, label=label,
-                    color="0.35" if i == 0 else None)
+                    color="0.35" if i == 0 else f"C{(i - 1) % 10}")  # a label's colour
             first = int(a["window"][0])
             window = (float(x[first] - x[0]), float(x[-1]))
         if key in paper and window is not None:

@@ -76,6 +76,9 @@ class QBatchResult:
     f_i: np.ndarray  # mean i_max of the scans answering the actions
     episode_time: np.ndarray  # (episodes,) s of evaluation time per robot at each episode's end
     robot_steps: int
+    # The network learner's final weights (runs, robots, ...): hidden weights, hidden bias,
+    # output weights, output bias, as `qnet.QNetState`'s; None for the table learner.
+    weights: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -493,13 +496,21 @@ def run_q_blocks(
     if progress is not None:
         progress(1)
     t_e = episode_steps * config.control_period
+    final = None
+    if learner == "qlearn-nn":
+        unpack = qnet_kernel.unpack
+        final = tuple(unpack(a, total) for a in (net.w1, net.b1, net.w2, net.b2))
     out = []
     for b, block in enumerate(blocks):
         part = records[:, start[b] * n:start[b + 1] * n].reshape(3, block.runs, n, episodes)
+        mine = None if final is None else tuple(
+            w[start[b] * n:start[b + 1] * n].reshape(block.runs, n, *w.shape[1:]).copy()
+            for w in final)
         out.append(QBatchResult(
             reward=part[0].copy(), f_v=part[1].copy(), f_i=part[2].copy(),
             episode_time=t_e * np.arange(1, episodes + 1),
-            robot_steps=(q_steps(episodes, episode_steps)) * block.runs * n))
+            robot_steps=(q_steps(episodes, episode_steps)) * block.runs * n,
+            weights=mine))  # type: ignore[arg-type]
     return out
 
 
@@ -632,4 +643,6 @@ def _run_stepwise(
         f_i=f_i,
         episode_time=t_e * np.arange(1, episodes + 1),
         robot_steps=(steps_done + 1) * runs * robots,
+        weights=None if net is None else (net.hidden_weights.copy(), net.hidden_bias.copy(),
+                                          net.output_weights.copy(), net.output_bias.copy()),
     )

@@ -63,6 +63,7 @@ from robot_agent.core import pso, qnet, qtable
 from robot_agent.core.controller import Control
 from robot_agent.core.learner import learner
 from robot_agent.core.q_agent import final_window
+from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_common.rng import generator
 from swarmlab.repro.pso_batch import (
@@ -305,6 +306,10 @@ def run_task(task: Task, settings: Settings,
                   "reward": reward, "f_v": np.concatenate([q.f_v for q in parts]),
                   "f_i": np.concatenate([q.f_i for q in parts]),
                   "episode_time": parts[0].episode_time, "window": np.array([first, end])}
+        if row.algorithm == "qlearn-nn":
+            weights = [np.concatenate(w) for w in zip(*(q.weights for q in parts),
+                                                      strict=True)]
+            arrays.update(network_saturation(*weights, config))
         robot_steps = sum(q.robot_steps for q in parts)
     meta = settings.row_meta(row)
     meta.update(wall_s=time.perf_counter() - start, cpu_s=time.process_time() - cpu,
@@ -314,7 +319,30 @@ def run_task(task: Task, settings: Settings,
 
 # Records of a row's runs, concatenated in run order when its tasks are merged.
 _PER_RUN = ("final", "final_per_robot", "reward", "f_v", "f_i", "final_evaluations",
-            "best_position", "evaluations")
+            "best_position", "evaluations", "hidden_saturation", "output_saturation",
+            "diverged")
+SATURATED = 5.0  # |pre-activation| beyond which a sigmoid's slope is < 0.0066 (of 0.25)
+_PROBES = 256  # scans per arena of the probe set
+
+
+def network_saturation(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
+                       config: WorldConfig) -> dict[str, np.ndarray]:
+    """How saturated each run's final networks are, on a fixed probe set of scans (the noisy
+    readings of random poses in the row's arena, seeded): per run (runs,), the fraction of
+    hidden and of output pre-activations beyond +-`SATURATED` (units that hardly learn any
+    more), and whether any weight is non-finite (``diverged``). Weights (runs, robots, ...)
+    as `qnet.QNetState`'s."""
+    probe = BatchWorld(config, _PROBES, 20261216).proximity()
+    x = probe.reshape(-1, w1.shape[-1])  # (P, 9)
+    with np.errstate(all="ignore"):
+        z = np.einsum("rnhk,pk->rnph", w1, x) + b1[:, :, None, :]
+        h = 1.0 / (1.0 + np.exp(-z))
+        o = np.einsum("rnah,rnph->rnpa", w2, h) + b2[:, :, None, :]
+    finite = np.isfinite(w1).all(axis=(1, 2, 3)) & np.isfinite(w2).all(axis=(1, 2, 3))
+    finite &= np.isfinite(b1).all(axis=(1, 2)) & np.isfinite(b2).all(axis=(1, 2))
+    return {"hidden_saturation": (np.abs(z) > SATURATED).mean(axis=(1, 2, 3)),
+            "output_saturation": (np.abs(o) > SATURATED).mean(axis=(1, 2, 3)),
+            "diverged": ~finite}
 
 
 def merge_tasks(parts: list[tuple[Task, RowResult]]) -> RowResult:

@@ -159,6 +159,9 @@ def test_new_world_readings_and_the_q_curves_figure(tmp_path: Path) -> None:
         assert got[cell, "pso-dd-1"]["source"] == cell
         assert got[cell, "qtable-1"]["mean"] != got["baseline", "qtable-1"]["mean"]
     assert (out / "q_curves.png").stat().st_size > 10_000
+    assert "## Network rows: saturated" in (out / "ablation.md").read_text()
+    assert got["delay1", "qnet-4"]["diverged"] == "0"
+    assert 0.0 <= float(got["delay1", "qnet-4"]["hidden_saturation"]) <= 1.0
     with pytest.raises(SystemExit, match="not among the cells"):
         _run([*TINY, "--readings", "delay1", "--figures", "friction", "--out", str(out)])
 

@@ -106,6 +106,12 @@ def test_compiled_episodes_equal_the_step_by_step_loop(learner: str, config: Wor
     for name in ("reward", "f_v", "f_i", "episode_time"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
     assert fast.robot_steps == slow.robot_steps
+    if learner == "qlearn-nn":  # the final networks too
+        assert fast.weights is not None and slow.weights is not None
+        for a, b in zip(fast.weights, slow.weights, strict=True):
+            np.testing.assert_array_equal(a, b)
+    else:
+        assert fast.weights is None and slow.weights is None
 
 
 @pytest.mark.parametrize("learner", ["qlearn-table", "qlearn-nn"])
@@ -147,3 +153,23 @@ def test_encoder_speeds_are_what_the_robots_achieved() -> None:
     with pytest.raises(ValueError, match="reward_speeds = 'odometer'"):
         run_q_batch("qlearn-table", boxed, 1, 1, generator(5, "t"), 7,
                     reward_speeds="odometer")  # type: ignore[arg-type]
+
+
+def test_network_saturation_of_final_weights() -> None:
+    # Zero weights: nothing saturated; huge ones: nearly everything; a NaN: diverged.
+    from swarmlab.repro.table4 import network_saturation
+
+    config = WorldConfig(robots=4)
+    shape = (3, 4)
+    w1, b1 = np.zeros((*shape, 18, 9)), np.zeros((*shape, 18))
+    w2, b2 = np.zeros((*shape, 9, 18)), np.zeros((*shape, 9))
+    calm = network_saturation(w1, b1, w2, b2, config)
+    assert np.all(calm["hidden_saturation"] == 0) and np.all(calm["output_saturation"] == 0)
+    assert not calm["diverged"].any()
+    b1[1] = 50.0
+    b2[1] = -50.0
+    w1[2, 0, 0, 0] = np.nan
+    wild = network_saturation(w1, b1, w2, b2, config)
+    assert wild["hidden_saturation"][1] == 1.0 and wild["output_saturation"][1] == 1.0
+    assert wild["hidden_saturation"][0] == 0.0
+    assert wild["diverged"].tolist() == [False, False, True]
