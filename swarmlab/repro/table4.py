@@ -307,9 +307,9 @@ def run_task(task: Task, settings: Settings,
                   "f_i": np.concatenate([q.f_i for q in parts]),
                   "episode_time": parts[0].episode_time, "window": np.array([first, end])}
         if row.algorithm == "qlearn-nn":
-            weights = [np.concatenate(w) for w in zip(*(q.weights for q in parts),
-                                                      strict=True)]
-            arrays.update(network_saturation(*weights, config))
+            nets = [q.weights for q in parts if q.weights is not None]
+            w1, b1, w2, b2 = (np.concatenate(w) for w in zip(*nets, strict=True))
+            arrays.update(network_saturation(w1, b1, w2, b2, config))
         robot_steps = sum(q.robot_steps for q in parts)
     meta = settings.row_meta(row)
     meta.update(wall_s=time.perf_counter() - start, cpu_s=time.process_time() - cpu,
