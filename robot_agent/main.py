@@ -233,12 +233,12 @@ def main(argv: list[str] | None = None) -> int:
              f"{learner.total_evaluations} evaluations to run")
     announced = False
     try:
-        while rclpy.ok():
+        while node.waiter.ok():  # rclpy.ok(), cheaper
             node.waiter.wait(0.5)
             if node.scans:  # in lockstep one at a time; a rejoining agent finds a backlog
-                scan = node.scans[-1]  # answer the newest: the older steps are done
+                raw = node.scans[-1]  # answer the newest: the older steps are done
                 node.scans.clear()
-                node.answer(scan)
+                node.answer_raw(raw)
             if learner.done and not announced:
                 log.info(f"done after {node.answered} steps")
                 announced = True

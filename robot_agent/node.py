@@ -27,11 +27,13 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
 
 from robot_agent.core.checkpoint import Checkpointable, save_checkpoint
@@ -39,6 +41,7 @@ from robot_agent.core.learner import EvaluationResult, Learner, SharedBest, Shar
 from robot_agent.main import ros_settings
 from robot_agent.settings import NODE_NAME, AgentConfig, robot_namespace
 from swarm_common.config import ConfigError
+from swarm_ros.cdr import WheelSpeedsWriter, read_scan
 from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
@@ -63,13 +66,18 @@ class AgentNode(Node):
         config, params, learner = ros_settings(self, config, params, learner)  # parameters
         self.config, self.params, self.learner = config, params, learner
         i = config.robot
-        self.scans: deque[ProximityScan] = deque()
+        # The scans as they came (CDR): `answer_raw` reads the newest with struct, ~50 us
+        # a step less than rclpy's message (swarm_ros.cdr); the command goes out as bytes.
+        self.scans: deque[bytes] = deque()
         self.wheels_pub = self.create_publisher(WheelSpeeds, WHEELS_RELATIVE, QOS_ALIVE)
         self.eval_pub = self.create_publisher(Evaluation, EVALUATION_RELATIVE, QOS)
         self.command = WheelSpeeds(robot=i)
         self.command.header.frame_id = f"robot_{i}"
+        self.command_writer = WheelSpeedsWriter(i, self.command.header.frame_id)
+        self.last_command: WheelSpeeds | bytes = self.command  # what a repeated scan gets
         self.create_subscription(ProximityScan, PROXIMITY_RELATIVE,
-                                 lambda scan: self.scans.append(scan), QOS_LIVE)
+                                 lambda raw: self.scans.append(raw),  # type: ignore[arg-type]
+                                 QOS_LIVE, raw=True)
         self.sharing: Sharing | None = learner if isinstance(learner, Sharing) else None
         # Protocol checks are slow (they look up every method): once here, not per scan.
         self.checkpointable: Checkpointable | None = (
@@ -93,9 +101,17 @@ class AgentNode(Node):
         # Made after the waiter: the watch's own readers stay out of the lean wait set.
         self.watch = LivelinessWatch(self, {j: (ParticleBest, particle_topic(j)) for j in heard})
         self.once_gone: set[int] = set()  # particles whose owner was gone at some point
-        # A live owner's liveliness reaches a new reader within about a lease: after this,
-        # an owner never seen alive is taken to be gone (e.g. done before we restarted).
+        # Particle -> when (monotonic) its owner's lease was first seen lapsed, while it is.
+        self._lapsed_since: dict[int, float] = {}
+        # Did this agent join a swarm under way (its first scan's step > 0: restarted, or
+        # late in real time)? None until the first scan. Only then can an owner have left
+        # before this agent could see it: after `_seen_by`, such a one is taken to be gone
+        # (e.g. done before we restarted). An agent there from step 0 waits for every owner:
+        # in lockstep each answered step 0, and one not seen yet is only not discovered yet
+        # (across hosts, two agents may find each other after the world found both).
+        self._joined_late: bool | None = None
         self._seen_by = time.monotonic() + 2.0
+        self._unseen_told: set[int] = set()
         self.checkpoint_path = (Path(config.checkpoint_dir) / f"robot_{i}.npz"
                                 if config.checkpoint_dir else None)
         if self.checkpoint_path is not None:
@@ -113,37 +129,80 @@ class AgentNode(Node):
                                              np.asarray(msg.position), msg.fitness,
                                              msg.evaluations))
 
+    # Wall s an owner's lease may stay lapsed before the owner counts as gone. A lease
+    # (`topics.LIVELINESS_LEASE`, 0.5 s) also lapses when a live owner's process or the
+    # network is only slow for a moment (2 busy cores): its liveliness comes back, and in
+    # lockstep it is in step with the swarm, so it is waited for. Killed, hung or cut off
+    # for longer, it is gone; a healthy robot holds its command at most about this long for
+    # it, well within the world's `command_timeout` (2 s).
+    LAPSE_GRACE = 1.0
+
     def _note_owners_gone(self, force: bool = True) -> None:
-        """Poll the owners' liveliness; note in `once_gone` the particles whose owner was
-        gone (or whose lease lapsed, e.g. replaced at once by a restarted owner)."""
-        self.watch.poll(force=force)
-        for j, state in self.watch.state.items():
-            if (state.gone or state.lapses) and j not in self.once_gone:
-                self.once_gone.add(int(j))  # type: ignore[call-overload]
-                self.get_logger().warning(
-                    f"the owner of particle {j} is gone: its last known best stands in")
+        """Poll the owners' liveliness; note in `once_gone` the particles whose owner is
+        gone: it left (its writer is no more), or its lease stayed lapsed for
+        `LAPSE_GRACE` (killed, hung, cut off; or replaced at once by a restarted owner,
+        whose new writer is alive beside the lapsed one)."""
+        changed = self.watch.poll(force=force)
+        if not changed and not self._lapsed_since:
+            return
+        now = time.monotonic()
+        for key in changed:
+            j = int(key)  # type: ignore[call-overload]
+            if j in self.once_gone:
+                continue
+            state = self.watch.state[key]
+            if state.not_alive > 0:  # a lease lapsed: gone, or only slow for a moment
+                self._lapsed_since.setdefault(j, now)
+                continue
+            since = self._lapsed_since.pop(j, None)
+            if state.gone:  # its writer left without a lapse: the owner exited
+                self._gone(j, "left")
+            elif since is not None:
+                self.get_logger().info(
+                    f"the owner of particle {j} is back after its liveliness lapsed for "
+                    f"{now - since:.2f} s (slow, not gone): still waited for")
+        for j, since in list(self._lapsed_since.items()):
+            if now - since >= self.LAPSE_GRACE:
+                del self._lapsed_since[j]
+                self._gone(j, f"is gone (its liveliness lapsed for over {self.LAPSE_GRACE} s)")
+
+    def _gone(self, particle: int, why: str) -> None:
+        self.once_gone.add(particle)
+        self.get_logger().warning(
+            f"the owner of particle {particle} {why}: its last known best stands in")
 
     def _worth_waiting(self, particle: int) -> bool:
-        """Wait for `particle`'s best? Not if its owner is gone (or was never
-        seen alive since this agent started), nor if it was gone once: a robot restarted
-        from a checkpoint runs behind the swarm, and in lockstep a healthy robot holding its
-        command back would keep it behind; its bests are used as they arrive."""
-        state = self.watch.state[particle]
-        if state.gone:
+        """Wait for `particle`'s best? Not if its owner is gone or was gone once (see
+        `_note_owners_gone`): a robot restarted from a checkpoint, or cut off for a while,
+        runs behind the swarm, and in lockstep a healthy robot holding its command back
+        would keep it behind; its bests are used as they arrive. Nor, for an agent that
+        joined a swarm under way, if the owner was never seen alive since this agent
+        started. An owner whose lease lapsed less than `LAPSE_GRACE` ago is waited for."""
+        if particle in self.once_gone:
             return False
-        if not state.seen and time.monotonic() > self._seen_by:
-            return False  # never alive since this agent started: its owner left before
-        return particle not in self.once_gone
+        state = self.watch.state[particle]
+        if state.gone and state.not_alive == 0:
+            return False  # it left
+        if not state.seen and self._joined_late and time.monotonic() > self._seen_by:
+            if particle not in self._unseen_told:  # never alive since this agent started:
+                self._unseen_told.add(particle)  # its owner left before (or is far off)
+                self.get_logger().warning(
+                    f"the owner of particle {particle} was not seen since this agent joined "
+                    f"the swarm under way: its last known best stands in")
+            return False
+        return True
 
     def wait_for_bests(self) -> None:
         """Before an iteration starts: wait (wall-bounded) for the neighbours' bests.
 
         Bests are published before the command that ends an iteration, so in a healthy
         swarm they are in (or a few ms away) when the next scan arrives: the wait keeps runs
-        reproducible. A particle whose owner is gone (liveliness, within about a second) is
-        not waited for, so a lost neighbour never makes a healthy robot miss its command;
-        the ring goes on with the last known best. `neighbour_timeout` bounds the wait for
-        an owner that is alive but silent.
+        reproducible. A particle whose owner is gone (liveliness lapsed for `LAPSE_GRACE`,
+        within about 1.5 s) is not waited for, so a lost neighbour never makes a healthy
+        robot miss its command; the ring goes on with the last known best. An owner that is
+        only slow (its lease lapsed for a moment) or not discovered yet (other hosts) is
+        waited for. `neighbour_timeout` bounds the wait for an owner that is alive but
+        silent, or never found.
         """
         sharing = self.sharing
         missing = sharing.missing_bests() if sharing is not None else []
@@ -161,6 +220,9 @@ class AgentNode(Node):
                     f"no personal best from particles {missing} within "
                     f"{self.config.neighbour_timeout} s (their robot is silent?): going on "
                     f"with the last known ones")
+                for j in missing:  # never found: not waited for again
+                    if not self.watch.state[j].seen:
+                        self.once_gone.add(j)
                 break
             self.waiter.wait(min(0.05, left))
             missing = sharing.missing_bests()
@@ -199,71 +261,104 @@ class AgentNode(Node):
         self.destroy_publisher(self.wheels_pub)
         return late + wait_acked([self.eval_pub], timeout)
 
+    def answer_raw(self, raw: bytes) -> None:
+        """Answer one scan as it came off the wire (CDR), as `answer` does.
+
+        The world's scans are read with struct (`swarm_ros.cdr.read_scan`); anything else
+        (big-endian, an unusual frame_id or size) is decoded by rclpy, and what rclpy cannot
+        decode is rejected like a scan out of range.
+        """
+        fields = read_scan(raw)
+        if fields is None:
+            try:
+                scan = deserialize_message(raw, ProximityScan)
+            except Exception as exc:  # not a ProximityScan: never fed to the learner
+                self._reject(f"a malformed scan ({len(raw)} bytes: {exc})")
+                return
+            self.answer(scan)
+            return
+        _, step, sec, nanosec, proximity = fields
+        self.respond(step, (sec, nanosec), proximity)
+
     def answer(self, scan: ProximityScan) -> None:
-        """Answer one scan: evaluations and bests first, then the command.
+        """Answer one scan, a decoded message: see `respond`."""
+        stamp = scan.header.stamp
+        self.respond(scan.step, (stamp.sec, stamp.nanosec),
+                     np.asarray(scan.proximity, dtype=np.float64).tolist())
+
+    def respond(self, step: int, stamp: tuple[int, int], proximity: Sequence[float]) -> None:
+        """Answer the scan of `step`, stamped `stamp` (sec, nanosec), with its nine
+        proximities: evaluations and bests first, then the command.
 
         A scan the agent already answered (the world repeats step 0 until every agent is
         heard) gets the same command again; the learner sees every step once.
         """
-        proximity = np.asarray(scan.proximity, dtype=np.float64)
-        if not (proximity.min() >= 0.0 and proximity.max() <= 1.0):  # NaN fails both
+        if not all(0.0 <= p <= 1.0 for p in proximity):  # NaN is not
             # Not the world's (its proximities are in [0, 1]): never fed to the learner.
-            self.rejected_scans += 1
-            self.get_logger().warning(
-                f"rejected a scan of step {scan.step} with proximities outside [0, 1] "
-                f"({self.rejected_scans} so far; a publisher other than the world?)",
-                throttle_duration_sec=2.0)
+            self._reject(f"a scan of step {step} with proximities outside [0, 1]")
             return
-        if scan.step <= self.last_step:
-            self.wheels_pub.publish(self.command)
+        if step <= self.last_step:
+            self.wheels_pub.publish(self.last_command)
             return
-        self.last_step = scan.step
-        self._remember_stamp(scan)
-        if self.sharing is not None:
+        self.last_step = step
+        if self._joined_late is None:
+            self._joined_late = step > 0
+        self._remember_stamp(step, stamp)
+        if self.sharing is not None and not self.learner.done:  # done: needs no more bests
             self._note_owners_gone(force=False)  # keep the neighbours' liveliness current
             self.wait_for_bests()
-        out = self.learner.on_scan(scan.step, proximity)
-        self._publish_results(out, scan)
-        cmd = self.command
-        cmd.header.stamp = scan.header.stamp
-        cmd.step = scan.step
-        cmd.left, cmd.right, cmd.evaluation = out.left, out.right, out.evaluation
-        self.wheels_pub.publish(cmd)
+        out = self.learner.on_scan(step, np.array(proximity, dtype=np.float64))
+        self._publish_results(out, stamp)
+        sec, nanosec = stamp
+        command: WheelSpeeds | bytes | None = self.command_writer.pack(
+            sec, nanosec, step, out.left, out.right, out.evaluation)
+        if command is None:  # values rclpy converts (or refuses) its own way: the message
+            command = cmd = self.command
+            cmd.header.stamp.sec, cmd.header.stamp.nanosec = sec, nanosec
+            cmd.step = step
+            cmd.left, cmd.right, cmd.evaluation = out.left, out.right, out.evaluation
+        self.wheels_pub.publish(command)
+        self.last_command = command
         self.answered += 1
         self.save_checkpoint()  # after the command: the world steps meanwhile
 
-    def _publish_results(self, out: StepOutput, scan: ProximityScan) -> None:
+    def _reject(self, what: str) -> None:
+        self.rejected_scans += 1
+        self.get_logger().warning(
+            f"rejected {what} ({self.rejected_scans} so far; a publisher other than the "
+            f"world?)", throttle_duration_sec=2.0)
+
+    def _publish_results(self, out: StepOutput, stamp: tuple[int, int]) -> None:
         for best in out.share:
             msg = ParticleBest(particle=best.particle, iteration=best.iteration,
                                position=best.position.tolist(), fitness=best.fitness,
                                evaluations=best.evaluations)
-            msg.header.stamp = scan.header.stamp
+            msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
             self.best_pubs[best.particle].publish(msg)
         for result in out.finished:
-            self.eval_pub.publish(self._evaluation_message(result, scan))
+            self.eval_pub.publish(self._evaluation_message(result, stamp))
         if out.finished:  # the next Evaluation starts after this one's last step
             last = max(r.end_step for r in out.finished)
             self._stamps = {k: s for k, s in self._stamps.items() if k > last}
 
     _STAMPS_KEPT = 100_000  # steps; a learner that never ends an evaluation stays bounded
 
-    def _remember_stamp(self, scan: ProximityScan) -> None:
+    def _remember_stamp(self, step: int, stamp: tuple[int, int]) -> None:
         stamps = self._stamps
-        stamps[int(scan.step)] = (scan.header.stamp.sec, scan.header.stamp.nanosec)
+        stamps[int(step)] = stamp
         if len(stamps) > self._STAMPS_KEPT:
             del stamps[next(iter(stamps))]  # the oldest: steps arrive in order
 
-    def _evaluation_message(self, r: EvaluationResult, scan: ProximityScan) -> Evaluation:
+    def _evaluation_message(self, r: EvaluationResult, stamp: tuple[int, int]) -> Evaluation:
         msg = Evaluation(robot=self.config.robot, algorithm=self.config.algorithm, kind=r.kind,
                          evaluation=r.evaluation, iteration=r.iteration, particle=r.particle,
                          fitness=r.fitness, f_v=r.f_v, f_i=r.f_i, steps=r.steps,
                          first_step=r.start_step, last_step=r.end_step,
                          position=r.position.tolist())
-        msg.header.stamp = scan.header.stamp
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
         msg.header.frame_id = f"robot_{self.config.robot}"
-        now = (scan.header.stamp.sec, scan.header.stamp.nanosec)
-        for stamp, step in ((msg.start, r.start_step), (msg.end, r.end_step)):
+        for at, step in ((msg.start, r.start_step), (msg.end, r.end_step)):
             # The world's own stamps: no control period is assumed here. A step whose scan
             # never came (none in lockstep) takes the answering scan's stamp.
-            stamp.sec, stamp.nanosec = self._stamps.get(step, now)
+            at.sec, at.nanosec = self._stamps.get(step, stamp)
         return msg

@@ -44,6 +44,7 @@ from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
 from sim_server.world.khepera import KHEPERA
+from swarm_ros.cdr import ScanWriter
 from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
@@ -92,6 +93,12 @@ def _fast_wheels(raw: bytes) -> tuple[int, int, float, float, int] | None:
     return robot, step, left, right, evaluation
 
 
+def _every(mask: np.ndarray) -> bool:
+    """`mask.all()` of a small bool array in a third of the time (a numpy reduction costs
+    ~2 us a call here, and the lockstep loop asks two or three times a step)."""
+    return 0 not in mask.tobytes()
+
+
 class RobotLost(RuntimeError):
     """A robot's agent was lost and `on_robot_lost` is `stop`."""
 
@@ -123,9 +130,10 @@ class WorldServer(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self.scan_pubs = [self.create_publisher(ProximityScan, proximity_topic(i), QOS)
                           for i in range(n)]
-        self.scans = [ProximityScan(robot=i) for i in range(n)]
+        # Each robot's scans are written as CDR with struct (swarm_ros.cdr): the bytes rclpy
+        # would send for a ProximityScan, without building one (~10 us a scan less).
+        self.scan_writers = [ScanWriter(i, f"robot_{i}") for i in range(n)]
         for i in range(n):
-            self.scans[i].header.frame_id = f"robot_{i}"
             self.create_subscription(
                 WheelSpeeds, wheels_topic(i), partial(self._on_wheels, i), QOS_LIVE, raw=True)
             if server.clock == "realtime":  # lockstep waits only for agents' WheelSpeeds
@@ -206,12 +214,8 @@ class WorldServer(Node):
         sec, nsec = self._stamp()
         proximity = self.world.proximity().astype(np.float32)
         step = self.world.step_count
-        for i, (pub, scan) in enumerate(zip(self.scan_pubs, self.scans, strict=True)):
-            stamp = scan.header.stamp
-            stamp.sec, stamp.nanosec = sec, nsec
-            scan.step = step
-            scan.proximity = proximity[i]
-            pub.publish(scan)
+        for pub, writer, row in zip(self.scan_pubs, self.scan_writers, proximity, strict=True):
+            pub.publish(writer.pack(sec, nsec, step, row))
         if self.clock_pub.get_subscription_count():
             self.clock.clock.sec, self.clock.clock.nanosec = sec, nsec
             self.clock_pub.publish(self.clock)
@@ -339,14 +343,14 @@ class WorldServer(Node):
     # --- stepping -------------------------------------------------------------------------
     def advance(self) -> None:
         """Apply the commands in hand (new evaluation ids re-pose first), step the world."""
-        new = np.zeros(self.config.robots, dtype=bool)
+        new = [False] * self.config.robots
         for i, ev in enumerate(self.pending_eval):
             if ev is not None and ev != self.evaluation[i]:
                 new[i] = True
                 self.evaluation[i] = ev
             self.pending_eval[i] = None
-        if new.any():
-            self.world.randomise_poses(new)
+        if any(new):
+            self.world.randomise_poses(np.array(new))
         self.world.step(self.wheels)
 
     def agents_connected(self) -> bool:
@@ -378,23 +382,23 @@ class WorldServer(Node):
                 raise TimeoutError(f"robots {missing} never answered step 0")
         max_steps = self.server.max_steps
         poll = self.watch.interval
-        while rclpy.ok():
+        while self.waiter.ok():  # rclpy.ok(), cheaper
             self.advance()
             if max_steps and self.world.step_count >= max_steps:
                 break
-            self.received[:] = False
+            self.received.fill(False)
             self.expected_step = self.world.step_count
             self.publish_step()
             self.publish_status()  # (at most once a second) while the agents work
             until = time.monotonic() + self.server.command_timeout  # settable live
-            while not (self.received | self.lost).all():
+            while not _every(self.received | self.lost):
                 left = until - time.monotonic()
                 if left <= 0:
                     self._count_misses()
                     break
                 self.waiter.wait(min(left, poll))
                 self.check_agents()
-            while self.lost.all() and rclpy.ok():  # nobody to step for: wait for a return
+            while _every(self.lost) and rclpy.ok():  # nobody to step for: wait for a return
                 if self.server.exit_when_done and self.all_gone():
                     log.info("every robot's agent is done or gone: exiting")
                     return

@@ -53,11 +53,24 @@ class Waiter:
         for entity in (*self.subscriptions, *self.services):
             self._stack.enter_context(entity.handle)
         self._stack.enter_context(self._sigint.handle)
+        # Held like the entities (rclpy then defers destroying it), so that `ok` may ask
+        # the handle itself: rclpy's `Context.ok` takes a lock first, ~1.5 us a call here.
+        context = self.context.handle
+        assert context is not None, "the node's context is not initialised"
+        self._stack.enter_context(context)
+        self._context_ok = context.ok
+        self._handles = [sub.handle for sub in self.subscriptions]
+        self._service_handles = [srv.handle for srv in self.services]
+        self._sigint_handle = self._sigint.handle
         self._by_pointer = {sub.handle.pointer: sub for sub in self.subscriptions}
         self._services_by_pointer = {srv.handle.pointer: srv for srv in self.services}
         self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, len(self.services), 0,
                                         self.context.handle)
         self._services_due = 0.0  # monotonic time from which the next wait includes them
+
+    def ok(self) -> bool:
+        """The node's context is not shut down (`rclpy.ok()` for it, in a fifth of the time)."""
+        return self._context_ok()
 
     def wait(self, timeout_sec: float) -> int:
         """Wait up to `timeout_sec` for any message or request; dispatch all that are in.
@@ -65,25 +78,25 @@ class Waiter:
         Returns how many messages were taken (service requests are answered, not counted).
         Raises ExternalShutdownException when the context is shut down (SIGINT, SIGTERM).
         """
-        if not self.context.ok():
+        if not self._context_ok():
             raise ExternalShutdownException
         ws = self._wait_set
         ws.clear_entities()
-        for sub in self.subscriptions:
-            ws.add_subscription(sub.handle)
+        for handle in self._handles:
+            ws.add_subscription(handle)
         serve = False
-        if self.services:
+        if self._service_handles:
             now = time.monotonic()
             serve = now >= self._services_due
             if serve:
                 self._services_due = now + SERVICE_PERIOD
-                for srv in self.services:
-                    ws.add_service(srv.handle)
+                for handle in self._service_handles:
+                    ws.add_service(handle)
             else:
                 timeout_sec = min(timeout_sec, SERVICE_LATENCY)
-        ws.add_guard_condition(self._sigint.handle)
+        ws.add_guard_condition(self._sigint_handle)
         ws.wait(max(0, int(timeout_sec * 1e9)))
-        if not self.context.ok():
+        if not self._context_ok():
             raise ExternalShutdownException
         taken = 0
         try:

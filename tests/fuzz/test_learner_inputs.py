@@ -358,15 +358,27 @@ def test_every_learner_within_the_contract(name: str, style: str, seed: int,
 # --- the agent node's scan gate --------------------------------
 def _agent_stand_in(learner: Any) -> Any:
     """What `AgentNode.answer` touches, around a real learner, and no ROS node."""
+    from rclpy.serialization import deserialize_message
     from swarm_msgs.msg import WheelSpeeds
+
+    from robot_agent.node import AgentNode
+    from swarm_ros.cdr import WheelSpeedsWriter
 
     node = SimpleNamespace(learner=learner, last_step=-1, sharing=None, answered=0,
                            rejected_scans=0, command=WheelSpeeds(), commands=[], results=[],
+                           command_writer=WheelSpeedsWriter(0, "robot_0"), _joined_late=None,
                            get_logger=lambda: SimpleNamespace(warning=lambda *a, **k: None))
-    node.wheels_pub = SimpleNamespace(publish=lambda cmd: node.commands.append(
-        (cmd.left, cmd.right)))
-    node._remember_stamp = lambda scan: None
-    node._publish_results = lambda out, scan: node.results.extend(out.finished)
+    node.last_command = node.command
+
+    def publish(cmd: Any) -> None:  # bytes (the plain case) or the message
+        msg = deserialize_message(cmd, WheelSpeeds) if isinstance(cmd, bytes) else cmd
+        node.commands.append((msg.left, msg.right))
+
+    node.wheels_pub = SimpleNamespace(publish=publish)
+    node.respond = lambda *args: AgentNode.respond(node, *args)
+    node._reject = lambda what: AgentNode._reject(node, what)
+    node._remember_stamp = lambda step, stamp: None
+    node._publish_results = lambda out, stamp: node.results.extend(out.finished)
     node.save_checkpoint = lambda: None
     return node
 

@@ -7,10 +7,12 @@ found by Fast DDS's SUBNET discovery (multicast over the bridge; UDPv4 only, see
 --robot-ids 0,1` on host b, `--robot-ids 2,3` on host c. The reference is the same command
 with `--part all`, every process in this machine's own namespace (LOCALHOST discovery, shared
 memory allowed): with the lockstep clock the world part gives its numbers, and records its
-Evaluations, to the bit. Then two faults: host c's link cut for 5 s mid-run, and an agent on
-host b SIGKILLed past its first checkpoint and restarted by its part (`--max-restarts 1` on
-every host); either way the run completes. Last, the harness itself: a cut link carries
-nothing, and no process or namespace outlives a test, however it ends.
+Evaluations, to the bit; so does a run whose agents on b and c find each other only after
+the world found them all (late discovery between hosts). Then two faults: host c's link cut
+for 5 s mid-run, and an agent on host b SIGKILLed past its first checkpoint and restarted by
+its part (`--max-restarts 1` on every host); either way the run completes. Last, the
+harness itself: a cut link carries nothing, and no process or namespace outlives a test,
+however it ends.
 """
 
 from __future__ import annotations
@@ -238,6 +240,39 @@ def test_three_hosts_give_the_numbers_of_one(network: Network, lease: DomainLeas
     assert world["missed_commands"] == 0
     assert set(pids(tmp_path / "world")) == {"world", "recorder"}
     assert set(pids(tmp_path / "agents23")) == {"agent_2", "agent_3"}
+
+
+def test_agents_that_find_each_other_late_give_the_numbers_of_one(
+        network: Network, lease: DomainLease, whole: Path, tmp_path: Path) -> None:
+    """Hosts b and c (agents 0, 1 and 2, 3) reach each other only once the world has found
+    every agent (unicast between them blackholed until then), as on a slow network: the
+    ring neighbours across hosts are not discovered yet when the first iteration ends.
+    An agent there from step 0 waits for them (it took them to be gone, silently, once)."""
+    def route(op: str) -> None:
+        for host, other in (("b", "c"), ("c", "b")):
+            subprocess.run(["ip", "-n", network.hosts[host].namespace, "route", op,
+                            "blackhole", f"{network.hosts[other].address}/32"], check=True)
+
+    world_log = tmp_path / "world" / "logs" / "world.log"
+    deadline = Deadline(DEADLINE)
+
+    def connected() -> bool:
+        return "agents connected" in (world_log.read_text(errors="replace")
+                                      if world_log.exists() else "")
+
+    def until_the_world_stepped(parts: dict[str, Process]) -> None:
+        try:
+            _wait_for(lambda: running(parts) and connected(), deadline,
+                      "the world to find every agent")
+        finally:
+            route("del")
+
+    route("add")
+    results = run_in_parts(network, lease.domain, tmp_path, deadline,
+                           during=until_the_world_stepped)
+    world, reference = results["world"], json.loads((whole / "result.json").read_text())
+    assert numbers(world) == numbers(reference)
+    assert world["missed_commands"] == 0
 
 
 def test_a_host_cut_off_for_5_s_still_completes(network: Network, lease: DomainLease,
