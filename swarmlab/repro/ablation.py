@@ -34,6 +34,7 @@ import math
 import multiprocessing as mp
 import sys
 import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -321,6 +322,20 @@ def _f(x: Any, digits: int = 3, sign: bool = False) -> str:
     return f"{x:+.{digits}f}" if sign else f"{x:.{digits}f}"
 
 
+def _cell_rows(cells: Sequence[str], keys: Sequence[str], by: dict[tuple[str, str], dict[str, Any]],
+               fmt: Callable[[dict[str, Any]], str]) -> list[str]:
+    """One table line per cell: ``fmt`` of its record per row key, "=" where the record is
+    the baseline's (the cell does not change that row), "—" where there is none."""
+    lines = []
+    for c in cells:
+        cols = []
+        for k in keys:
+            rec = by.get((c, k))
+            cols.append("—" if rec is None else "=" if rec["source"] != c else fmt(rec))
+        lines.append(f"| {c} | " + " | ".join(cols) + " |")
+    return lines
+
+
 def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: str,
                  base: Settings, wall_s: float | None = None) -> str:
     """OUT/ablation.md and OUT/ablation.csv; returns the md."""
@@ -359,24 +374,14 @@ def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: s
             f"{ROW_BY_KEY[k].paper_mean:.2f} ± {ROW_BY_KEY[k].paper_std:.2f}" for k in q_keys)
         + " |",
     ]
-    for c in cells:
-        cols = []
-        for k in q_keys:
-            rec = by.get((c, k))
-            cols.append("—" if rec is None else "=" if rec["source"] != c else
-                        f"{_f(rec['mean'])} ± {_f(rec['std'])} [{_f(rec['std_episodes'])}] "
-                        f"({_f(rec['diff'], 3, True)})")
-        lines.append(f"| {c} | " + " | ".join(cols) + " |")
+    lines += _cell_rows(cells, q_keys, by, lambda rec: (
+        f"{_f(rec['mean'])} ± {_f(rec['std'])} [{_f(rec['std_episodes'])}] "
+        f"({_f(rec['diff'], 3, True)})"))
     lines += ["", "## Q rows: convergence episode (95 % of the final level, 10-episode "
               f"trailing mean) and runs ending below {LOW_RUN}", "",
               "| cell | " + " | ".join(q_keys) + " |", "|---|" + "---|" * len(q_keys)]
-    for c in cells:
-        cols = []
-        for k in q_keys:
-            rec = by.get((c, k))
-            cols.append("—" if rec is None else "=" if rec["source"] != c else
-                        f"{_f(rec['convergence'])} / {rec['low_runs']}")
-        lines.append(f"| {c} | " + " | ".join(cols) + " |")
+    lines += _cell_rows(cells, q_keys, by,
+                        lambda rec: f"{_f(rec['convergence'])} / {rec['low_runs']}")
     net_keys = [k for k in ("qnet-1", "qnet-4") if k in q_keys]
     if net_keys:
         lines += ["", "## Network rows: saturated hidden / output units, diverged runs", "",
@@ -385,14 +390,9 @@ def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: s
                   "with non-finite weights. `—`: not recorded (rows made before session 6).",
                   "", "| cell | " + " | ".join(net_keys) + " |",
                   "|---|" + "---|" * len(net_keys)]
-        for c in cells:
-            cols = []
-            for k in net_keys:
-                rec = by.get((c, k))
-                cols.append("—" if rec is None else "=" if rec["source"] != c else
-                            f"{_f(rec['hidden_saturation'])} / "
-                            f"{_f(rec['output_saturation'])} / {_f(rec['diverged'])}")
-            lines.append(f"| {c} | " + " | ".join(cols) + " |")
+        lines += _cell_rows(cells, net_keys, by, lambda rec: (
+            f"{_f(rec['hidden_saturation'])} / {_f(rec['output_saturation'])} / "
+            f"{_f(rec['diverged'])}"))
     if pso_keys:
         lines += ["", "## PSO rows: mean ± std over runs (diff to the paper); `=` the "
                   "baseline's rows (a learner-side reading leaves PSO as it is)", "",
@@ -400,18 +400,8 @@ def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: s
                   "| paper | " + " | ".join(
                       f"{ROW_BY_KEY[k].paper_mean:.2f} ± {ROW_BY_KEY[k].paper_std:.2f}"
                       for k in pso_keys) + " |"]
-    for c in cells if pso_keys else []:
-        cols = []
-        for k in pso_keys:
-            rec = by.get((c, k))
-            if rec is None:
-                cols.append("—")
-            elif rec["source"] != c:
-                cols.append("=")
-            else:
-                cols.append(f"{_f(rec['mean'])} ± {_f(rec['std'])} "
-                            f"({_f(rec['diff'], 3, True)})")
-        lines.append(f"| {c} | " + " | ".join(cols) + " |")
+        lines += _cell_rows(cells, pso_keys, by, lambda rec: (
+            f"{_f(rec['mean'])} ± {_f(rec['std'])} ({_f(rec['diff'], 3, True)})"))
     lines += ["", "## Readings", "", "| reading | what it does |", "|---|---|"]
     used = {n for c in cells for n in c.split("+") if n in READINGS}
     lines += [f"| `{n}` | {r.summary} |" for n, r in READINGS.items() if n in used]
