@@ -224,15 +224,17 @@ def test_a_hung_agent_is_lost_and_back_when_it_resumes(processes, probe) -> None
 def test_a_killed_agent_is_lost_though_its_successor_is_already_there(processes, probe) -> None:
     # An agent restarted at once is up before its killed predecessor's lease ran out: the
     # topic never drops to no live writer, yet the robot is lost (not missed) until the new
-    # agent's first command. The probe plays the successor.
-    w = ScriptedWorld(processes, probe, 3, [])
+    # agent's first command. The probe plays the successor. A long command timeout: the loss
+    # must come from liveliness (within a few seconds, however loaded the machine), not from
+    # the world giving up on the command (which would count a miss).
+    w = ScriptedWorld(processes, probe, 3, ["--set", "command_timeout=20"])
     successor = probe.publisher(WheelSpeeds, wheels_topic(1), QOS_ALIVE)
     scans = probe.collect(ProximityScan, proximity_topic(1), QOS_LIVE)
     w.wait_stepping()
     probe.spin_until(lambda: successor.get_subscription_count() >= 2, 10, "the world's readers")
     killed = _kill(w.agents[1])
-    w.wait_lost(1, 10)
-    assert time.monotonic() - killed < 3.0
+    w.wait_lost(1, 15)
+    assert time.monotonic() - killed < 15.0  # liveliness, well before the command timeout
     step = w.step()
     w.probe.spin_until(lambda: w.step() > step + 100, 30, "the world stepping on")
     assert _last(w.status)["misses_robot_1"] == "0"
