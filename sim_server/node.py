@@ -24,7 +24,6 @@ The node only turns messages into arrays and back; the model is `sim_server.worl
 from __future__ import annotations
 
 import math
-import struct
 import time
 from functools import partial
 from typing import Any
@@ -44,7 +43,7 @@ from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
 from sim_server.world.khepera import KHEPERA
-from swarm_ros.cdr import ScanWriter
+from swarm_ros.cdr import ScanWriter, read_wheels
 from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
@@ -65,32 +64,6 @@ __all__ = ["RobotLost", "WorldServer"]
 
 # Where a removed robot waits for its agent: far outside the arena, one metre apart.
 _OUTSIDE = (5.0, 5.0)
-
-
-_U32_LE = struct.Struct("<I")
-_COMMAND_LE = struct.Struct("<QffQ")  # step, left, right, evaluation: contiguous in the CDR
-
-
-def _fast_wheels(raw: bytes) -> tuple[int, int, float, float, int] | None:
-    """(robot, step, left, right, evaluation) of a size-checked WheelSpeeds in little-endian
-    CDR whose frame_id is plain ASCII, read with `struct`; None for anything else (the
-    caller then decodes with rclpy, which costs ~50 us a message here, ~100x this).
-
-    The values are those rclpy decodes from the same bytes (float32 widened to a Python
-    float, exactly); the layout is the one `commands.wheel_speeds_wire_size` checked.
-    """
-    if raw[0] != 0 or raw[1] != 1:  # CDR little endian only (ours); others: rclpy decides
-        return None
-    (length,) = _U32_LE.unpack_from(raw, 12)  # frame_id length, its NUL included
-    if length == 0:
-        return None
-    frame = raw[16:15 + length]
-    if raw[15 + length] != 0 or not frame.isascii() or 0 in frame:
-        return None
-    at = (12 + length + 3) & ~3  # robot: u32 aligned 4 (offsets from the CDR payload)
-    (robot,) = _U32_LE.unpack_from(raw, 4 + at)
-    step, left, right, evaluation = _COMMAND_LE.unpack_from(raw, 4 + ((at + 4 + 7) & ~7))
-    return robot, step, left, right, evaluation
 
 
 def _every(mask: np.ndarray) -> bool:
@@ -163,7 +136,7 @@ class WorldServer(Node):
         if not verdict.accepted:
             self._warn(topic_robot, verdict.reason, verdict.detail)
             return
-        fields = _fast_wheels(raw)
+        fields = read_wheels(raw)  # ~100x faster than rclpy's message
         if fields is None:
             try:
                 msg = deserialize_message(raw, WheelSpeeds)

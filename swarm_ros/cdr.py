@@ -3,10 +3,9 @@
 Every control step the world sends each robot a `ProximityScan` and gets a `WheelSpeeds`
 back. rclpy turns a message into a Python object and back at ~10-50 us a message here
 (the object's construction, field by field); the same bytes are read or written with
-`struct` in about a microsecond. The world already reads `WheelSpeeds` this way
-(`sim_server.node`); this module is the other three directions: the world writes scans
+`struct` in about a microsecond. All four directions are here: the world writes scans
 (`ScanWriter`), an agent reads them (`read_scan`) and writes its commands
-(`WheelSpeedsWriter`).
+(`WheelSpeedsWriter`), the world reads those (`read_wheels`).
 
 The bytes are the ones rclpy's own serialisation gives for the same values, but for the
 alignment padding after a frame_id, which rclpy leaves as its buffer held and these zero
@@ -28,12 +27,13 @@ import struct
 
 import numpy as np
 
-__all__ = ["ScanWriter", "WheelSpeedsWriter", "read_scan"]
+__all__ = ["ScanWriter", "WheelSpeedsWriter", "read_scan", "read_wheels"]
 
 _LITTLE = b"\x00\x01\x00\x00"  # CDR little endian, no options
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
 _SCAN_TAIL = struct.Struct("<Q9f")  # step, proximity: contiguous (the step is 8-aligned)
+_COMMAND_TAIL = struct.Struct("<QffQ")  # step, left, right, evaluation: contiguous
 _F32_LE = np.dtype("<f4")
 _U64_END = 1 << 64
 
@@ -94,6 +94,23 @@ def read_scan(raw: bytes) -> tuple[int, int, int, int, tuple[float, ...]] | None
     (robot,) = _U32.unpack_from(raw, 4 + at_robot)
     tail = _SCAN_TAIL.unpack_from(raw, 4 + at_step)
     return robot, tail[0], sec, nanosec, tail[1:]
+
+
+def read_wheels(raw: bytes) -> tuple[int, int, float, float, int] | None:
+    """(robot, step, left, right, evaluation) of a WheelSpeeds in plain little-endian CDR of
+    exactly its size; None for anything else (the caller then decodes with rclpy).
+
+    The speeds are the float32 values widened to Python floats (exactly), as rclpy gives.
+    """
+    length = _plain_frame(raw)
+    if length is None:
+        return None
+    at_robot, at_step = _offsets(length)
+    if len(raw) != 4 + at_step + _COMMAND_TAIL.size:
+        return None
+    (robot,) = _U32.unpack_from(raw, 4 + at_robot)
+    step, left, right, evaluation = _COMMAND_TAIL.unpack_from(raw, 4 + at_step)
+    return robot, step, left, right, evaluation
 
 
 class ScanWriter:

@@ -163,10 +163,9 @@ class BatchWorld:
         # Commands not yet applied (`config.actuation_delay`): a ring, the oldest at _due.
         self._pending = np.zeros((config.actuation_delay, w, n, 2))
         self._due = 0
-        # The state before the last step (x, y, cos, sin) and its heading change, for
-        # `realised_speed`; NaN before the first step.
+        # The state before the last step (x, y, cos, sin), for `realised_speed` (with the
+        # step's realised speeds, which stay in self._wheels); NaN before the first step.
         self._before = np.full((4, w, n), np.nan)
-        self._turn = np.zeros((w, n))
 
         # Scratch for proximity(): beam distances, and the noise model's buffers.
         size = w * n * m
@@ -308,10 +307,8 @@ class BatchWorld:
             np.clip(change, -limit, limit, out=change)
             np.add(self._speed, change, out=wh)
             np.copyto(self._speed, wh)
-        self._before[0], self._before[1] = self._x, self._y
-        self._before[2], self._before[3] = self._c, self._s
-        np.subtract(wh[..., 1], wh[..., 0], out=self._turn)
-        self._turn *= KHEPERA.max_speed / KHEPERA.wheel_separation * self.config.control_period
+        self._before[:2] = self._pose[:2]  # x, y
+        self._before[2:] = self._cs
         kernels.advance(self._x, self._y, self._th, self._c, self._s, wh, KHEPERA.max_speed,
                 KHEPERA.wheel_separation, self._dt, self.config.physics_substeps, self._radius,
                 self._limit, _CONTACT_TOLERANCE, _CONTACT_ITERATIONS,
@@ -325,8 +322,10 @@ class BatchWorld:
         as it moved (encoders of wheels that do not slip on the floor). A free robot's is
         its realised command's (v_l + v_r) / 2 (slip, torque limit and delay included); one
         blocked by an obstacle reads only what it achieved. NaN before the first step."""
+        turn = self._wheels[..., 1] - self._wheels[..., 0]
+        turn *= KHEPERA.max_speed / KHEPERA.wheel_separation * self.config.control_period
         out = np.empty((self.worlds, self.robots))
-        kernels.realised_speeds(self._x, self._y, self._before, self._turn,
+        kernels.realised_speeds(self._x, self._y, self._before, turn,
                                 self.config.control_period, KHEPERA.max_speed, out)
         return out
 

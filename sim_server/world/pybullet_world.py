@@ -101,9 +101,10 @@ class PyBulletWorld:
         self._speeds = [[0.0, 0.0] for _ in range(n)]  # realised, for wheel_acceleration
         # Commands not yet applied (`config.actuation_delay`), oldest first, each (robots, 2).
         self._pending = [[[0.0, 0.0] for _ in range(n)] for _ in range(config.actuation_delay)]
-        # Poses before the last step and the heading change, for `realised_speed`.
+        # Poses before the last step (a second buffer, swapped with the pose cache each step)
+        # and its turn rates (rad/s), for `realised_speed`.
         self._before = np.full((n, 3), np.nan)
-        self._turns = np.zeros(n)
+        self._omegas: list[float] = [0.0] * n
         self._angles = KHEPERA.sensor_angles  # (9,)
         self._step_count = 0
         # Ground truth (robots, 3), refreshed once per control step from Bullet, and the same
@@ -314,7 +315,6 @@ class PyBulletWorld:
         chords = []  # linear speed along the chord of each substep's arc, m/s
         omegas = []  # rad/s
         starts = []  # heading at the middle of the first substep
-        turns = []  # rad per control period
         for (left, right), (slip_l, slip_r), heading, realised in zip(
             w.tolist(), factors, self._poses[:, 2].tolist(), self._speeds, strict=True
         ):
@@ -326,7 +326,6 @@ class PyBulletWorld:
                 realised[0], realised[1] = left, right
             v = half_v * (left + right)
             om = turn * (right - left)
-            turns.append(om * self.config.control_period)
             half_turn = 0.5 * om * dt
             # Chord of the arc over one substep: length v*dt*sin(h)/h with h = w*dt/2, along
             # the substep's mid heading. As the velocity of the substep, it makes free motion
@@ -349,8 +348,8 @@ class PyBulletWorld:
                 )
             step_simulation(cid)
         self._step_count += 1
-        self._before = self._poses.copy()
-        self._turns = np.asarray(turns)
+        self._before, self._poses = self._poses, self._before  # _read_poses fills every row
+        self._omegas = omegas
         self._read_poses()
         self._reading = None
 
@@ -362,7 +361,8 @@ class PyBulletWorld:
         obstacle reads only what it achieved. NaN before the first step."""
         b = self._before
         return realised_speed(self._poses[:, 0] - b[:, 0], self._poses[:, 1] - b[:, 1],
-                              np.cos(b[:, 2]), np.sin(b[:, 2]), self._turns,
+                              np.cos(b[:, 2]), np.sin(b[:, 2]),
+                              np.asarray(self._omegas) * self.config.control_period,
                               self.config.control_period)
 
     def close(self) -> None:

@@ -136,7 +136,7 @@ class Cell:
         return part is not None and any(getattr(READINGS[r], part) for r in self.readings)
 
 
-def parse_cell(text: str) -> Cell:
+def parse_cell(text: str, flag: str = "--readings") -> Cell:
     """``a`` or ``a+b+...`` (reading names) -> a Cell; SystemExit on unknown names or on
     readings that set the same option differently."""
     names = tuple(n for n in text.split("+") if n)
@@ -144,7 +144,7 @@ def parse_cell(text: str) -> Cell:
         return Cell(())
     unknown = [n for n in names if n not in READINGS]
     if unknown or not names:
-        raise SystemExit(f"--readings {text!r}: unknown reading(s) {', '.join(unknown) or text}"
+        raise SystemExit(f"{flag} {text!r}: unknown reading(s) {', '.join(unknown) or text}"
                          f"; known: {', '.join(READINGS)}")
     cell = Cell(names)
     cell_settings(cell, Settings())  # refuses conflicts
@@ -215,14 +215,23 @@ def run_cells(cells: list[Cell], rows: list[Row], base: Settings, jobs: int = 1,
               out: Path | None = None, resume: bool = False,
               log: Any = sys.stderr) -> dict[str, dict[str, RowResult]]:
     """Every cell's rows (``{cell: {row key: result}}``): all (cell, task) pairs in one pool
-    of ``jobs`` processes, longest first; the numbers do not depend on ``jobs``."""
+    of ``jobs`` processes, longest first; the numbers do not depend on ``jobs``. A row whose
+    settings (`Settings.row_meta`) are another cell's runs once for both (e.g. the PSO rows
+    of ``delay1`` and ``delay1+raw``)."""
     results: dict[str, dict[str, RowResult]] = {c.name: {} for c in cells}
     work: list[tuple[Cell, Settings, Task, float]] = []
     expected: dict[tuple[str, str], int] = {}
+    first: dict[str, tuple[str, str]] = {}  # a row's settings -> the (cell, row) running it
+    copies: dict[tuple[str, str], list[Cell]] = {}  # (cell, row) -> cells given its result
     for cell in cells:
         settings = cell_settings(cell, base)
         todo = []
         for row in _rows_of(cell, rows):
+            same = json.dumps(settings.row_meta(row), sort_keys=True)
+            if same in first:
+                copies.setdefault(first[same], []).append(cell)
+                continue
+            first[same] = (cell.name, row.key)
             if resume and out is not None:
                 res = table4.load_row(_folder(out, cell) / f"{row.key}.npz")
                 if res is not None and _matches(res, settings):
@@ -248,9 +257,10 @@ def run_cells(cells: list[Cell], rows: list[Row], base: Settings, jobs: int = 1,
         if len(parts[key]) < expected[key]:
             return
         merged = table4.merge_tasks(parts[key])
-        results[cell.name][task.key] = merged
-        if out is not None:
-            table4.save_row(merged, _folder(out, cell))
+        for owner in (cell, *copies.get(key, [])):
+            results[owner.name][task.key] = merged
+            if out is not None:
+                table4.save_row(merged, _folder(out, owner))
         print(f"[ablation] {time.perf_counter() - start:6.0f} s  {cell.name:<22} "
               f"{task.key:<9} mean {float(np.mean(merged.arrays['final'])):.3f}",
               file=log, flush=True)
@@ -269,6 +279,10 @@ def run_cells(cells: list[Cell], rows: list[Row], base: Settings, jobs: int = 1,
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     add(*futures[fut], fut.result())
+    for (name, key), others in copies.items():  # rows kept from an earlier run (--resume)
+        for cell in others:
+            if key in results[name]:
+                results[cell.name].setdefault(key, results[name][key])
     return {c.name: {r.key: results[c.name][r.key] for r in ROWS if r.key in results[c.name]}
             for c in cells}
 
@@ -458,7 +472,7 @@ def ablation_main(args: argparse.Namespace) -> int:
         cell = parse_cell(text)
         if cell not in cells:
             cells.append(cell)
-    drawn = [parse_cell(text).name for text in args.figures]
+    drawn = [parse_cell(text, "--figures").name for text in args.figures]
     missing = [name for name in drawn if name not in {c.name for c in cells}]
     if missing:
         raise SystemExit(f"--figures {' '.join(missing)}: not among the cells run "

@@ -12,8 +12,11 @@ Properties:
   frame_id, the bytes cut, padded, overwritten, big-endian or random) it gives either
   exactly what rclpy decodes from the same bytes or None, never an exception.
 
+- `read_wheels` (the world's reader of commands) likewise: of any bytes on a wheels topic
+  (rclpy's, damaged, big-endian or random), rclpy's values exactly or None.
+
 Examples per property in the ci profile: 300 (scan writer), 300 (command writer), 300
-(reading rclpy's scans), 300 (reading any bytes).
+(reading rclpy's scans), 300 (reading any bytes), 300 (reading any commands).
 """
 
 from __future__ import annotations
@@ -26,8 +29,9 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
-from swarm_ros.cdr import ScanWriter, WheelSpeedsWriter, read_scan
+from swarm_ros.cdr import ScanWriter, WheelSpeedsWriter, read_scan, read_wheels
 from tests.fuzz.profiles import examples
+from tests.fuzz.wire import damage
 
 U32, U64 = 2**32 - 1, 2**64 - 1
 float32s = st.floats(width=32)  # every float32: NaN, +-inf, subnormals, the extremes
@@ -110,21 +114,8 @@ def test_read_scan_gives_rclpys_values(msg: ProximityScan) -> None:
 def raw_scans(draw: st.DrawFn) -> bytes:
     """Bytes on a proximity topic: a serialised ProximityScan (any frame_id), as it is,
     damaged or big-endian, or any bytes."""
-    raw = bytearray(serialize_message(draw(scans(frame_ids))))
-    how = draw(st.sampled_from(["intact", "cut", "padded", "overwritten", "big", "random"]))
-    if how == "cut":
-        raw = raw[:draw(st.integers(0, len(raw) - 1))]
-    elif how == "padded":
-        raw += draw(st.binary(min_size=1, max_size=16))
-    elif how == "overwritten":
-        at = draw(st.integers(0, len(raw) - 1))
-        patch = draw(st.binary(min_size=1, max_size=8))
-        raw[at:at + len(patch)] = patch
-    elif how == "big":
-        raw[1] = 0
-    elif how == "random":
-        raw = bytearray(draw(st.binary(max_size=100)))
-    return bytes(raw)
+    return damage(draw, serialize_message(draw(scans(frame_ids))),
+                  ("cut", "padded", "overwritten", "big", "random"))
 
 
 @settings(max_examples=examples(300))
@@ -138,3 +129,28 @@ def test_read_scan_of_any_bytes_is_rclpys_or_none(raw: bytes) -> None:
     assert (robot, step, sec, nanosec) == (back.robot, back.step, back.header.stamp.sec,
                                            back.header.stamp.nanosec)
     assert np.array(proximity, dtype=np.float32).tobytes() == back.proximity.tobytes()
+
+
+@st.composite
+def raw_commands(draw: st.DrawFn) -> bytes:
+    """Bytes on a wheels topic: a serialised WheelSpeeds (any values and frame_id), as it
+    is, damaged or big-endian, or any bytes."""
+    msg = WheelSpeeds(robot=draw(st.integers(0, U32)), step=draw(st.integers(0, U64)),
+                      left=draw(float32s), right=draw(float32s),
+                      evaluation=draw(st.integers(0, U64)))
+    msg.header.frame_id = draw(frame_ids)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = draw(stamps)
+    return damage(draw, serialize_message(msg),
+                  ("cut", "padded", "overwritten", "big", "random"))
+
+
+@settings(max_examples=examples(300))
+@given(raw_commands())
+def test_read_wheels_of_any_bytes_is_rclpys_or_none(raw: bytes) -> None:
+    fields = read_wheels(raw)  # never raises
+    if fields is None:
+        return
+    back = deserialize_message(raw, WheelSpeeds)
+    robot, step, left, right, evaluation = fields
+    assert (robot, step, evaluation) == (back.robot, back.step, back.evaluation)
+    assert np.array([left, right]).tobytes() == np.array([back.left, back.right]).tobytes()

@@ -35,6 +35,7 @@ from sim_server.commands import REASONS, CommandGate, Verdict, wheel_speeds_wire
 from sim_server.node import WorldServer
 from sim_server.world.khepera import KHEPERA
 from tests.fuzz.profiles import examples
+from tests.fuzz.wire import damage
 
 U32, U64 = 2**32 - 1, 2**64 - 1
 float32s = st.floats(width=32)  # every float32: NaN, +-inf, subnormals, the extremes
@@ -60,19 +61,8 @@ def wheel_speeds(draw: st.DrawFn, robots: int = 4) -> WheelSpeeds:
 @st.composite
 def raw_commands(draw: st.DrawFn, robots: int = 4) -> bytes:
     """Bytes on a wheels topic: a serialised WheelSpeeds, as it is or damaged, or any bytes."""
-    raw = bytearray(serialize_message(draw(wheel_speeds(robots))))
-    how = draw(st.sampled_from(["intact", "cut", "padded", "overwritten", "random"]))
-    if how == "cut":
-        raw = raw[:draw(st.integers(0, len(raw) - 1))]
-    elif how == "padded":
-        raw += draw(st.binary(min_size=1, max_size=16))
-    elif how == "overwritten":
-        at = draw(st.integers(0, len(raw) - 1))
-        patch = draw(st.binary(min_size=1, max_size=8))
-        raw[at:at + len(patch)] = patch
-    elif how == "random":
-        raw = bytearray(draw(st.binary(max_size=80)))
-    return bytes(raw)
+    return damage(draw, serialize_message(draw(wheel_speeds(robots))),
+                  ("cut", "padded", "overwritten", "random"))
 
 
 def _one_line(v: Verdict) -> None:

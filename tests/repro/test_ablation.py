@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 from pathlib import Path
 
 import numpy as np
@@ -192,3 +193,13 @@ def test_help_lists_every_reading(capsys: pytest.CaptureFixture[str]) -> None:
     text = capsys.readouterr().out
     for name, reading in READINGS.items():
         assert f"  {name} " in text and reading.summary[:30] in " ".join(text.split())
+
+
+def test_a_row_with_another_cells_settings_runs_once() -> None:
+    # delay1+raw's PSO row has delay1's settings (raw is a network reading): one run, both.
+    base = Settings(seed=3, runs=2, scale=0.004, evaluation_steps=8, final_evaluations=2)
+    log = io.StringIO()
+    got = run_cells([Cell(()), parse_cell("delay1"), parse_cell("delay1+raw")],
+                    [ROW_BY_KEY["pso-dd-1"]], base, log=log)
+    assert got["delay1+raw"]["pso-dd-1"] is got["delay1"]["pso-dd-1"]
+    assert "3 cells, 2 tasks" in log.getvalue()
