@@ -30,9 +30,11 @@ from rclpy.event_handler import (
 )
 from rclpy.node import Node
 
-from swarm_ros.topics import QOS_WATCH
+from swarm_ros.topics import QOS_WATCH, WATCH_LEASE
 
 __all__ = ["Liveliness", "LivelinessWatch"]
+
+_CAP = 10.0  # s: the longest `others_alive` waits for discovery
 
 
 class _Ready:
@@ -118,6 +120,13 @@ class LivelinessWatch:
         return changed
 
 
+def _watchable(node: Node, topic: str) -> int:
+    """How many publishers of `topic` in `node`'s graph offer a lease a watch hears of."""
+    lease = WATCH_LEASE * 1e9
+    return sum(1 for info in node.get_publishers_info_by_topic(topic)
+               if info.qos_profile.liveliness_lease_duration.nanoseconds <= lease)
+
+
 def others_alive(node: Node, msg_type: Any, topic: str, window: float = 2.0) -> list[str]:
     """The other live writers of `topic` seen within `window` wall seconds of discovery
     (a fresh participant on localhost discovers the others within about 2 s here).
@@ -139,19 +148,26 @@ def others_alive(node: Node, msg_type: Any, topic: str, window: float = 2.0) -> 
                                   start_parameter_services=False,
                                   enable_rosout=False)
         watch = LivelinessWatch(probe, {0: (msg_type, topic)}, interval=0.0)
-        # Discovery between the probe and this node is done when the probe sees a writer of
-        # the topic; the others are discovered alongside. `window` past that (capped at
-        # 10 s in all: a loaded machine discovers slowly), a live other writer has shown.
+        # The probe has found this node when it hears a writer of the topic alive: the
+        # others are found alongside, more slowly on a loaded machine (other processes get
+        # less time). So the wait goes on `window`, or three times as long as finding this
+        # node took if that is longer; and while the graph shows a writer whose liveliness
+        # has not come yet (a fresh participant does not discover dead ones), up to the cap
+        # of `_CAP` s in all.
         start = time.monotonic()
-        deadline = start + 10.0
+        cap = start + _CAP
+        deadline = cap
         most = 0
-        while time.monotonic() < deadline:
+        while time.monotonic() < min(deadline, cap):
             watch.poll(force=True)
             most = max(most, watch.state[0].alive)
             if most > 1:
                 break
-            if probe.count_publishers(topic) and deadline > time.monotonic() + window:
-                deadline = time.monotonic() + window
+            now = time.monotonic()
+            if most and deadline == cap:  # this node found: the window starts
+                deadline = now + max(window, 3.0 * (now - start))
+            if most and _watchable(probe, topic) > most:
+                deadline = cap  # a writer discovered whose liveliness is on its way
             time.sleep(0.02)
         me = node.get_fully_qualified_name()
         names: list[str] = []
