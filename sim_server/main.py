@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 __all__ = ["LIVE", "build_world", "check_settings", "main", "parse_settings", "ros_settings"]
 
 # Settings the running world reads live, so a ROS `set_parameters` may change them.
-LIVE = ("command_timeout", "command_expiry", "poses_every")
+LIVE = ("command_timeout", "reader_timeout", "command_expiry", "poses_every")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,12 @@ latched on /run/info for live inspectors. Topic sets (see `recorded_topics`):
   learning  /run/info, /robot_<i>/evaluation, /pso/particle_<j>/best (PSO), /world/status
   all       learning + /robot_<i>/proximity, /robot_<i>/wheels, /world/poses, /clock
 
+Nothing is lost to a slow recorder: its readers keep every message DDS delivered until it
+takes them, and in lockstep the world waits every 50 steps until the recorder has what was
+sent (the world's `reader_timeout`), so a recorder starved of CPU slows the run instead of
+losing its oldest messages. A stopped recorder (SIGSTOP) holds the run for `reader_timeout`
+(10 s), after which the world steps on without it.
+
 Time axis: a message is logged at its own simulated time, read from the first bytes of its
 CDR payload (every recorded type but DiagnosticStatus starts with a Header or a Time);
 /world/status at the world time it reports. So the bag's time axis is the run's simulated
@@ -180,11 +186,15 @@ class Recorder(Node):
 
     def _subscribe(self, topic: RecordedTopic) -> Any:
         # A transient-local reader gets the publisher's history (depth 100) on matching;
-        # a volatile publisher (/clock, /world/status) needs a volatile reader.
+        # a volatile publisher (/clock, /world/status) needs a volatile reader. Keep-all:
+        # a message DDS has received waits until this process takes it (a keep-last reader
+        # would drop the oldest while Python lags; measured: a reader 1 s behind kept 451
+        # of 2000), and the world waits for the readers of /clock and /world/poses to have
+        # every step (sim_server.node's pacing), so the writers' history never runs out.
         durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local
                       else DurabilityPolicy.VOLATILE)
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST, durability=durability)
+        qos = QoSProfile(depth=topic.depth, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_ALL, durability=durability)
         handler = self._on_status if topic.msgtype == _STATUS else self._on_stamped
         conn = self.connections[topic.name]
         self.counts[topic.name] = 0

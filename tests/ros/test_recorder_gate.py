@@ -1,18 +1,28 @@
-"""The recorder reads the world's scans only once it sees every agent's publishers.
+"""The recorder and the world: the recorder reads the world's scans only once it sees every
+agent's publishers, and the world paces a lockstep run to the recorder.
 
 The world starts stepping when its scan topics have all their readers, the recorder's
 included; so this ordering is what guarantees that a recorded bag holds every command from
-step 0 (a short run can be over before a late discovery would catch up).
+step 0 (a short run can be over before a late discovery would catch up). Then every 50 steps
+the world waits until the recorder has what was sent, so a recorder that falls behind (a
+loaded machine; here: stopped with SIGSTOP) loses nothing, up to the world's reader_timeout.
 """
 
 from __future__ import annotations
 
+import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import Evaluation, WheelSpeeds
 
+from sim_server.node import PACE_STEPS
 from swarm_ros.topics import QOS, evaluation_topic, proximity_topic, wheels_topic
+from swarmlab.bag.reader import open_bag
 
 pytestmark = pytest.mark.ros
 
@@ -30,3 +40,69 @@ def test_scan_subscription_waits_for_the_agents(processes, probe, tmp_path: Path
     probe.spin_until(lambda: node.count_subscribers(proximity_topic(0)) > 0, 30,
                      "the scan subscription once the agent's publishers exist")
     assert len(keep) == 2
+
+
+PERIOD = 0.032  # s: the world's control period
+# A watcher that does not take part in the pacing: best effort, so it acknowledges nothing.
+WATCHER = QoSProfile(depth=10000, reliability=ReliabilityPolicy.BEST_EFFORT,
+                     durability=DurabilityPolicy.VOLATILE)
+
+
+def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path) -> None:
+    bag, steps, timeout = tmp_path / "bag", 3000, 6.0
+    recorder = processes.spawn("recorder", ["swarmlab.recorder", "--bag", str(bag),
+                                            "--robots", "1", "--record", "all"])
+    world = processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "1",
+                                      "--set", f"max_steps={steps}",
+                                      "--set", "extra_subscribers=1",
+                                      "--set", f"reader_timeout={timeout}"])
+    processes.spawn("agent", ["robot_agent", "--robots", "1", "--robot", "0",
+                              "--algorithm", "qlearn-table", "--episodes", "100",
+                              "--set", "evaluation_steps=50"])
+    clocks = probe.collect(Clock, "/clock", WATCHER)
+    seen = {"n": 0, "at": time.monotonic()}
+
+    def step() -> int:
+        c = clocks[-1].clock
+        return round((c.sec + c.nanosec * 1e-9) / PERIOD)
+
+    def quiet(seconds: float) -> bool:  # no clock for `seconds`: the world holds
+        if len(clocks) != seen["n"]:
+            seen["n"], seen["at"] = len(clocks), time.monotonic()
+        return bool(clocks) and time.monotonic() - seen["at"] > seconds
+
+    def stop_recorder() -> int:
+        os.kill(recorder.pid, signal.SIGSTOP)
+        probe.spin_until(lambda: quiet(1.0), 60, "the world holding for the stopped recorder")
+        return step()
+
+    assert world.log_path is not None
+    try:
+        probe.spin_until(lambda: bool(clocks) and step() >= 20, 120, "the run stepping")
+        at = step()
+        held = stop_recorder()
+        # It held at the first pace point past what the recorder had (the stop may land
+        # while the recorder is up to one pace behind).
+        assert held <= at + 2 * PACE_STEPS and held < steps, (at, held)
+        assert world.popen.poll() is None
+        os.kill(recorder.pid, signal.SIGCONT)
+        probe.spin_until(lambda: step() > held + PACE_STEPS, 60, "the run going on")
+        # Stopped for longer than reader_timeout: the world steps on without it, once.
+        kept = step() // PACE_STEPS * PACE_STEPS  # the world had waited for all before this
+        second = stop_recorder()
+        probe.spin_until(lambda: step() > second + 3 * PACE_STEPS, 60,
+                         "the run stepping on after reader_timeout")
+        assert recorder.popen.poll() is None  # still stopped: the world went on alone
+    finally:
+        os.kill(recorder.pid, signal.SIGCONT)
+    assert world.popen.wait(timeout=120) == 0
+    log = world.log_path.read_text()
+    assert log.count("has not acknowledged step") == 1 and f"reader_timeout = {timeout}" in log
+    recorder.popen.send_signal(signal.SIGINT)
+    assert recorder.popen.wait(timeout=60) == 0
+    with open_bag(bag) as b:
+        recorded = {m.step for _, _, m in b.messages(topics=[proximity_topic(0)])}
+    # Every scan up to the pace point before the second stop is in the bag: the first stop
+    # lost nothing.
+    assert held < kept and set(range(kept)) <= recorded, sorted(set(range(kept)) - recorded)
+    assert len(recorded) < steps  # the second stop outlasted reader_timeout: it lost some
