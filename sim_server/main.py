@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 __all__ = ["LIVE", "build_world", "check_settings", "main", "parse_settings", "ros_settings"]
 
 # Settings the running world reads live, so a ROS `set_parameters` may change them.
-LIVE = ("command_timeout", "reader_timeout", "command_expiry", "poses_every")
+LIVE = ("command_timeout", "recorder_timeout", "command_expiry", "poses_every")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -219,6 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"[world_server] {node.summary()}", file=sys.stderr, flush=True)
         node.waiter.close()
+        node.pace.close()
         node.destroy_node()
         world.close()
         rclpy.try_shutdown()

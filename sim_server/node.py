@@ -13,12 +13,9 @@ Topics (robot i = 0 .. robots-1):
   /world/status          diagnostic_msgs/DiagnosticStatus  step, misses, rejected commands, lost
   /diagnostics           diagnostic_msgs/DiagnosticArray   the same, with levels, per robot
 
-Pacing (lockstep): every `PACE_STEPS` steps the world waits until the reliable readers of
-/clock and /world/poses (the recorder; no agent reads them) have everything sent so far.
-Their publishers keep 100 messages; a reader further behind than that, say a recorder
-starved of CPU on a loaded machine, would lose the oldest. After `reader_timeout` wall
-seconds without (a reader stopped, or dead but not yet timed out by DDS), one warning, and
-the world steps on without waiting until they catch up again.
+Pacing (lockstep): every `PACE_WINDOW` steps the world waits while the recorder's progress
+(/recorder/progress) is more than `PACE_WINDOW` steps behind, so that a recorder starved of
+CPU loses nothing; see `sim_server.pacing` (and `recorder_timeout`).
 
 A robot whose agent is gone (the liveliness of its command publisher lapsed, or the agent
 left) is "lost": the world stops waiting for it and applies `on_robot_lost` (park, remove or
@@ -39,7 +36,6 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, Twist
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
@@ -47,6 +43,7 @@ from swarm_msgs.msg import ProximityScan, WheelSpeeds, WorldSnapshot
 
 from sim_server.commands import CommandGate
 from sim_server.main import ros_settings
+from sim_server.pacing import RecorderPace
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
@@ -56,6 +53,7 @@ from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
     DIAGNOSTICS,
+    PACE_WINDOW,
     POSES,
     QOS,
     QOS_ALIVE,
@@ -67,9 +65,6 @@ from swarm_ros.topics import (
     wheels_topic,
 )
 from swarm_ros.waiter import Waiter
-
-PACE_STEPS = 50  # steps between waits for the readers: half the publishers' history
-_ACK_SLICE = Duration(nanoseconds=50_000_000)  # back in Python this often while waiting
 
 __all__ = ["RobotLost", "WorldServer"]
 
@@ -103,7 +98,6 @@ class WorldServer(Node):
         self.last_command_time = np.full(n, -math.inf)
         self.misses = np.zeros(n, dtype=np.int64)
         self.expected_step: int | None = 0 if server.clock == "lockstep" else None
-        self._readers_behind = False  # pacing: a reader missed reader_timeout (pace_readers)
         # With a liveliness lease: a second world on the domain can tell this one is alive.
         self.clock_pub = self.create_publisher(Clock, "/clock", QOS_ALIVE)
         self.clock = Clock()
@@ -130,6 +124,7 @@ class WorldServer(Node):
         self.waiter = Waiter(self)  # the lockstep loop's lean wait on the command topics
         # Made after the waiter: its own readers stay out of the lean wait set.
         self.watch = LivelinessWatch(self, {i: (WheelSpeeds, wheels_topic(i)) for i in range(n)})
+        self.pace = RecorderPace(self)  # waits on its own subscription only
         self.lost = np.zeros(n, dtype=bool)
         self.lapses_seen = np.zeros(n, dtype=np.int64)  # writer leases run out, as handled
         self.lost_events = np.zeros(n, dtype=np.int64)
@@ -375,8 +370,9 @@ class WorldServer(Node):
             self.expected_step = self.world.step_count
             self.publish_step()
             self.publish_status()  # (at most once a second) while the agents work
-            if self.world.step_count % PACE_STEPS == 0:
-                self.pace_readers()
+            if self.world.step_count % PACE_WINDOW == 0:  # keep within reach of the recorder
+                self.pace.hold(self.world.time, self.config.control_period,
+                               self.server.recorder_timeout)
             until = time.monotonic() + self.server.command_timeout  # settable live
             while not _every(self.received | self.lost):
                 left = until - time.monotonic()
@@ -397,30 +393,6 @@ class WorldServer(Node):
                 if self.received.any():
                     break
                 self.publish_step()  # a returning agent answers the current step
-
-    def pace_readers(self) -> None:
-        """Wait until the readers of /clock and /world/poses acknowledged what was sent, at
-        most `reader_timeout` s (see the module's doc); while they are behind after that,
-        only look whether they caught up."""
-        pubs = [self.clock_pub, self.poses_pub]
-        if self._readers_behind:
-            if all(pub.wait_for_all_acked(Duration()) for pub in pubs):
-                self._readers_behind = False
-                self.get_logger().info("the readers of /clock and /world/poses caught up: "
-                                       "pacing the run to them again")
-            return
-        timeout = self.server.reader_timeout  # settable live; 0: never wait
-        deadline = time.monotonic() + timeout
-        while timeout and pubs and self.waiter.ok():  # in slices: a signal stops the wait
-            pubs = [pub for pub in pubs if not pub.wait_for_all_acked(_ACK_SLICE)]
-            if pubs and time.monotonic() > deadline:
-                self._readers_behind = True
-                self.get_logger().warning(
-                    f"a reader of {' and '.join(p.topic_name for p in pubs)} has not "
-                    f"acknowledged step {self.world.step_count} within reader_timeout = "
-                    f"{timeout} s (stopped, or gone?): stepping on without waiting for it; "
-                    f"it loses what falls out of the history until it catches up")
-                return
 
     def _count_misses(self) -> None:
         self._last_status = -math.inf  # report every miss at once: the run's result counts them
@@ -470,5 +442,7 @@ class WorldServer(Node):
         rejected = ", ".join(f"{k} {v}" for k, v in sorted(self.gate.rejected.items())) or "none"
         lost = f"; robots lost {self.lost_events.tolist()}, back {self.returns.tolist()}" \
             if self.lost_events.any() else ""
+        waited = (f"; waited for the recorder {self.pace.holds} times, {self.pace.held:.1f} s"
+                  if self.pace.holds else "")
         return (f"stopped at step {self.world.step_count} (t = {self.world.time:.2f} s); "
-                f"misses {self.misses.tolist()}; rejected commands: {rejected}{lost}")
+                f"misses {self.misses.tolist()}; rejected commands: {rejected}{lost}{waited}")

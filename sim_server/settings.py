@@ -24,10 +24,10 @@ class ServerConfig:
     command_timeout: float = 2.0
     # Lockstep: wall seconds to wait for every agent to connect and answer step 0.
     startup_timeout: float = 120.0
-    # Lockstep: wall seconds to wait, every 50 steps, until the reliable readers of /clock
-    # and /world/poses (the recorder) have all that was sent, before stepping on without
-    # them until they catch up (0: never wait; they lose what falls out of the history).
-    reader_timeout: float = 10.0
+    # Lockstep: the world waits while the recorder (/recorder/progress) is more than 50 steps
+    # behind; after this many wall seconds without progress it steps on without it until it
+    # catches up (0: never wait; a recorder that far behind loses the oldest messages).
+    recorder_timeout: float = 10.0
     # Realtime: a robot with no command for this long (wall seconds) stops.
     command_expiry: float = 0.5
     # Publish /world/poses every this many steps, while some reader subscribes (0: never).
@@ -55,7 +55,7 @@ class ServerConfig:
         check_range(name, "seed", self.seed, 0, 2**63 - 1)
         check_range(name, "command_timeout", self.command_timeout, 0.0, 3600.0, low_open=True)
         check_range(name, "startup_timeout", self.startup_timeout, 0.0, 86400.0, low_open=True)
-        check_range(name, "reader_timeout", self.reader_timeout, 0.0, 3600.0)
+        check_range(name, "recorder_timeout", self.recorder_timeout, 0.0, 3600.0)
         check_range(name, "command_expiry", self.command_expiry, 0.0, 60.0, low_open=True)
         check_range(name, "poses_every", self.poses_every, 0, 10**9)
         check_range(name, "snapshot_rate", self.snapshot_rate, 0.0, 1000.0)

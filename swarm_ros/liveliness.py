@@ -127,9 +127,12 @@ def _watchable(node: Node, topic: str) -> int:
                if info.qos_profile.liveliness_lease_duration.nanoseconds <= lease)
 
 
-def others_alive(node: Node, msg_type: Any, topic: str, window: float = 2.0) -> list[str]:
-    """The other live writers of `topic` seen within `window` wall seconds of discovery
-    (a fresh participant on localhost discovers the others within about 2 s here).
+def others_alive(node: Node, msg_type: Any, topic: str, window: float = 3.5) -> list[str]:
+    """The other live writers of `topic` seen within `window` wall seconds of discovery.
+
+    A fresh participant learns of some of the others only from their periodic announcements,
+    every 3 s in Fast DDS (measured: a second agent found its rival 2.8-3.0 s after its
+    probe started, so a 2 s window missed it about one time in two).
 
     For refusing a second world on a domain, or a second agent for a robot. The watch runs
     in a throwaway context of its own (a second participant): DDS does not report a

@@ -54,6 +54,12 @@ SNAPSHOT = "/world/snapshot"
 STATUS = "/world/status"
 DIAGNOSTICS = "/diagnostics"
 RUN_INFO = "/run/info"
+# The recorder's progress: the simulated time up to which it has written every scan and
+# /clock (rosgraph_msgs/Clock); the lockstep world keeps within PACE_WINDOW steps of it.
+RECORDER_PROGRESS = "/recorder/progress"
+PACE_WINDOW = 50  # steps: half the publishers' history (QOS depth 100)
+PROGRESS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
 
 
 def proximity_topic(robot: int) -> str:

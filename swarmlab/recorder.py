@@ -11,9 +11,11 @@ latched on /run/info for live inspectors. Topic sets (see `recorded_topics`):
   all       learning + /robot_<i>/proximity, /robot_<i>/wheels, /world/poses, /clock
 
 Nothing is lost to a slow recorder: its readers keep every message DDS delivered until it
-takes them, and in lockstep the world waits every 50 steps until the recorder has what was
-sent (the world's `reader_timeout`), so a recorder starved of CPU slows the run instead of
-losing its oldest messages. A stopped recorder (SIGSTOP) holds the run for `reader_timeout`
+takes them (keep-all), and with `--record all` it publishes its progress on
+/recorder/progress (rosgraph_msgs/Clock: the simulated time up to which it has written
+every scan and /clock), which a lockstep world keeps within 50 steps of
+(`sim_server.pacing`): a recorder starved of CPU slows the run instead of losing the oldest
+messages. A stopped recorder (SIGSTOP) holds the run for the world's `recorder_timeout`
 (10 s), after which the world steps on without it.
 
 Time axis: a message is logged at its own simulated time, read from the first bytes of its
@@ -51,10 +53,11 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import RunInfo
 
 from swarm_ros import topics as t
-from swarm_ros.topics import LATCHED, RUN_INFO
+from swarm_ros.topics import LATCHED, PROGRESS_QOS, RECORDER_PROGRESS, RUN_INFO
 from swarmlab.bag.definitions import lab_typestore
 from swarmlab.bag.errors import BagError
 from swarmlab.bag.writer import BagWriter, offered_qos
@@ -65,6 +68,7 @@ _RUN_INFO_FIELDS = {"run_id": str, "seed": int, "algorithm": str, "robots": int,
                     "config_yaml": str, "git_commit": str, "versions_yaml": str}
 _STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
 _STAMP = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}  # by the CDR endianness byte
+_PROGRESS_EVERY = 16  # paced messages between progress reports (4 robots: ~3 steps)
 
 
 @dataclass(frozen=True)
@@ -180,6 +184,15 @@ class Recorder(Node):
                 sub = self._subscribe(topic)
                 if topic.name in agents:
                     self._awaited.append(sub)
+        # Progress: the latest stamp written on each of the world's per-step topics (the
+        # scans and /clock); their minimum goes out every `_PROGRESS_EVERY` of them.
+        paced = {t.proximity_topic(i) for i in range(robots)} | {"/clock"}
+        self._paced = {self.connections[topic.name].id: -1 for topic in topics
+                       if topic.name in paced}
+        self._until_progress = _PROGRESS_EVERY
+        self.progress_pub = (self.create_publisher(Clock, RECORDER_PROGRESS, PROGRESS_QOS)
+                             if self._paced else None)
+        self.progress = Clock()
         self._gate_deadline = time.monotonic() + gate_timeout
         self._gate = self.create_timer(0.02, self._open_gate) if self._gated else None
         self.create_timer(min(flush_every, 1.0), self.maybe_flush)  # also when all is quiet
@@ -189,8 +202,8 @@ class Recorder(Node):
         # a volatile publisher (/clock, /world/status) needs a volatile reader. Keep-all:
         # a message DDS has received waits until this process takes it (a keep-last reader
         # would drop the oldest while Python lags; measured: a reader 1 s behind kept 451
-        # of 2000), and the world waits for the readers of /clock and /world/poses to have
-        # every step (sim_server.node's pacing), so the writers' history never runs out.
+        # of 2000), and the world keeps within reach of this recorder's progress
+        # (sim_server.pacing), so the writers' history never runs out.
         durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local
                       else DurabilityPolicy.VOLATILE)
         qos = QoSProfile(depth=topic.depth, reliability=ReliabilityPolicy.RELIABLE,
@@ -226,6 +239,20 @@ class Recorder(Node):
         if stamp > self.latest:
             self.latest = stamp
         self._write(conn, stamp, data)
+        if conn.id in self._paced:
+            self._paced[conn.id] = stamp
+            self._until_progress -= 1
+            if self._until_progress <= 0:
+                self.publish_progress()
+
+    def publish_progress(self) -> None:
+        """The simulated time up to which every scan and /clock is written (once there is
+        one of each)."""
+        self._until_progress = _PROGRESS_EVERY
+        done = min(self._paced.values())
+        if done >= 0 and self.progress_pub is not None and self.failed is None:
+            self.progress.clock.sec, self.progress.clock.nanosec = divmod(done, 1_000_000_000)
+            self.progress_pub.publish(self.progress)
 
     def _on_status(self, conn: Any, data: bytes) -> None:
         stamp = self.latest  # once a second: cheap enough to decode for the world's time

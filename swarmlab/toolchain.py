@@ -290,9 +290,6 @@ def is_current() -> bool:
     return _metadata_current(_project_metadata())
 
 
-FASTDDS_PROFILE = ROOT / "swarm_ros" / "fastdds.xml"
-
-
 def environment(base: dict[str, str] | None = None) -> dict[str, str]:
     """The environment a process needs to run our nodes: venv, ROS libraries, swarm_msgs.
 
@@ -319,9 +316,4 @@ def environment(base: dict[str, str] | None = None) -> dict[str, str]:
     env["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
-    # Participants announce themselves every second (Fast DDS: 3 s): see the profile.
-    # Fast DDS 2.x (Jazzy's) reads the first name, 3.x the second; a user's own file wins.
-    if not (env.get("FASTRTPS_DEFAULT_PROFILES_FILE") or env.get("FASTDDS_DEFAULT_PROFILES_FILE")):
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = \
-            str(FASTDDS_PROFILE)
     return env

@@ -3,9 +3,10 @@ agent's publishers, and the world paces a lockstep run to the recorder.
 
 The world starts stepping when its scan topics have all their readers, the recorder's
 included; so this ordering is what guarantees that a recorded bag holds every command from
-step 0 (a short run can be over before a late discovery would catch up). Then every 50 steps
-the world waits until the recorder has what was sent, so a recorder that falls behind (a
-loaded machine; here: stopped with SIGSTOP) loses nothing, up to the world's reader_timeout.
+step 0 (a short run can be over before a late discovery would catch up). Then the world
+waits while the recorder's progress is more than 50 steps behind, so a recorder that falls
+behind (a loaded machine; here: stopped with SIGSTOP) loses nothing, up to the world's
+recorder_timeout.
 """
 
 from __future__ import annotations
@@ -20,8 +21,13 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import Evaluation, WheelSpeeds
 
-from sim_server.node import PACE_STEPS
-from swarm_ros.topics import QOS, evaluation_topic, proximity_topic, wheels_topic
+from swarm_ros.topics import (
+    PACE_WINDOW,
+    QOS,
+    evaluation_topic,
+    proximity_topic,
+    wheels_topic,
+)
 from swarmlab.bag.reader import open_bag
 
 pytestmark = pytest.mark.ros
@@ -55,7 +61,7 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
     world = processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "1",
                                       "--set", f"max_steps={steps}",
                                       "--set", "extra_subscribers=1",
-                                      "--set", f"reader_timeout={timeout}"])
+                                      "--set", f"recorder_timeout={timeout}"])
     processes.spawn("agent", ["robot_agent", "--robots", "1", "--robot", "0",
                               "--algorithm", "qlearn-table", "--episodes", "100",
                               "--set", "evaluation_steps=50"])
@@ -83,21 +89,23 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
         held = stop_recorder()
         # It held at the first pace point past what the recorder had (the stop may land
         # while the recorder is up to one pace behind).
-        assert held <= at + 2 * PACE_STEPS and held < steps, (at, held)
+        assert held <= at + 2 * PACE_WINDOW and held < steps, (at, held)
         assert world.popen.poll() is None
         os.kill(recorder.pid, signal.SIGCONT)
-        probe.spin_until(lambda: step() > held + PACE_STEPS, 60, "the run going on")
-        # Stopped for longer than reader_timeout: the world steps on without it, once.
-        kept = step() // PACE_STEPS * PACE_STEPS  # the world had waited for all before this
+        probe.spin_until(lambda: step() > held + 3 * PACE_WINDOW, 60, "the run going on")
+        # Stopped for longer than recorder_timeout: the world steps on without it, once.
+        # At its last pace point the world had the recorder within PACE_WINDOW steps.
+        kept = step() // PACE_WINDOW * PACE_WINDOW - PACE_WINDOW
         second = stop_recorder()
-        probe.spin_until(lambda: step() > second + 3 * PACE_STEPS, 60,
-                         "the run stepping on after reader_timeout")
+        probe.spin_until(lambda: step() > second + 3 * PACE_WINDOW, 60,
+                         "the run stepping on after recorder_timeout")
         assert recorder.popen.poll() is None  # still stopped: the world went on alone
     finally:
         os.kill(recorder.pid, signal.SIGCONT)
     assert world.popen.wait(timeout=120) == 0
     log = world.log_path.read_text()
-    assert log.count("has not acknowledged step") == 1 and f"reader_timeout = {timeout}" in log
+    assert log.count(f"no progress for recorder_timeout = {timeout} s") == 1, log
+    assert "waited for the recorder" in log  # the summary counts the holds
     recorder.popen.send_signal(signal.SIGINT)
     assert recorder.popen.wait(timeout=60) == 0
     with open_bag(bag) as b:
@@ -105,4 +113,4 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
     # Every scan up to the pace point before the second stop is in the bag: the first stop
     # lost nothing.
     assert held < kept and set(range(kept)) <= recorded, sorted(set(range(kept)) - recorded)
-    assert len(recorded) < steps  # the second stop outlasted reader_timeout: it lost some
+    assert len(recorded) < steps  # the second stop outlasted recorder_timeout: it lost some
