@@ -7,8 +7,9 @@ publishes its progress on `/recorder/progress` (the simulated time up to which i
 written every scan and /clock), and every `PACE_WINDOW` steps the world looks at it and, if
 it is more than `PACE_WINDOW` steps behind, waits for it. A recorder that shows no progress
 for `recorder_timeout` wall seconds (stopped, or dead but still in the graph) gets one
-warning and is left behind until it catches up again. With no progress publisher on the
-domain (no recorder, or `--record learning`) nothing is waited for.
+warning and is left behind until it catches up again. Until a recorder has said it records
+(its first progress, time 0, once it subscribes to the scans) nothing is waited for: no
+recorder, `--record learning`, or a recorder still waiting for the agents.
 
 Why a topic and not DDS acknowledgements (`wait_for_all_acked`): an acknowledgement comes
 only on the writer's next heartbeat, so waiting for one every 50 steps cost 8-14 % of a
@@ -49,7 +50,7 @@ class RecorderPace:
         """Wait (up to `timeout` wall s; 0: never) until the recorder is within
         PACE_WINDOW steps of simulated time `now`."""
         self.waiter.wait(0.0)  # take the latest progress
-        if not timeout or self.sub.get_publisher_count() == 0:
+        if not timeout or self.progress < 0:  # no recorder, or none recording yet
             return
         window = PACE_WINDOW * period * (1 - 1e-9)
         log = self.node.get_logger()

@@ -229,6 +229,8 @@ class Recorder(Node):
         for topic in self._gated:
             self._subscribe(topic)
         self._gated = []
+        if self.progress_pub is not None:  # recording from here on: the world may wait for it
+            self.progress_pub.publish(self.progress)  # (time 0)
 
     def _on_stamped(self, conn: Any, data: bytes) -> None:
         if len(data) < 12:  # too short for a stamp (a foreign writer?): keep it, at "now"
