@@ -52,7 +52,7 @@ class RecorderPace:
         self.waiter.wait(0.0)  # take the latest progress
         if not timeout or self.progress < 0:  # no recorder, or none recording yet
             return
-        window = PACE_WINDOW * period * (1 - 1e-9)
+        window = PACE_WINDOW * period * (1 - 1e-9)  # exactly 50 steps behind is within
         log = self.node.get_logger()
         if self.behind:
             if now - self.progress <= window:

@@ -206,8 +206,8 @@ class Recorder(Node):
         # (sim_server.pacing), so the writers' history never runs out.
         durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local
                       else DurabilityPolicy.VOLATILE)
-        qos = QoSProfile(depth=topic.depth, reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_ALL, durability=durability)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=durability)
         handler = self._on_status if topic.msgtype == _STATUS else self._on_stamped
         conn = self.connections[topic.name]
         self.counts[topic.name] = 0
