@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from typing import Literal, get_args
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -29,7 +30,9 @@ __all__ = [
     "Control",
     "binarise",
     "braitenberg",
+    "kernel_control",
     "quantise",
+    "wheel_speed",
 ]
 
 Control = Literal["cc", "cd", "dd"]
@@ -100,6 +103,47 @@ def _quantise_floats(speeds: list[float], step: float) -> list[float] | None:
     return out
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def wheel_speed(w: np.ndarray, i: int, wheel: int, p: np.ndarray, j: int, levels: int,
+                binary: bool) -> float:
+    """One wheel's speed from weights row ``w[i]`` and proximities row ``p[j]`` (2-D arrays),
+    compiled: the arithmetic that defines the controller, for `braitenberg` and for the
+    batched evaluations of `swarmlab.repro.pso_batch` alike.
+
+    v = bias + w_1 i_1 + ... + w_9 i_9, summed in that order (``binary``: each i_k
+    binarised first, as `binarise`), clipped to [-1, 1] (NaN stays NaN), then rounded to
+    ``levels`` speed levels as `quantise` rounds, bit for bit (``levels`` 0: continuous).
+    `kernel_control` gives (levels, binary) of a discretisation.
+    """
+    base = wheel * (PROXIMITY_SENSORS + 1)
+    v = w[i, base]
+    for k in range(PROXIMITY_SENSORS):
+        x = p[j, k]
+        if binary:  # NaN is no obstacle, as in `binarise`
+            x = 1.0 if x >= SENSOR_THRESHOLD else 0.0
+        v += w[i, base + 1 + k] * x
+    if v < -1.0:
+        v = -1.0
+    elif v > 1.0:
+        v = 1.0
+    if levels == 0 or v != v:
+        return v  # type: ignore[no-any-return]
+    step = 2.0 / (levels - 1)
+    c = np.ceil(abs(v) / step - 0.5)  # a float: ceil(-0.5) is -0.0, as NumPy's
+    sign = 1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0
+    return sign * c * step  # type: ignore[no-any-return]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _speeds(w: np.ndarray, p: np.ndarray, levels: int, binary: bool, out: np.ndarray) -> None:
+    """out (N, 2) <- both wheels of weights w (N or 1, 20) on proximities p (N or 1, 9)."""
+    for n in range(out.shape[0]):
+        i = n if w.shape[0] > 1 else 0
+        j = n if p.shape[0] > 1 else 0
+        out[n, 0] = wheel_speed(w, i, 0, p, j, levels, binary)
+        out[n, 1] = wheel_speed(w, i, 1, p, j, levels, binary)
+
+
 def braitenberg(
     weights: np.ndarray, proximity: np.ndarray, control: Control = "cc"
 ) -> np.ndarray:
@@ -109,7 +153,9 @@ def braitenberg(
     proximity (runs, robots, 9), or one weight vector for many scans). ``control`` picks the
     discretisation ("cc", "cd", "dd"; see the module docstring). The weights are laid out as in
     Eq. 4: ``weights[..., 0]`` left bias, ``[..., 1:10]`` left sensor weights,
-    ``[..., 10]`` right bias, ``[..., 11:20]`` right sensor weights.
+    ``[..., 10]`` right bias, ``[..., 11:20]`` right sensor weights. Each speed is
+    `wheel_speed`'s (compiled; the sum in a fixed order, so the same bits on any machine and
+    for any batch shape).
     """
     if control not in _SPEED_LEVELS:
         raise ValueError(f"control = {control!r}: expected one of {', '.join(CONTROLS)}")
@@ -119,21 +165,28 @@ def braitenberg(
         raise ValueError(f"weights have shape {w.shape}: expected (..., {WEIGHTS})")
     if p.shape[-1:] != (PROXIMITY_SENSORS,):
         raise ValueError(f"proximity has shape {p.shape}: expected (..., {PROXIMITY_SENSORS})")
-    if control == "dd":
-        p = binarise(p)
-    w = w.reshape(*w.shape[:-1], 2, PROXIMITY_SENSORS + 1)  # (..., wheel, bias + sensors)
-    speeds = w[..., 0] + np.matmul(w[..., 1:], p[..., :, None])[..., 0]
-    levels = _SPEED_LEVELS[control]
-    if speeds.shape == (2,):  # one controller: clip (and quantise) two floats, bit for bit
-        # np.maximum(v, -1) then np.minimum(v, 1), as below; NaN stays NaN.
-        pair = [-1.0 if v < -1.0 else 1.0 if v > 1.0 else v for v in speeds.tolist()]
-        if levels is not None:
-            quantised = _quantise_floats(pair, 2.0 / (levels - 1))
-            if quantised is None:
-                return quantise(np.array(pair), levels)
-            pair = quantised
-        return np.array(pair)
-    # np.clip's result, without its Python wrapper (NaN stays NaN in both).
-    np.maximum(speeds, -1.0, out=speeds)
-    np.minimum(speeds, 1.0, out=speeds)
-    return speeds if levels is None else quantise(speeds, levels)
+    levels, binary = kernel_control(control)
+    if w.ndim == 1 and p.ndim == 1:  # one controller, one scan (an agent's step)
+        out = np.empty((1, 2))
+        _speeds(w.reshape(1, WEIGHTS), p.reshape(1, PROXIMITY_SENSORS), levels, binary, out)
+        return out[0]
+    lead = np.broadcast_shapes(w.shape[:-1], p.shape[:-1])
+    count = math.prod(lead)
+    out = np.empty((count, 2))
+    _speeds(_rows(w, lead, count), _rows(p, lead, count), levels, binary, out)
+    return out.reshape(*lead, 2)
+
+
+def kernel_control(control: Control) -> tuple[int, bool]:
+    """`wheel_speed`'s (levels, binary) for a discretisation: its speed levels (0: continuous)
+    and whether its sensors are binarised."""
+    if control not in _SPEED_LEVELS:
+        raise ValueError(f"control = {control!r}: expected one of {', '.join(CONTROLS)}")
+    return _SPEED_LEVELS[control] or 0, control == "dd"
+
+
+def _rows(a: np.ndarray, lead: tuple[int, ...], count: int) -> np.ndarray:
+    """``a`` (..., k) as contiguous rows: (1, k) if it is one vector for all, else (count, k)."""
+    if math.prod(a.shape[:-1]) == 1:
+        return np.ascontiguousarray(a.reshape(1, a.shape[-1]))
+    return np.ascontiguousarray(np.broadcast_to(a, (*lead, a.shape[-1])).reshape(count, -1))

@@ -30,10 +30,8 @@ copy costs about what the lanes save. So one learner and batches of any size run
 learner on the flat arrays, with no copy, and only the batched runner, which keeps its
 state packed for whole episodes, runs the lanes.
 
-The sigmoid (`sigmoid`) is 1 / (1 + exp(-z)) evaluated as one rational function (Cephes'
-exp: 2^n (Q + rP) / (Q - rP) on |r| <= ln 2 / 2), one division and no library call, so it
-vectorises too: within 2 ulp of the exact value (`tests/agent/test_qnet_kernel.py`),
-saturating at 1 for z > 708 and at exp(-708) ~ 3e-308 for z < -708.
+The sigmoid and the softmax draw's exp are `vexp`'s (one rational function each, no library
+call, so they vectorise over lanes).
 
 `learn` (and `learn_lanes`, `_learn_chunk`) is one Q-learning step with ``repeats``
 gradient steps on the chosen output, in closed form. With one input x and only output a in
@@ -46,19 +44,20 @@ from the forward pass of x at the current weights (`forward`), which the batched
 keeps from choosing the action in x (the weights do not change in between) instead of
 computing it twice.
 
-The softmax draw (`sample`) is `softmax.sample_softmax`'s arithmetic exactly (library
-exp), lane by lane.
+The softmax draw (`sample`) is `softmax.sample_softmax`'s arithmetic exactly (`vexp.exp`),
+lane by lane.
 """
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
+
+from robot_agent.core import vexp
+from robot_agent.core.vexp import exp, sigmoid
+from swarm_common.jitcache import depends_on
+
+depends_on(__file__, vexp)  # the cache goes stale with the functions it inlines
 
 __all__ = ["LANES", "chunks", "forward", "learn", "learn_lanes", "pack", "q_values",
            "q_values_lanes", "sample", "scratch", "sigmoid", "unpack"]
@@ -67,57 +66,6 @@ LANES = 32  # learners per chunk (SIMD over learners)
 HIDDEN = 18  # the paper's hidden units (`qnet.QNetParams.hidden`): a specialised loop
 SENSORS = 9  # network inputs (controller.PROXIMITY_SENSORS)
 _TINY = float(np.finfo(np.float64).tiny)
-
-# Cephes exp: x = n ln2 + r (ln2 in two parts), exp(r) = (Q + rP) / (Q - rP) in r^2.
-_SHIFTER = 6755399441055744.0  # 1.5 * 2^52: x * log2(e) + this rounds to an integer n
-_LOG2E = 1.4426950408889634
-_LN2_HI = 6.93145751953125e-1
-_LN2_LO = 1.42860682030941723212e-6
-_P0, _P1, _P2 = 1.26177193074810590878e-4, 3.02994407707441961300e-2, 9.99999999999999999910e-1
-_Q0, _Q1, _Q2 = 3.00198505138664455042e-6, 2.52448340349684104192e-3, 2.27265548208155028766e-1
-_Q3 = 2.00000000000000000009e0
-_CLAMP = 708.0  # |x| beyond which exp(-z) is clamped (2^n stays a normal number)
-
-
-@intrinsic
-def _bits(typingctx, x):  # type: ignore[no-untyped-def]
-    """The IEEE bits of a float64 as an int64 (a free register move, vectorisable)."""
-    sig = types.int64(types.float64)
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.bitcast(args[0], ir.IntType(64))
-
-    return sig, codegen
-
-
-@intrinsic
-def _from_bits(typingctx, x):  # type: ignore[no-untyped-def]
-    """The float64 whose IEEE bits are the int64 x."""
-    sig = types.float64(types.int64)
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.bitcast(args[0], ir.DoubleType())
-
-    return sig, codegen
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def sigmoid(z: float) -> float:
-    """1 / (1 + exp(-z)), as d / (d + 2^n (Q + rP)) with d = Q - rP (see the module doc)."""
-    x = -z
-    x = x if x > -_CLAMP else -_CLAMP
-    x = x if x < _CLAMP else _CLAMP
-    t = x * _LOG2E + _SHIFTER
-    n = t - _SHIFTER  # round(x log2 e)
-    r = x - n * _LN2_HI
-    r = r - n * _LN2_LO
-    r2 = r * r
-    p = r * ((_P0 * r2 + _P1) * r2 + _P2)
-    q = ((_Q0 * r2 + _Q1) * r2 + _Q2) * r2 + _Q3
-    d = q - p
-    # 2^n: n sits in t's low mantissa bits
-    scale: float = _from_bits((_bits(t) + 1023) << 52)  # type: ignore[call-arg]
-    return d / (d + scale * (q + p))  # type: ignore[no-any-return]
 
 
 # ----------------------------------------------------------------------------- per chunk
@@ -280,7 +228,7 @@ def _learn_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
 def _sample_chunk(y: np.ndarray, c: int, divisor: float, temperature: np.ndarray,
                   u: np.ndarray, out: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
     """out[c] <- each lane's softmax action over Q = y[c] / divisor at its temperature with
-    the uniform u[c]: `softmax._sample_rows`'s arithmetic (inverse CDF, library exp: the
+    the uniform u[c]: `softmax._sample_rows`'s arithmetic (inverse CDF, `vexp.exp`: the
     first action whose cumulative weight exceeds u times the total). Scratch: q (A, LANES),
     v (4, LANES)."""
     actions = y.shape[1]
@@ -301,7 +249,7 @@ def _sample_chunk(y: np.ndarray, c: int, divisor: float, temperature: np.ndarray
             q[o, lane] = (q[o, lane] - top[lane]) / t[lane]
     for o in range(actions):
         for lane in range(LANES):
-            q[o, lane] = math.exp(q[o, lane])  # in (0, 1]: no overflow at any T
+            q[o, lane] = exp(q[o, lane])  # in [0, 1]: no overflow at any T
     for o in range(actions):
         for lane in range(LANES):
             total[lane] += q[o, lane]

@@ -8,10 +8,13 @@ choosing uniformly among exactly tied maxima.
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
+
+from robot_agent.core import vexp
+from swarm_common.jitcache import depends_on
+
+depends_on(__file__, vexp)  # the cache goes stale with the exp it inlines
 
 __all__ = ["sample_softmax", "softmax"]
 
@@ -69,7 +72,8 @@ def _sample_rows(values: np.ndarray, temperature: np.ndarray, u: np.ndarray,
                  out: np.ndarray) -> None:
     """out[i] <- the action of row i of values (L, A) drawn with its softmax weights at
     temperature[i], by inverse CDF with the uniform u[i]: the first action whose cumulative
-    weight exceeds u[i] times the total (the last action if rounding puts it at the top)."""
+    weight exceeds u[i] times the total (the last action if rounding puts it at the top).
+    The weights are `vexp.exp`'s (compiled arithmetic, the same in every learner's kernel)."""
     actions = values.shape[1]
     cum = np.empty(actions)
     for i in range(values.shape[0]):
@@ -78,9 +82,11 @@ def _sample_rows(values: np.ndarray, temperature: np.ndarray, u: np.ndarray,
         for a in range(1, actions):
             top = max(top, row[a])
         t = max(temperature[i], _TINY)
+        for a in range(actions):  # the weights, in [0, 1]: no overflow at any T
+            cum[a] = vexp.exp((row[a] - top) / t)
         total = 0.0
-        for a in range(actions):
-            total += math.exp((row[a] - top) / t)  # in (0, 1]: no overflow at any T
+        for a in range(actions):  # the running sum
+            total += cum[a]
             cum[a] = total
         threshold = u[i] * total
         count = 0

@@ -51,13 +51,24 @@ from typing import Literal
 import numba
 import numpy as np
 
-from robot_agent.core import pso
-from robot_agent.core.controller import WEIGHTS, Control, braitenberg
+from robot_agent.core import controller, pso
+from robot_agent.core.controller import (
+    WEIGHTS,
+    Control,
+    braitenberg,
+    kernel_control,
+    wheel_speed,
+)
 from robot_agent.core.fitness import FitnessAccumulator
+from sim_server.world import batch_kernels
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
+from swarm_common.jitcache import depends_on
 from swarmlab.repro import stacked
 from swarmlab.repro.stacked import StackedWorlds
+
+# The compiled evaluation goes stale with the engine's mirror and the controller.
+depends_on(__file__, stacked, batch_kernels, controller)
 
 __all__ = [
     "AVOIDER",
@@ -85,6 +96,7 @@ def check_reward_speeds(value: object) -> None:
         raise ValueError(f"reward_speeds = {value!r}: expected 'command' or 'encoder'")
 
 EVALUATION_STEPS = 625  # 20 s of 32 ms control periods
+_CHUNK = 25  # control steps per compiled call of an evaluation (and per progress report)
 FINAL_EVALUATIONS = 40
 
 # The avoiders of the 1-learning + 3-avoiding control experiment (Fig. 6): "a previously
@@ -117,32 +129,39 @@ def round_layout(particles: int, learners: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _score(proximity: np.ndarray, wheels: np.ndarray, idle: np.ndarray,
-           sums: np.ndarray, commanded: bool) -> None:
-    """Idle robots' commands set to 0, then `FitnessAccumulator.add`'s sums: sums[0] +=
-    |v_l + v_r| * 0.5 (if ``commanded``; else `_score_realised` adds the speed term after
-    the step), sums[1] += i_max (the same arithmetic)."""
+def _evaluate_steps(a: stacked.Arrays, k: stacked.Constants, weights: np.ndarray, levels: int,
+                    binary: bool, idle: np.ndarray, steps: int, proximity: np.ndarray,
+                    wheels: np.ndarray, sums: np.ndarray) -> None:
+    """``steps`` scored control steps of every robot, in one compiled call: the scan
+    (`stacked.read`), the controller's command (`controller.wheel_speed`; 0 for an idle
+    robot), `FitnessAccumulator.add`'s sums (sums[0] += |v_l + v_r| / 2, or with odometry
+    the realised |forward speed| after the step; sums[1] += i_max), the step (`stacked.step`
+    with the t-th prepared slip uniforms)."""
+    w = weights.reshape(-1, WEIGHTS)
     p = proximity.reshape(-1, proximity.shape[-1])
-    w = wheels.reshape(-1, 2)
-    off = idle.reshape(-1)
-    for i in range(p.shape[0]):
-        if off.shape[0] and off[i]:
-            w[i, 0] = 0.0
-            w[i, 1] = 0.0
-        top = p[i, 0]
-        for j in range(1, p.shape[1]):
-            top = max(top, p[i, j])
-        if commanded:
-            sums[0, i] += abs(w[i, 0] + w[i, 1]) * 0.5
-        sums[1, i] += top
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _score_realised(forward: np.ndarray, sums: np.ndarray) -> None:
-    """sums[0] += |realised forward speed| of the step just made ("encoder")."""
-    f = forward.reshape(-1)
-    for i in range(f.shape[0]):
-        sums[0, i] += abs(f[i])
+    cmd = wheels.reshape(-1, 2)
+    forward = a.forward.reshape(-1)
+    off = idle.shape[0] > 0
+    for t in range(steps):
+        stacked.read(a, k, proximity)
+        for i in range(p.shape[0]):
+            if off and idle[i]:
+                cmd[i, 0] = 0.0
+                cmd[i, 1] = 0.0
+            else:
+                cmd[i, 0] = wheel_speed(w, i, 0, p, i, levels, binary)
+                cmd[i, 1] = wheel_speed(w, i, 1, p, i, levels, binary)
+            top = p[i, 0]
+            for j in range(1, p.shape[1]):
+                top = max(top, p[i, j])
+            if not k.odometry:
+                sums[0, i] += abs(cmd[i, 0] + cmd[i, 1]) * 0.5
+            sums[1, i] += top
+        stacked.step(a, k, t, wheels)
+        if k.odometry:
+            for i in range(p.shape[0]):
+                if not (off and idle[i]):  # as their commands: an idle slot's term is 0
+                    sums[0, i] += abs(forward[i])
 
 
 class _Chunked:
@@ -167,9 +186,9 @@ class _Chunked:
 def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Control,
                       idle: np.ndarray | None, steps: int,
                       progress: Progress | None) -> np.ndarray:
-    encoder = world.constants.odometry
-    """`evaluate_arenas` on the compiled mirror of the engine (the same numbers): only the
-    controller (`braitenberg`, NumPy) runs between compiled calls."""
+    """`evaluate_arenas` on the compiled mirror of the engine (the same numbers): chunks of
+    `_CHUNK` steps, each one compiled call, the random numbers drawn before each chunk (in
+    the engine's order: one draw of many or many of few give the same stream)."""
     shape = (world.worlds, world.robots)
     world.randomise()
     world.prepare(1, 0)
@@ -178,19 +197,19 @@ def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Contro
         progress(1)
     sums = np.zeros((2, shape[0] * shape[1]))
     proximity = np.empty((*shape, 9))
-    off = np.zeros(0, dtype=np.bool_) if idle is None else np.ascontiguousarray(idle)
+    wheels = np.empty((*shape, 2))
+    off = np.zeros(0, dtype=np.bool_) if idle is None else np.ascontiguousarray(idle).reshape(-1)
     w = np.ascontiguousarray(weights, dtype=np.float64)
-    steps_done = _Chunked(progress)
-    for _ in range(steps):
-        world.prepare(1, 1)
-        stacked.read(world.arrays, world.constants, proximity)
-        wheels = np.ascontiguousarray(braitenberg(w, proximity, control))
-        _score(proximity, wheels, off, sums, not encoder)
-        stacked.step(world.arrays, world.constants, 0, wheels)
-        if encoder:
-            _score_realised(world.arrays.forward, sums)
-        steps_done.tick()
-    steps_done.close()
+    levels, binary = kernel_control(control)
+    done = 0
+    while done < steps:
+        chunk = min(_CHUNK, steps - done)
+        world.prepare(chunk, chunk)
+        _evaluate_steps(world.arrays, world.constants, w, levels, binary, off, chunk,
+                        proximity, wheels, sums)
+        done += chunk
+        if progress is not None:
+            progress(chunk)
     with np.errstate(invalid="ignore", divide="ignore"):
         f_v = sums[0] / steps
         f_i = sums[1] / steps

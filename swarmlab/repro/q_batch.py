@@ -35,7 +35,6 @@ spread over processes or cluster workers.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -43,13 +42,13 @@ from typing import Literal, NamedTuple
 import numba
 import numpy as np
 
-from robot_agent.core import qnet, qnet_kernel, qtable
+from robot_agent.core import qnet, qnet_kernel, qtable, vexp
 from robot_agent.core.qnet_kernel import LANES
 from sim_server.world import batch_kernels
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
+from swarm_common.jitcache import depends_on
 from swarmlab.repro import stacked
-from swarmlab.repro.jitcache import depends_on
 from swarmlab.repro.pso_batch import (
     EVALUATION_STEPS,
     Progress,
@@ -59,7 +58,7 @@ from swarmlab.repro.pso_batch import (
 from swarmlab.repro.stacked import StackedWorlds
 
 # The compiled episodes inline the network's routines and call the engine's mirror.
-depends_on(__file__, qnet_kernel, stacked, batch_kernels)
+depends_on(__file__, qnet_kernel, vexp, stacked, batch_kernels)
 
 __all__ = ["Block", "Learner", "QBatchResult", "q_steps", "run_q_batch", "run_q_blocks"]
 
@@ -267,9 +266,11 @@ def _table_act(t: _Table, p: _TableParams, cur: int, loop: _Loop, k: int) -> Non
         for a in range(1, actions):
             top = max(top, t.q[i, s, a])
         temp = max(t.temperature[i, s] if p.per_state else t.temperature[i, 0], _TINY)
+        for a in range(actions):  # the weights (a loop the compiler vectorises) ...
+            cum[a] = vexp.exp((t.q[i, s, a] - top) / temp)
         total = 0.0
-        for a in range(actions):
-            total += math.exp((t.q[i, s, a] - top) / temp)
+        for a in range(actions):  # ... then their running sum, as `softmax._sample_rows`
+            total += cum[a]
             cum[a] = total
         threshold = loop.u[loop.u_base[i] + k * loop.u_stride[i]] * total
         count = 0

@@ -47,8 +47,8 @@ from sim_server.world.batch_kernels import (
 )
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
+from swarm_common.jitcache import depends_on
 from swarm_common.rng import generator
-from swarmlab.repro.jitcache import depends_on
 
 depends_on(__file__, batch_kernels)  # the cache goes stale with the engine's kernels
 

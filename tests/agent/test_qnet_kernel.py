@@ -1,36 +1,14 @@
-"""The network learner's compiled arithmetic: the sigmoid, the lanes layout, chunk edges."""
+"""The network learner's compiled arithmetic: the lanes layout, chunk edges."""
 
 from __future__ import annotations
 
 import copy
 
-import numba
 import numpy as np
 import pytest
 
 from robot_agent.core import qnet, qnet_kernel
-from robot_agent.core.qnet_kernel import LANES, pack, sigmoid, unpack
-
-
-@numba.njit  # not cached: it calls another file's kernels
-def _sigmoids(z: np.ndarray, out: np.ndarray) -> None:
-    for i in range(z.shape[0]):
-        out[i] = sigmoid(z[i])
-
-
-def test_sigmoid_is_within_three_ulp_and_saturates() -> None:
-    rng = np.random.default_rng(0)
-    z = np.concatenate([np.linspace(-40, 40, 400_001), rng.normal(0, 5, 100_000),
-                        np.linspace(-700, 700, 10_001), [0.0, -0.0, 1e-300, -1e-300]])
-    got = np.empty_like(z)
-    _sigmoids(z, got)
-    exact = 1 / (1 + np.exp(-z.astype(np.longdouble)))  # 64-bit mantissa
-    ulp = np.abs(got.astype(np.longdouble) - exact) / np.spacing(exact.astype(np.float64))
-    assert float(ulp.max()) < 3.0
-    far = np.array([709.0, 1e4, np.inf, -709.0, -1e4, -np.inf])
-    out = np.empty_like(far)
-    _sigmoids(far, out)
-    assert np.all(out[:3] == 1.0) and np.all((out[3:] >= 0.0) & (out[3:] < 1e-300))
+from robot_agent.core.qnet_kernel import LANES, pack, unpack
 
 
 def test_pack_and_unpack_are_inverse() -> None:

@@ -143,6 +143,32 @@ def test_evaluate_arenas_scores_eq_1_to_3() -> None:
     assert np.all((f[:, 0] > 0.0) & (f[:, 0] <= 1.0))  # f_v = 1, times 1 - mean i_max
 
 
+@pytest.mark.parametrize("control", ["cc", "cd", "dd"])
+@pytest.mark.parametrize("config", [
+    WorldConfig(robots=3),
+    WorldConfig(robots=1, wheel_acceleration=7.57, actuation_delay=2),
+    WorldConfig(robots=2, wheel_slip=0.0, sensor_noise=False),
+], ids=["defaults", "torque-delay", "no-noise"])
+def test_the_compiled_evaluation_is_the_engines(control: str, config: WorldConfig) -> None:
+    # The whole evaluation in compiled chunks (the controller, the fitness sums, the engine's
+    # mirror) scores what the NumPy engine with `braitenberg` scores, bit for bit: idle
+    # robots, a step count that is not a whole number of chunks, two evaluations in a row
+    # (the random streams carry over).
+    rng = np.random.default_rng(5)
+    n = config.robots
+    active = rng.random((7, n)) < 0.8
+    engine, mirror = BatchWorld(config, 7, 11), StackedWorlds(config, [7], [11])
+    steps = pso_batch._CHUNK * 2 + 13
+    for _ in range(2):
+        weights = rng.normal(0.0, 20.0, (7, n, 20))
+        a = evaluate_arenas(engine, weights, control, active, steps)  # type: ignore[arg-type]
+        b = evaluate_arenas(mirror, weights, control, active, steps)  # type: ignore[arg-type]
+        np.testing.assert_array_equal(a, b)
+        assert np.all(a[~active] == 0.0) and np.any(a[active] > 0.0)
+    np.testing.assert_array_equal(engine.poses(), np.stack(
+        [mirror.arrays.x, mirror.arrays.y, mirror.arrays.th], axis=-1))
+
+
 def test_encoder_fitness_is_the_same_on_the_engine_and_its_mirror() -> None:
     # evaluate_arenas with the speed term from the realised motion: the compiled mirror
     # scores what the engine scores, bit for bit.

@@ -81,7 +81,8 @@ def test_compiled_code_goes_stale_with_the_kernels_it_calls(tmp_path) -> None:  
     # numba keys its cache on a function's own file; jitcache adds the files it depends on.
     import types
 
-    from swarmlab.repro import jitcache, q_batch
+    from swarm_common import jitcache
+    from swarmlab.repro import q_batch
 
     for kernel_ in (stacked.step, q_batch._net_episode):
         locator_ = getattr(kernel_, "_cache")._impl.locator  # noqa: B009 (numba internal)
