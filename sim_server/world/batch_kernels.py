@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["advance", "beam_distances", "noisy_proximity", "realised_speeds"]
+__all__ = ["advance", "beam_distances", "noisy_proximity", "noisy_reading", "realised_speeds"]
 
 # Taylor coefficients in h^2 of sin(h) / h and cos(h), to h^8 and h^10: the truncation error is
 # below 1e-19 for |h| <= 0.125.
@@ -332,6 +332,24 @@ def beam_distances(x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray,
                 o[k] = max(o[k] - sensor_radius, 0.0)
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
+def noisy_reading(distance: float, z: float, raw_std: np.ndarray, prox: np.ndarray,
+                  max_range: float, cell: float, raw_top: float) -> float:
+    """The proximity read at ``distance`` with standard normal ``z`` (`noisy_proximity`)."""
+    n_cells = raw_std.shape[0]
+    u = min(distance, max_range) * (1.0 / cell)
+    v = min(math.floor(u), n_cells - 1)
+    u -= v  # position inside the cell, [0, 1]
+    row = int(v)
+    raw = raw_std[row, 1] * u + raw_std[row, 0]
+    std = raw_std[row, 3] * u + raw_std[row, 2]
+    raw *= std * z + 1.0
+    raw = min(max(raw, 0.0), raw_top)
+    f = math.floor(raw)
+    i = int(f)
+    return prox[i, 1] * (raw - f) + prox[i, 0]  # type: ignore[no-any-return]
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def noisy_proximity(distance: np.ndarray, z: np.ndarray, raw_std: np.ndarray,
                     prox: np.ndarray, max_range: float, cell: float, raw_top: float,
@@ -340,18 +358,6 @@ def noisy_proximity(distance: np.ndarray, z: np.ndarray, raw_std: np.ndarray,
     raw value and its relative std, linear inside each ``cell``-wide cell of the lookup
     table (``raw_std`` rows: raw, its rise, std, its rise), times 1 + std z, then back to a
     proximity through the inverse noise-free table, linear in unit cells (``prox`` rows:
-    proximity at an integer raw value and its rise to the next)."""
-    n_cells = raw_std.shape[0]
-    scale = 1.0 / cell
+    proximity at an integer raw value and its rise to the next): `noisy_reading` of each."""
     for k in range(distance.shape[0]):
-        u = min(distance[k], max_range) * scale
-        v = min(math.floor(u), n_cells - 1)
-        u -= v  # position inside the cell, [0, 1]
-        row = int(v)
-        raw = raw_std[row, 1] * u + raw_std[row, 0]
-        std = raw_std[row, 3] * u + raw_std[row, 2]
-        raw *= std * z[k] + 1.0
-        raw = min(max(raw, 0.0), raw_top)
-        f = math.floor(raw)
-        i = int(f)
-        out[k] = prox[i, 1] * (raw - f) + prox[i, 0]
+        out[k] = noisy_reading(distance[k], z[k], raw_std, prox, max_range, cell, raw_top)

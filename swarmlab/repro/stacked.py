@@ -9,7 +9,7 @@ random draws for blocks b = 0, 1, ... of arenas: block b is, number for number, 
 `BatchWorld(config, runs[b], seeds[b])` stepped and read as `q_batch` steps it (a test drives
 both and compares them bit for bit), but the steps and reads are numba functions (`step`,
 `read`) that call the engine's own kernels (`batch_kernels.advance`, `beam_distances`,
-`noisy_proximity`) with the engine's constants, so a learner's loop can run them in
+`noisy_reading`) with the engine's constants, so a learner's loop can run them in
 compiled code. What stays in Python, once per episode: the random poses (each block's own
 `BatchWorld.randomise_poses`, read back with `poses()`), and the random numbers, drawn in
 advance from each block's generators (``generator(seed, "batch.sensor")`` and
@@ -42,7 +42,7 @@ from sim_server.world.batch import BatchWorld
 from sim_server.world.batch_kernels import (
     advance,
     beam_distances,
-    noisy_proximity,
+    noisy_reading,
     realised_speeds,
 )
 from sim_server.world.config import WorldConfig
@@ -90,10 +90,6 @@ class Arrays(NamedTuple):
     normal_pos: np.ndarray  # (B,) the next unused normal of each block
     slip: np.ndarray  # slip uniforms of the current episode, block after block
     slip_start: np.ndarray  # (B,) where each block's uniforms start
-    near_d: np.ndarray  # (W n 9,) scratch of the noisy read
-    near_z: np.ndarray
-    near_v: np.ndarray
-    near_i: np.ndarray
     pending: np.ndarray  # (d, W, n, 2) commands not yet applied (actuation delay d)
     due: np.ndarray  # (1,) the oldest of them
     before: np.ndarray  # (4, W, n) x, y, cos, sin before the last step (with odometry)
@@ -144,23 +140,16 @@ def read(a: Arrays, k: Constants, out: np.ndarray) -> None:
             v = 1.0 - flat[f] / k.proximity_range
             o[f] = min(max(v, 0.0), 1.0)
         return
-    m = 0
     for b in range(a.block_start.shape[0] - 1):
         pos = a.normal_pos[b]
         for f in range(a.block_start[b] * per_world, a.block_start[b + 1] * per_world):
             if flat[f] < k.cutoff:
-                a.near_d[m] = flat[f]
-                a.near_z[m] = a.normals[pos]
-                a.near_i[m] = f
+                o[f] = noisy_reading(flat[f], a.normals[pos], a.raw_std, a.prox, k.max_range,
+                                     k.cell, k.raw_top)
                 pos += 1
-                m += 1
+            else:
+                o[f] = 0.0
         a.normal_pos[b] = pos
-    o[:] = 0.0
-    if m:
-        noisy_proximity(a.near_d[:m], a.near_z[:m], a.raw_std, a.prox, k.max_range, k.cell,
-                        k.raw_top, a.near_v[:m])
-        for i in range(m):
-            o[a.near_i[i]] = a.near_v[i]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
@@ -234,7 +223,6 @@ class StackedWorlds:
         self._sensor = [generator(int(s), "batch.sensor") for s in seeds]
         self._slip = [generator(int(s), "batch.slip") for s in seeds]
         start = np.concatenate([[0], np.cumsum(self.runs)]).astype(np.int64)
-        size = w * n * BEAMS
         angles = KHEPERA.sensor_angles
         self.arrays = Arrays(
             x=np.empty((w, n)), y=np.empty((w, n)), th=np.empty((w, n)), c=np.empty((w, n)),
@@ -243,8 +231,6 @@ class StackedWorlds:
             raw_std=engine._RAW_STD, prox=engine._PROX, block_start=start,
             normals=np.empty(0), normal_pos=np.zeros(len(runs), dtype=np.int64),
             slip=np.empty(0), slip_start=np.zeros(len(runs), dtype=np.int64),
-            near_d=np.empty(size), near_z=np.empty(size), near_v=np.empty(size),
-            near_i=np.empty(size, dtype=np.int64),
             pending=np.zeros((config.actuation_delay, w, n, 2)), due=np.zeros(1, dtype=np.int64),
             before=np.zeros((4, w, n)), turn=np.zeros((w, n)), forward=np.zeros((w, n)))
         slip = float(config.wheel_slip)

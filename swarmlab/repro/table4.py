@@ -59,7 +59,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from robot_agent.core import pso, qnet, qtable
+from robot_agent.core import pso, qnet, qnet_kernel, qtable
 from robot_agent.core.controller import Control
 from robot_agent.core.learner import learner
 from robot_agent.core.q_agent import final_window
@@ -84,6 +84,7 @@ __all__ = [
     "add_table4_arguments",
     "blocks_of",
     "load_row",
+    "makespan",
     "merge_tasks",
     "plan_tasks",
     "row_cost",
@@ -92,6 +93,7 @@ __all__ = [
     "run_rows",
     "run_task",
     "table4_main",
+    "task_cost",
     "task_share",
     "write_report",
 ]
@@ -529,41 +531,88 @@ def print_summary(results: dict[str, RowResult], stream: Any = sys.stdout) -> No
 # part per robot stepped (measured on this machine, 2026-12, `./swarm bench repro_rows`):
 # for the progress bar's ETA and for splitting long rows into tasks (never for results).
 def row_cost(row: Row, settings: Settings) -> float:
-    """Estimated CPU seconds of a row (quiet machine)."""
-    runs = settings.runs_of(row)
+    """Estimated CPU seconds of a row (quiet machine), as one task."""
+    return task_cost(Task(row.key, 0, len(blocks_of(row, settings))), settings)
+
+
+def task_cost(task: Task, settings: Settings) -> float:
+    """Estimated CPU seconds of a task (quiet machine). The network learners run in lanes of
+    `qnet_kernel.LANES` (`q_batch`): a task pays for its learners rounded up to whole
+    chunks, so where a row is cut changes its cost."""
+    row = ROW_BY_KEY[task.key]
+    runs = sum(blocks_of(row, settings)[task.first:task.end])
     steps = settings.sequential_steps(row)
     if row.algorithm == "pso":
-        worlds = runs * math.ceil(20 / row.learners)
-        return steps * (1e-4 + 4.5e-7 * worlds * row.robots)
+        worlds = runs * math.ceil(20 / row.learners)  # the learning rounds' arenas
+        per_robot = 2.3e-7 if row.robots == 1 else 3.2e-7  # with others: more rays to cast
+        return steps * (1e-4 + per_robot * worlds * row.robots)
     robots = runs * row.robots
     if row.algorithm == "qlearn-table":
-        return steps * (5e-6 + 5e-7 * robots)
+        return steps * (5e-6 + 2.5e-7 * robots)
+    lanes = qnet_kernel.chunks(robots) * qnet_kernel.LANES
     learning = min(1.0, settings.qnet_params().learning_episodes / settings.episodes(row))
-    return steps * (5e-6 + robots * (2.5e-7 + 7e-7 * learning + 2.6e-7 * (1.0 - learning)))
+    return steps * (5e-6 + robots * 2e-7 + lanes * (6.4e-7 * learning
+                                                    + 3e-7 * (1.0 - learning)))
 
 
 def task_share(task: Task, settings: Settings) -> float:
-    """The task's share of its row's runs (and of its work)."""
+    """The task's share of its row's runs."""
     sizes = blocks_of(ROW_BY_KEY[task.key], settings)
     return sum(sizes[task.first:task.end]) / sum(sizes)
+
+
+_PLANS = 2000  # at most this many ways to cut the rows are compared
+
+
+def makespan(costs: list[float], workers: int) -> float:
+    """The finishing time of tasks of these costs on ``workers``, longest first, each to the
+    worker free first (what `run_rows` does)."""
+    load = [0.0] * max(1, workers)
+    for c in sorted(costs, reverse=True):
+        load[load.index(min(load))] += c
+    return max(load)
 
 
 def plan_tasks(rows: list[Row], settings: Settings, workers: int) -> list[Task]:
     """The rows' tasks for ``workers`` parallel workers, longest first.
 
     One task per row on one worker (every block of a row stacked: the cheapest); on more,
-    rows that can be split (`Row.block`) are cut into tasks no longer than about half a
-    worker's share of the whole, so that the workers finish together. Which tasks there are
-    changes only speed, never numbers.
+    rows that can be split (`Row.block`) are cut into tasks of about half a worker's share
+    of the whole, so that the workers finish together: of the ways to cut them at block
+    boundaries, the one whose estimated finishing time (`makespan` of `task_cost`) is the
+    least, then the least CPU (a network row cut where its learners fill whole lanes costs
+    less). Which tasks there are changes only speed, never numbers.
     """
-    costs = {r.key: row_cost(r, settings) for r in rows}
-    total = sum(costs.values())
-    tasks: list[Task] = []
+    whole = {r.key: row_cost(r, settings) for r in rows}
+    total = sum(whole.values())
+    fixed: list[Task] = []
+    options: list[list[list[Task]]] = []
     for row in rows:
+        n = len(blocks_of(row, settings))
         pieces = 1 if workers <= 1 or total <= 0 else \
-            math.ceil(costs[row.key] / (total / (2 * workers)))
-        tasks += tasks_of(row, settings, pieces)
-    return sorted(tasks, key=lambda t: -costs[t.key] * task_share(t, settings))
+            max(1, min(n, math.ceil(whole[row.key] / (total / (2 * workers)))))
+        if pieces == 1:
+            fixed.append(Task(row.key, 0, n))
+            continue
+        even = tasks_of(row, settings, pieces)
+        cuts = [list(c) for c in itertools.islice(
+            itertools.combinations(range(1, n), pieces - 1), _PLANS)]
+        if math.comb(n - 1, pieces - 1) > _PLANS:
+            cuts = []
+        ways = [even] + [[Task(row.key, a, b) for a, b in itertools.pairwise([0, *c, n])]
+                         for c in cuts]
+        options.append(ways)
+    best: list[Task] = []
+    best_key = (math.inf, math.inf)
+    if math.prod(len(w) for w in options) > _PLANS:
+        options = [w[:1] for w in options]  # too many: the even cuts
+    for choice in itertools.product(*options):
+        tasks = fixed + [t for way in choice for t in way]
+        costs = [task_cost(t, settings) for t in tasks]
+        key = (round(makespan(costs, workers), 6), round(sum(costs), 6))
+        if key < best_key:
+            best, best_key = tasks, key
+    return sorted(best, key=lambda t: -task_cost(t, settings))
 
 
 class ProgressBar:

@@ -16,11 +16,13 @@ from swarmlab.repro.table4 import (
     ROW_BY_KEY,
     ROWS,
     Settings,
+    Task,
     blocks_of,
     load_row,
+    makespan,
     plan_tasks,
-    row_cost,
-    task_share,
+    task_cost,
+    tasks_of,
 )
 
 TINY = ["--runs", "2", "qtable-1=3", "--scale", "0.005", "--evaluation-steps", "8",
@@ -209,6 +211,31 @@ def test_the_plan_covers_every_block_once_longest_first() -> None:
             assert all(a[1] == b[0] for a, b in itertools.pairwise(spans))
             if row.block is None or workers == 1:
                 assert len(spans) == 1
-        costs = [row_cost(ROW_BY_KEY[t.key], settings) * task_share(t, settings) for t in tasks]
+        costs = [task_cost(t, settings) for t in tasks]
         assert costs == sorted(costs, reverse=True)
     assert len([t for t in plan_tasks(rows, settings, 2) if t.key == "qnet-4"]) == 2
+
+
+def test_network_rows_are_cut_where_their_learners_fill_whole_lanes() -> None:
+    # qnet-4's 10 blocks of 40 learners: cut 5 + 5 the two tasks hold 7 + 7 chunks of 32
+    # lanes (24 lanes each computed for nothing); cut 2 + 8, 3 + 10 chunks = 13, the least
+    # any cut can have. The planner takes the cut whose makespan is least, then the least CPU,
+    # and no plan of the table finishes later than the even cuts would.
+    from robot_agent.core.qnet_kernel import LANES
+    settings = Settings()
+    row = ROW_BY_KEY["qnet-4"]
+    even = tasks_of(row, settings, 2)
+    assert [t.end - t.first for t in even] == [5, 5]
+    assert task_cost(Task("qnet-4", 0, 2), settings) + task_cost(Task("qnet-4", 2, 10), settings) \
+        < sum(task_cost(t, settings) for t in even)
+    rows = list(ROWS)
+    for workers in (2, 3, 4):
+        tasks = plan_tasks(rows, settings, workers)
+        chosen = makespan([task_cost(t, settings) for t in tasks], workers)
+        naive = [t for t in tasks if not t.key.startswith("qnet")] + [
+            t for r in rows if r.key.startswith("qnet")
+            for t in tasks_of(r, settings, len([x for x in tasks if x.key == r.key]))]
+        assert chosen <= makespan([task_cost(t, settings) for t in naive], workers) + 1e-9
+    lanes = [(t.end - t.first) * 10 * 4 for t in plan_tasks(rows, settings, 2)
+             if t.key == "qnet-4"]
+    assert sum(-(-n // LANES) for n in lanes) == -(-400 // LANES)  # 13 chunks: none wasted
