@@ -112,6 +112,13 @@ def _forward_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarra
                    acc: np.ndarray) -> None:
     """The forward pass of chunk c at x[c]: z[c], h[c] (H, LANES), outputs y[c] (A, LANES)."""
     _hidden(w1, b1, c, x, c, z[c], h[c])
+    _output_layer(w2, b2, c, h, y, acc)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _output_layer(w2: np.ndarray, b2: np.ndarray, c: int, h: np.ndarray, y: np.ndarray,
+                  acc: np.ndarray) -> None:
+    """The outputs y[c] (A, LANES) of chunk c from its hidden layer h[c]."""
     _outputs(w2, b2, c, h[c], acc)
     for o in range(acc.shape[0]):
         for lane in range(LANES):
@@ -122,13 +129,16 @@ def _forward_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarra
 def _learn_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
                  alpha: np.ndarray, c: int, x: np.ndarray, z: np.ndarray, h: np.ndarray,
                  y: np.ndarray, action: np.ndarray, reward: np.ndarray, x_next: np.ndarray,
-                 gamma: float, lr: float, repeats: int, s: np.ndarray, raw: bool) -> None:
+                 gamma: float, lr: float, repeats: int, s: np.ndarray, raw: bool) -> bool:
     """One Q-learning step of every lane of chunk c whose alpha > 0, in place.
 
-    z[c], h[c], y[c]: the forward pass of x[c] at the current weights (z, h are used as
-    scratch). ``s``: scratch (6, max(H, A, 6), LANES) (`scratch`). ``raw``: the target of
-    raw outputs (`qnet.QNetParams.outputs`), (1 - alpha) y + alpha (r + gamma max y')
-    clipped to [0, 1].
+    z[c], h[c], y[c]: the forward pass of x[c] at the current weights. False if no lane
+    learns (nothing changed). Else True, and z[c], h[c] hold the hidden layer at x_next[c]
+    with the new weights, as `_hidden` would compute it (the same sums in the same order,
+    made while the hidden weights are updated: one pass over them instead of two), so that
+    `_output_layer` completes the next forward pass. ``s``: scratch (6, max(H, A, 6),
+    LANES) (`scratch`). ``raw``: the target of raw outputs (`qnet.QNetParams.outputs`),
+    (1 - alpha) y + alpha (r + gamma max y') clipped to [0, 1].
     """
     hidden, actions = w1.shape[2], w2.shape[2]
     learning = False
@@ -136,7 +146,7 @@ def _learn_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
         if alpha[c, lane] > 0.0:
             learning = True
     if not learning:
-        return
+        return False
     w, delta_sum, h_next, z_next, acc = s[0], s[1], s[2], s[3], s[4]
     v = s[5]  # per-lane scalars: 0 z_step, 1 y, 2 b, 3 target, 4 delta_out, 5 step_out
     zc, hc = z[c], h[c]
@@ -207,21 +217,29 @@ def _learn_chunk(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray,
             for lane in range(LANES):
                 v[1, lane] = sigmoid(v[1, lane])
     # The summed rank-1 step of the hidden layer, lanes not learning (any more) unchanged:
-    # their step is set to 0 (w - 0 x = w, exactly).
+    # their step is set to 0 (w - 0 x = w, exactly). With it, the new hidden layer at
+    # x_next: b1[j] + w1[j, 0] x_next[0] + ... + w1[j, 8] x_next[8], `_hidden`'s order.
     for j in range(hidden):
         for lane in range(LANES):
             delta_sum[j, lane] = lr * delta_sum[j, lane] if alpha[c, lane] > 0.0 else 0.0
             b1[c, j, lane] -= delta_sum[j, lane]
+            zc[j, lane] = b1[c, j, lane]
     for i in range(SENSORS):
         for j in range(hidden):
             for lane in range(LANES):
-                w1[c, i, j, lane] -= delta_sum[j, lane] * x[c, i, lane]
+                weight = w1[c, i, j, lane] - delta_sum[j, lane] * x[c, i, lane]
+                w1[c, i, j, lane] = weight
+                zc[j, lane] += weight * x_next[c, i, lane]
+    for j in range(hidden):
+        for lane in range(LANES):
+            hc[j, lane] = sigmoid(zc[j, lane])
     for lane in range(LANES):
         if alpha[c, lane] > 0.0:
             a = action[c, lane]
             for j in range(hidden):
                 w2[c, j, a, lane] = w[j, lane]
             b2[c, a, lane] = v[2, lane]
+    return True
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")

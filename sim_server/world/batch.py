@@ -68,6 +68,9 @@ _CONTACT_TOLERANCE = 1e-6
 # lookup plus one multiply-add reproduces `np.interp` over the table exactly (to rounding),
 # at a fraction of the cost of its binary search.
 _CELL = 0.0045  # m
+# Distances beyond both the noise cutoff and the noise-free range read 0: beams need not be
+# cast farther (`batch_kernels.beam_distances`' reach).
+READ_REACH = max(NOISE_CUTOFF, sensor.PROXIMITY_RANGE)
 _D_TAB = sensor.LOOKUP_TABLE[:, 0]
 _N_CELLS = round(float(_D_TAB[-1]) / _CELL)
 if not np.allclose(_D_TAB / _CELL, np.round(_D_TAB / _CELL), rtol=0.0, atol=1e-9):
@@ -334,14 +337,16 @@ class BatchWorld:
 
     # ----------------------------------------------------------------------------- sensing
 
-    def _beams(self) -> None:
-        """Beam distances of the current state into self._dist (`batch_kernels`)."""
+    def _beams(self, reach: float = np.inf) -> None:
+        """Beam distances of the current state into self._dist (`batch_kernels`), exact up
+        to ``reach``."""
         kernels.beam_distances(self._x, self._y, self._c, self._s, self._cos_a, self._sin_a,
-                       self.config.half_size, self._radius, KHEPERA.sensor_radius, self._dist)
+                               self.config.half_size, self._radius, KHEPERA.sensor_radius,
+                               self._dist, reach)
 
     def _read(self) -> None:
         """Fill the cached reading for the current state."""
-        self._beams()
+        self._beams(READ_REACH)  # no beam reads anything beyond it
         t, o = self._dist, self._reading
         if self.config.sensor_noise:
             # Only beams that end within NOISE_CUTOFF can read non-zero: draw noise for those

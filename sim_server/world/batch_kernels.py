@@ -288,7 +288,7 @@ def realised_speeds(x: np.ndarray, y: np.ndarray, before: np.ndarray, turn: np.n
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def beam_distances(x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray,
                    cos_a: np.ndarray, sin_a: np.ndarray, half_size: float, radius: float,
-                   sensor_radius: float, out: np.ndarray) -> None:
+                   sensor_radius: float, out: np.ndarray, reach: float = np.inf) -> None:
     """out (worlds, robots, beams) <- distance (m, >= 0) from each beam's mounting point (at
     ``sensor_radius`` from the centre) to the first wall or other robot, not limited to the
     sensor's range; 0 when an obstacle covers the mounting point.
@@ -298,10 +298,17 @@ def beam_distances(x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray,
     the beam's unit direction there, the beam line meets circle j at p -+ sqrt(p^2 - (|q|^2 -
     r^2)) from the centre, p = q . u; p is clamped at 0, which drops circles behind the
     robot (negative discriminant) and makes a centre inside circle j read 0.
+
+    ``reach`` (m): only distances up to it are needed (a sensor reads 0 beyond it). Robots
+    whose centre is farther than reach + sensor_radius + radius are not cast against (no
+    beam can end on them within reach): every distance <= reach is exact, and the others
+    stay > reach (the wall's, or a nearer robot's). The default, inf, casts against all.
     """
     worlds, robots = x.shape
     beams = cos_a.shape[0]
     r2 = radius * radius
+    far = reach + sensor_radius + radius + 1e-9  # (a margin for the rounding of |q|^2)
+    far2 = far * far  # inf for the default reach
     for w in range(worlds):
         for i in range(robots):
             xi, yi, ci, si = x[w, i], y[w, i], c[w, i], s[w, i]
@@ -318,6 +325,8 @@ def beam_distances(x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray,
                     continue
                 qx = x[w, j] - xi
                 qy = y[w, j] - yi
+                if qx * qx + qy * qy > far2:
+                    continue  # beyond reach: every beam on it would end farther
                 fwd = qx * ci + qy * si
                 left = qy * ci - qx * si
                 e = qx * qx + qy * qy - r2

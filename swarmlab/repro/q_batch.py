@@ -335,25 +335,30 @@ def _net_step(net: _Net, p: _NetParams, cur: int, loop: _Loop, k: int, reward: n
               learn: bool) -> None:
     """Every network learner's step on its current scan, chunk by chunk (while a chunk's
     weights are in cache): `qnet.update` from the last action's reward (``learn``; the
-    forward pass of the previous scan is the one the action was chosen with), the
-    schedules' decay, then `qnet.act` (keeping the forward pass for the next update)."""
+    forward pass of the previous scan is the one the action was chosen with; the update
+    leaves the new hidden layer at the current scan), the schedules' decay, then `qnet.act`
+    (keeping the forward pass for the next update)."""
     learners = reward.shape[0]
     for c in range(net.w1.shape[0]):
         lanes = min(LANES, learners - c * LANES)
+        hidden_done = False  # the update computed the new hidden layer at the scan
         if learn:
             for lane in range(lanes):
                 net.reward[c, lane] = reward[c * LANES + lane]
-            qnet_kernel._learn_chunk(net.w1, net.b1, net.w2, net.b2, net.alpha, c,
-                                     net.x[1 - cur], net.z, net.h, net.y, net.action,
-                                     net.reward, net.x[cur], p.gamma, p.learning_rate, p.repeats,
-                                     net.s, p.raw)
+            hidden_done = qnet_kernel._learn_chunk(
+                net.w1, net.b1, net.w2, net.b2, net.alpha, c, net.x[1 - cur], net.z, net.h,
+                net.y, net.action, net.reward, net.x[cur], p.gamma, p.learning_rate, p.repeats,
+                net.s, p.raw)
             for lane in range(lanes if p.per_step else 0):  # else once per episode
                 if net.alpha[c, lane] > 0.0:
                     net.alpha[c, lane] /= p.alpha_decay
                 net.temperature[c, lane] = max(net.temperature[c, lane] / p.temperature_decay,
                                                p.temperature_min)
-        qnet_kernel._forward_chunk(net.w1, net.b1, net.w2, net.b2, c, net.x[cur], net.z, net.h,
-                                   net.y, net.acc)
+        if hidden_done:
+            qnet_kernel._output_layer(net.w2, net.b2, c, net.h, net.y, net.acc)
+        else:
+            qnet_kernel._forward_chunk(net.w1, net.b1, net.w2, net.b2, c, net.x[cur], net.z,
+                                       net.h, net.y, net.acc)
         if k >= 0:
             for lane in range(lanes):
                 i = c * LANES + lane

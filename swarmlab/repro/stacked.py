@@ -112,6 +112,7 @@ class Constants(NamedTuple):
     iterations: int
     noise: bool
     cutoff: float
+    reach: float  # beams are exact up to it (`batch.READ_REACH`)
     max_range: float
     cell: float
     raw_top: float
@@ -131,7 +132,7 @@ def read(a: Arrays, k: Constants, out: np.ndarray) -> None:
     proximity` (its `_read`): noise drawn from each block's normals, in (arena, robot, beam)
     order for the beams that end within the cutoff."""
     beam_distances(a.x, a.y, a.c, a.s, a.cos_a, a.sin_a, k.half_size, k.radius,
-                   k.sensor_radius, a.dist)
+                   k.sensor_radius, a.dist, k.reach)
     flat = a.dist.reshape(-1)
     o = out.reshape(-1)
     per_world = a.dist.shape[1] * a.dist.shape[2]
@@ -243,7 +244,8 @@ class StackedWorlds:
             separation=float(KHEPERA.wheel_separation),
             tolerance=float(engine._CONTACT_TOLERANCE),
             iterations=int(engine._CONTACT_ITERATIONS), noise=bool(config.sensor_noise),
-            cutoff=float(engine.NOISE_CUTOFF), max_range=float(sensor.MAX_RANGE),
+            cutoff=float(engine.NOISE_CUTOFF), reach=float(engine.READ_REACH),
+            max_range=float(sensor.MAX_RANGE),
             cell=float(engine._CELL), raw_top=float(engine._RAW_TOP),
             proximity_range=float(sensor.PROXIMITY_RANGE), slip=slip, two_slip=2.0 * slip,
             one_minus_slip=1.0 - slip, speed_limit=float(config.speed_change_limit),

@@ -12,10 +12,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim_server.world import sensor
-from sim_server.world.batch import NOISE_CUTOFF, BatchWorld, noisy_proximity
+from sim_server.world import batch_kernels, sensor
+from sim_server.world.batch import NOISE_CUTOFF, READ_REACH, BatchWorld, noisy_proximity
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
+from swarm_common.rng import generator
 
 R = KHEPERA.body_radius
 RS = KHEPERA.sensor_radius
@@ -223,6 +224,39 @@ def test_many_worlds_see_the_same_as_one_world_each() -> None:
         single = make(worlds=1, robots=4)
         single.set_poses(poses[w : w + 1])
         np.testing.assert_allclose(single.distances()[0], d[w], rtol=0, atol=1e-14)
+
+
+def test_beams_cast_only_within_reach_are_exact_within_it() -> None:
+    # Crowded arenas (8 robots in 1 m, so that robots are near and far): distances cast
+    # with a reach are those cast against every robot wherever either is within the reach,
+    # and beyond it both are; the engine's readings (noise on and off) are unchanged.
+    world = make(worlds=300, robots=8, seed=4)
+    full = world.distances()
+    pose = world.poses()
+    x, y = np.ascontiguousarray(pose[..., 0]), np.ascontiguousarray(pose[..., 1])
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    cut = np.empty_like(full)
+    ca, sa = np.cos(ANGLES), np.sin(ANGLES)
+    batch_kernels.beam_distances(x, y, c, s, ca, sa, HALF, R, RS, cut, READ_REACH)
+    exact = np.empty_like(full)
+    batch_kernels.beam_distances(x, y, c, s, ca, sa, HALF, R, RS, exact)
+    np.testing.assert_array_equal(np.where(exact > sensor.MAX_RANGE, np.inf, exact), full)
+    near = (exact <= READ_REACH) | (cut <= READ_REACH)
+    assert near.mean() > 0.3 and (~near).mean() > 0.2  # both kinds are there
+    np.testing.assert_array_equal(cut[near], exact[near])
+    assert np.all(cut[~near] > READ_REACH) and np.all(cut >= exact)
+    assert np.any(cut[~near] > exact[~near])  # some far robot was really skipped
+    for noise in (False, True):  # the reading: as if every robot had been cast against
+        world = make(worlds=300, robots=8, seed=4, sensor_noise=noise)
+        got = world.proximity()
+        if noise:
+            want = np.zeros_like(got)
+            ok = exact < NOISE_CUTOFF  # the engine's documented sensor stream, in order:
+            z = generator(4, "batch.sensor").standard_normal(int(ok.sum()))
+            want[ok] = noisy_proximity(exact[ok], z)
+        else:
+            want = np.clip(1.0 - exact / sensor.PROXIMITY_RANGE, 0.0, 1.0)
+        np.testing.assert_array_equal(got, want)
 
 
 # ----------------------------------------------------------------------------- sensor noise
