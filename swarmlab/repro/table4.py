@@ -544,15 +544,15 @@ def task_cost(task: Task, settings: Settings) -> float:
     steps = settings.sequential_steps(row)
     if row.algorithm == "pso":
         worlds = runs * math.ceil(20 / row.learners)  # the learning rounds' arenas
-        per_robot = 2.3e-7 if row.robots == 1 else 3.2e-7  # with others: more rays to cast
-        return steps * (1e-4 + per_robot * worlds * row.robots)
+        per_robot = 2.1e-7 if row.robots == 1 else 2.7e-7  # with others: more rays to cast
+        return steps * (1e-5 + per_robot * worlds * row.robots)
     robots = runs * row.robots
     if row.algorithm == "qlearn-table":
         return steps * (5e-6 + 2.5e-7 * robots)
     lanes = qnet_kernel.chunks(robots) * qnet_kernel.LANES
     learning = min(1.0, settings.qnet_params().learning_episodes / settings.episodes(row))
-    return steps * (5e-6 + robots * 2e-7 + lanes * (6.4e-7 * learning
-                                                    + 3e-7 * (1.0 - learning)))
+    return steps * (5e-6 + robots * 2e-7 + lanes * (5e-7 * learning
+                                                    + 2.5e-7 * (1.0 - learning)))
 
 
 def task_share(task: Task, settings: Settings) -> float:
