@@ -28,7 +28,13 @@ from typing import Literal
 import numpy as np
 
 from robot_agent.core import pso
-from robot_agent.core.controller import CONTROLS, Control, braitenberg
+from robot_agent.core.controller import (
+    CONTROLS,
+    PROXIMITY_SENSORS,
+    WEIGHTS,
+    Control,
+    braitenberg,
+)
 from robot_agent.core.fitness import FitnessAccumulator
 from robot_agent.core.learner import (
     AgentContext,
@@ -76,6 +82,9 @@ class PsoAgent:
                  rng: np.random.Generator, evaluation_steps: int = 625,
                  final_evaluations: int = 40) -> None:
         self.robot, self.robots, self.params, self.control = robot, robots, params, control
+        # The compiled controller, compiled (or loaded from numba's cache) now: the first
+        # command must not wait for the compiler.
+        braitenberg(np.zeros(WEIGHTS), np.zeros(PROXIMITY_SENSORS), control)
         self.rng = rng
         self.evaluation_steps = evaluation_steps
         self.final_evaluations = final_evaluations
