@@ -12,6 +12,12 @@ ds0..ds8 in [0, 1]. Discretisations (Section III):
   the nearest of {-1, -0.5, 0, 0.5, 1}.
 
 Every function broadcasts over arbitrary leading ("run", "robot") dimensions.
+
+The speeds are compiled (`wheel_speed`, numba): the bias and the nine products summed in
+that order, so one robot on an agent and thousands of batched arenas (`swarmlab.repro.
+pso_batch` calls `wheel_speed` inside its compiled evaluation) get the same bits on any CPU.
+(NumPy's `matmul` leaves the order to OpenBLAS's kernels, which differ between CPUs; it was
+also most of a batched evaluation's time outside the engine.)
 """
 
 from __future__ import annotations
