@@ -15,6 +15,10 @@ Why a topic and not DDS acknowledgements (`wait_for_all_acked`): an acknowledgem
 only on the writer's next heartbeat, so waiting for one every 50 steps cost 8-14 % of a
 recorded run's wall time even with a keeping-up recorder; reading the latest progress costs
 a take every 50 steps.
+
+While it holds, the world answers its parameter and type-description services (the hold's
+wait set has them), so `ros2 param get` works on a held run; it does not step, so it does not
+check its agents' liveliness until the hold ends (at most `recorder_timeout`).
 """
 
 from __future__ import annotations
@@ -38,7 +42,9 @@ class RecorderPace:
         self.progress = -1.0  # s of simulated time; -1: none heard yet
         self.sub = node.create_subscription(Clock, RECORDER_PROGRESS, self._on_progress,
                                             PROGRESS_QOS)
-        self.waiter = Waiter(node, subscriptions=[self.sub], services=[])
+        # The node's services too: while the world holds, ROS tools still get answers (the
+        # world's own wait set has them as well; one thread waits on one set at a time).
+        self.waiter = Waiter(node, subscriptions=[self.sub])
         self.behind = False  # left behind after recorder_timeout, until it catches up
         self.holds = 0  # times the world waited
         self.held = 0.0  # wall seconds it waited in all

@@ -42,7 +42,10 @@ the hidden weights get one summed rank-1 update at the end: the same steps as k 
 backward passes (`qnet.gradients`; a test checks it), ~10x cheaper. `_learn_chunk` starts
 from the forward pass of x at the current weights (`forward`), which the batched runner
 keeps from choosing the action in x (the weights do not change in between) instead of
-computing it twice.
+computing it twice, and it ends with the hidden layer at x_next under the new weights,
+summed while it rewrites them (the sums of `_hidden`, in its order): the runner's next
+forward pass needs only the output layer (`_output_layer`), one pass over the hidden
+weights fewer per step (qnet-4's learning step 373 -> 322 us).
 
 The softmax draw (`sample`) is `softmax.sample_softmax`'s arithmetic exactly (`vexp.exp`),
 lane by lane.

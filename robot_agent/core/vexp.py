@@ -62,21 +62,28 @@ def _from_bits(typingctx, x):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _cephes(v: float) -> tuple[float, float, float]:
+    """(2^n, rP, Q) of v = n ln 2 + r, |v| <= 708: e^v = 2^n (Q + rP) / (Q - rP)."""
+    t = v * _LOG2E + _SHIFTER
+    n = t - _SHIFTER  # round(v log2 e)
+    r = v - n * _LN2_HI
+    r = r - n * _LN2_LO
+    r2 = r * r
+    p = r * ((_P0 * r2 + _P1) * r2 + _P2)
+    q = ((_Q0 * r2 + _Q1) * r2 + _Q2) * r2 + _Q3
+    # 2^n: n sits in t's low mantissa bits
+    scale: float = _from_bits((_bits(t) + 1023) << 52)  # type: ignore[call-arg]
+    return scale, p, q
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def sigmoid(z: float) -> float:
     """1 / (1 + exp(-z)), as d / (d + 2^n (Q + rP)) with d = Q - rP (see the module doc)."""
     x = -z
     x = x if x > -_CLAMP else -_CLAMP
     x = x if x < _CLAMP else _CLAMP
-    t = x * _LOG2E + _SHIFTER
-    n = t - _SHIFTER  # round(x log2 e)
-    r = x - n * _LN2_HI
-    r = r - n * _LN2_LO
-    r2 = r * r
-    p = r * ((_P0 * r2 + _P1) * r2 + _P2)
-    q = ((_Q0 * r2 + _Q1) * r2 + _Q2) * r2 + _Q3
+    scale, p, q = _cephes(x)
     d = q - p
-    # 2^n: n sits in t's low mantissa bits
-    scale: float = _from_bits((_bits(t) + 1023) << 52)  # type: ignore[call-arg]
     return d / (d + scale * (q + p))  # type: ignore[no-any-return]
 
 
@@ -85,14 +92,7 @@ def exp(x: float) -> float:
     """e^x, as 2^n (Q + rP) / (Q - rP) (see the module doc): 0 below -708, inf above 708."""
     v = x if x > -_CLAMP else -_CLAMP
     v = v if v < _CLAMP else _CLAMP
-    t = v * _LOG2E + _SHIFTER
-    n = t - _SHIFTER  # round(v log2 e)
-    r = v - n * _LN2_HI
-    r = r - n * _LN2_LO
-    r2 = r * r
-    p = r * ((_P0 * r2 + _P1) * r2 + _P2)
-    q = ((_Q0 * r2 + _Q1) * r2 + _Q2) * r2 + _Q3
-    scale: float = _from_bits((_bits(t) + 1023) << 52)  # type: ignore[call-arg]
+    scale, p, q = _cephes(v)
     y = scale * ((q + p) / (q - p))
     y = 0.0 if x < -_CLAMP else y  # below the range, and -inf
     y = y if x <= _CLAMP else x * 1e308  # above the range: inf; NaN: NaN

@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 
 import pytest
+from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import Evaluation, WheelSpeeds
@@ -85,12 +87,19 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
     assert world.log_path is not None
     try:
         probe.spin_until(lambda: bool(clocks) and step() >= 20, 120, "the run stepping")
+        client = AsyncParameterClient(probe.node, "/world_server")
+        probe.spin_until(client.services_are_ready, 30, "the world's parameter services")
         at = step()
         held = stop_recorder()
         # It held at the first pace point past what the recorder had (the stop may land
         # while the recorder is up to one pace behind).
         assert held <= at + 2 * PACE_WINDOW and held < steps, (at, held)
         assert world.popen.poll() is None
+        # A held world still answers the ROS tools: its parameters, mid-hold.
+        answer = client.get_parameters(["recorder_timeout"])
+        probe.spin_until(answer.done, 3, "the held world answering get_parameters")
+        assert parameter_value_to_python(answer.result().values[0]) == timeout
+        assert step() == held and quiet(1.0), "the answer came from a world still holding"
         os.kill(recorder.pid, signal.SIGCONT)
         probe.spin_until(lambda: step() > held + 3 * PACE_WINDOW, 60, "the run going on")
         # Stopped for longer than recorder_timeout: the world steps on without it, once.
