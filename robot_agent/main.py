@@ -170,6 +170,10 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         ros_args = ros_arguments(args.params_file, ros_args)
         resume = checkpoint_file(args.resume, agent_cfg.robot) if args.resume else None
+        # The compiled Braitenberg controller, which PSO and plug-in learners call every
+        # step: compiled (or loaded from numba's cache) before the agent joins the run.
+        from robot_agent.core.controller import warm_up
+        warm_up()
         learner = build_learner(agent_cfg, params)
     except ConfigError as exc:
         print(f"robot_agent: {exc}", file=sys.stderr)

@@ -38,6 +38,7 @@ __all__ = [
     "braitenberg",
     "kernel_control",
     "quantise",
+    "warm_up",
     "wheel_speed",
 ]
 
@@ -174,13 +175,31 @@ def braitenberg(
     levels, binary = kernel_control(control)
     if w.ndim == 1 and p.ndim == 1:  # one controller, one scan (an agent's step)
         out = np.empty((1, 2))
-        _speeds(w.reshape(1, WEIGHTS), p.reshape(1, PROXIMITY_SENSORS), levels, binary, out)
+        _speeds(_plain(w.reshape(1, WEIGHTS)), _plain(p.reshape(1, PROXIMITY_SENSORS)),
+                levels, binary, out)
         return out[0]
     lead = np.broadcast_shapes(w.shape[:-1], p.shape[:-1])
     count = math.prod(lead)
     out = np.empty((count, 2))
     _speeds(_rows(w, lead, count), _rows(p, lead, count), levels, binary, out)
     return out.reshape(*lead, 2)
+
+
+def warm_up() -> None:
+    """Compile `braitenberg`'s kernel (or load it from numba's cache) now: an agent calls
+    this before it joins a run, so that its first command does not wait for the compiler
+    (a second or two in a fresh checkout, which a lockstep world counts as a miss). Every
+    call of `braitenberg` passes the kernel the same array types (`_plain`), so this one
+    compilation serves them all."""
+    braitenberg(np.zeros(WEIGHTS), np.zeros(PROXIMITY_SENSORS))
+
+
+def _plain(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous, writeable float64 array (a copy only if it is not one): the
+    kernel's one signature (a read-only or strided array would compile another)."""
+    if a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
 
 
 def kernel_control(control: Control) -> tuple[int, bool]:
@@ -194,5 +213,5 @@ def kernel_control(control: Control) -> tuple[int, bool]:
 def _rows(a: np.ndarray, lead: tuple[int, ...], count: int) -> np.ndarray:
     """``a`` (..., k) as contiguous rows: (1, k) if it is one vector for all, else (count, k)."""
     if math.prod(a.shape[:-1]) == 1:
-        return np.ascontiguousarray(a.reshape(1, a.shape[-1]))
-    return np.ascontiguousarray(np.broadcast_to(a, (*lead, a.shape[-1])).reshape(count, -1))
+        return _plain(a.reshape(1, a.shape[-1]))
+    return _plain(np.broadcast_to(a, (*lead, a.shape[-1])).reshape(count, -1))

@@ -30,10 +30,10 @@ import numpy as np
 from robot_agent.core import pso
 from robot_agent.core.controller import (
     CONTROLS,
-    PROXIMITY_SENSORS,
-    WEIGHTS,
     Control,
     braitenberg,
+    kernel_control,
+    warm_up,
 )
 from robot_agent.core.fitness import FitnessAccumulator
 from robot_agent.core.learner import (
@@ -82,9 +82,8 @@ class PsoAgent:
                  rng: np.random.Generator, evaluation_steps: int = 625,
                  final_evaluations: int = 40) -> None:
         self.robot, self.robots, self.params, self.control = robot, robots, params, control
-        # The compiled controller, compiled (or loaded from numba's cache) now: the first
-        # command must not wait for the compiler.
-        braitenberg(np.zeros(WEIGHTS), np.zeros(PROXIMITY_SENSORS), control)
+        kernel_control(control)  # a bad discretisation: one clear error, now
+        warm_up()  # the compiled controller: the first command must not wait for it
         self.rng = rng
         self.evaluation_steps = evaluation_steps
         self.final_evaluations = final_evaluations

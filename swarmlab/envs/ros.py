@@ -62,7 +62,7 @@ from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
 from robot_agent.core import qtable
-from robot_agent.core.controller import PROXIMITY_SENSORS
+from robot_agent.core.controller import PROXIMITY_SENSORS, warm_up
 from sim_server.settings import NODE_NAME as WORLD_NODE
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError, check_range, from_mapping
@@ -254,6 +254,8 @@ class RosArena:
     def __init__(self, config: TaskConfig, options: RosOptions | None = None) -> None:
         self.config = config
         self.options = options or RosOptions()
+        if config.learners < config.robots and config.others == "avoider":
+            warm_up()  # the avoiders' compiled controller, before the world waits on it
         self.steps = 0  # actions taken in the current episode
         n = config.robots
         self._res = _Resources()

@@ -101,7 +101,13 @@ def test_counts_match_the_run(recorded_run: RecordedRun) -> None:
     assert steps <= counts["/world/poses"] <= steps + repeats
     # /clock is volatile with depth 10: a reader that matches late misses the first steps,
     # one that falls 10 behind loses some (every other message carries its own sim stamp).
-    assert steps // 2 <= counts["/clock"] <= steps + 1
+    # It goes out with every scan, so with the repeats of step 0 too (a recorder subscribes
+    # to it before the scans, so it may hold more of those than the scans show): every
+    # later step at most once.
+    stamps = [m.clock.sec * 10**9 + m.clock.nanosec for m in by_topic["/clock"]]
+    later = [t for t in stamps if t > 0]
+    assert steps // 2 <= len(stamps) == counts["/clock"]
+    assert len(later) == len(set(later)) <= steps
     assert counts["/pso/particle_0/best"] == recorded_run.iterations
 
 
