@@ -61,7 +61,9 @@ def test_a_run_in_three_parts_gives_the_numbers_of_the_whole_run(tmp_path: Path)
                 assert runner.returncode == 0, f"{name}: {err.decode(errors='replace')}"
     results = {name: json.loads((tmp_path / name / "result.json").read_text()) for name in parts}
     assert all(r["status"] == "completed" for r in results.values())
-    assert results["world"]["domain"] == lease.domain and whole["domain"] != lease.domain
+    # The parts ran on the domain handed to them (the whole run's own lease was released
+    # when it ended, so the test's lease may be that same free domain again).
+    assert results["world"]["domain"] == lease.domain
     # Bit-identical: every iteration's best, the final tests, the swarm's best position.
     assert _numbers(results["world"]) == _numbers(whole)
     assert results["world"]["evaluations_received"] == whole["evaluations_received"]
