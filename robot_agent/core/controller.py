@@ -164,15 +164,13 @@ def braitenberg(
     `wheel_speed`'s (compiled; the sum in a fixed order, so the same bits on any machine and
     for any batch shape).
     """
-    if control not in _SPEED_LEVELS:
-        raise ValueError(f"control = {control!r}: expected one of {', '.join(CONTROLS)}")
+    levels, binary = kernel_control(control)  # a bad control: ValueError, first
     w = np.asarray(weights, dtype=np.float64)
     p = np.asarray(proximity, dtype=np.float64)
     if w.shape[-1:] != (WEIGHTS,):
         raise ValueError(f"weights have shape {w.shape}: expected (..., {WEIGHTS})")
     if p.shape[-1:] != (PROXIMITY_SENSORS,):
         raise ValueError(f"proximity has shape {p.shape}: expected (..., {PROXIMITY_SENSORS})")
-    levels, binary = kernel_control(control)
     if w.ndim == 1 and p.ndim == 1:  # one controller, one scan (an agent's step)
         out = np.empty((1, 2))
         _speeds(_plain(w.reshape(1, WEIGHTS)), _plain(p.reshape(1, PROXIMITY_SENSORS)),
