@@ -20,10 +20,11 @@ import numpy as np
 
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
+from swarm_common.paper import EVALUATION_STEPS
 
 __all__ = ["AVOIDER", "measure_batch", "measure_pybullet"]
 
-EVALUATION = 625  # control steps of one 20 s evaluation
+EVALUATION = EVALUATION_STEPS  # control steps of one 20 s evaluation
 
 # Braitenberg weights (left bias, 9 left weights, right bias, 9 right weights): a hand-made
 # avoider that scores ~0.7 with 4 robots (tests/world/test_agreement.py).

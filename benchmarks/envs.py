@@ -26,7 +26,7 @@ import swarmlab.envs
 from robot_agent.core.controller import braitenberg
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
-from swarmlab.repro.pso_batch import AVOIDER, EVALUATION_STEPS
+from swarm_batch.pso_batch import AVOIDER, EVALUATION_STEPS
 
 __all__ = ["measure_engine", "measure_env"]
 

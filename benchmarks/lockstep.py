@@ -9,6 +9,11 @@ alternating with the other, so that a burst of load from other jobs hits both al
 the median steps/s of both, the median of the per-pair ratios (world / ping-pong), the best
 of each, and the CPU per step of the server and of the agents (all of them together).
 
+With --waits it compares, in the ping-pong's hub (the world's place in the loop), the ways
+to wait for the answers: the lockstep loops' `Waiter` against rclpy's public EventsExecutor
+(and its SingleThreadedExecutor), run alternately, and prints each one's median steps/s and
+its ratio to the Waiter's.
+
 With --viewer it compares instead the world alone with the world watched by a live viewer
 (`./swarm view`, with a WebSocket client subscribed to every channel it serves), in pairs
 run alternately, and prints the ratio (watched / alone) and the viewer's CPU per step.
@@ -96,8 +101,9 @@ def world_argv(robots: int, steps: int, *settings: str) -> list[str]:
             f"max_steps={steps + 20}", *extra]
 
 
-def pingpong_argv(robots: int, steps: int) -> list[str]:
-    return ["benchmarks.pingpong", "--robots", str(robots), "--steps", str(steps + 20)]
+def pingpong_argv(robots: int, steps: int, wait: str = "executor") -> list[str]:
+    return ["benchmarks.pingpong", "--robots", str(robots), "--steps", str(steps + 20),
+            "--wait", wait]
 
 
 def measure(server: list[str], robots: int, steps: int, timeout: float = 600.0,
@@ -209,11 +215,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", type=int, nargs="+", default=[1, 4])
     p.add_argument("--repeats", type=int, default=3,
                    help="runs of each system per robot count, alternating (default 3)")
-    p.add_argument("--viewer", action="store_true",
-                   help="compare the world alone with the world watched by a live viewer")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--viewer", action="store_true",
+                       help="compare the world alone with the world watched by a live viewer")
+    which.add_argument("--waits", action="store_true",
+                       help="compare the Waiter with rclpy's EventsExecutor (and its "
+                            "SingleThreadedExecutor) in the ping-pong's hub")
     args = p.parse_args(argv)
     if args.viewer:
         return _viewer_main(args)
+    if args.waits:
+        return _waits_main(args)
     print(f"{'robots':>6} {'ping-pong steps/s':>18} {'world steps/s':>14} {'ratio':>6} "
           f"{'world robot-steps/s':>20} {'best: pp':>9} {'world':>6} {'ratio':>6} "
           f"{'CPU us/step: world':>19} {'agents':>7} {'(pp server)':>11}")
@@ -236,6 +248,26 @@ def main(argv: list[str] | None = None) -> int:
               f"{w_cpu:>19.0f} {a_cpu:>7.0f} {b_cpu:>11.0f}", flush=True)
         print(f"{'':>6} ratios of the {args.repeats} pairs: "
               f"{', '.join(f'{r:.2f}' for r in ratios)}", flush=True)
+    return 0
+
+
+def _waits_main(args: argparse.Namespace) -> int:
+    from benchmarks.pingpong import WAITS
+
+    order = ("waiter", *(w for w in WAITS if w != "waiter"))
+    print(f"{'robots':>6} " + " ".join(f"{w + ' steps/s':>17}" for w in order) + " "
+          + " ".join(f"{w + '/waiter':>16}" for w in order[1:]))
+    for n in args.robots:
+        runs: dict[str, list[float]] = {w: [] for w in order}
+        for _ in range(args.repeats):
+            for wait in order:
+                runs[wait].append(measure(pingpong_argv(n, args.steps, wait), n,
+                                          args.steps).steps_per_s)
+        med = {w: statistics.median(v) for w, v in runs.items()}
+        ratios = {w: statistics.median(a / b for a, b in zip(runs[w], runs["waiter"],
+                                                             strict=True)) for w in order[1:]}
+        print(f"{n:>6} " + " ".join(f"{med[w]:>17.0f}" for w in order) + " "
+              + " ".join(f"{ratios[w]:>16.2f}" for w in order[1:]), flush=True)
     return 0
 
 

@@ -1,9 +1,12 @@
 """The transport limit: a bare rclpy ping-pong shaped exactly like the lockstep world.
 
-    python -m benchmarks.pingpong --robots 4 --steps 3000
+    python -m benchmarks.pingpong --robots 4 --steps 3000 [--wait executor|events|waiter]
 
 Publishes a ProximityScan on every /robot_<i>/proximity, waits for every robot's
-WheelSpeeds answer, repeats; no world, no model. Prints its steps/s as JSON.
+WheelSpeeds answer, repeats; no world, no model. Prints its steps/s as JSON. It waits for
+the answers as `--wait` says: rclpy's SingleThreadedExecutor (the default), rclpy's
+EventsExecutor (`rclpy.experimental`, public since rclpy 7.1), or the lockstep loops' own
+`swarm_ros.waiter.Waiter` (`./swarm bench lockstep --waits` compares them).
 """
 
 from __future__ import annotations
@@ -12,8 +15,11 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from functools import partial
 from typing import Any
+
+WAITS = ("executor", "events", "waiter")
 
 
 def _mark(got: Any, robot: int, _msg: Any) -> None:
@@ -24,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.pingpong")
     p.add_argument("--robots", type=int, default=4)
     p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--wait", choices=WAITS, default="executor")
     args = p.parse_args(argv)
 
     import numpy as np
@@ -35,17 +42,32 @@ def main(argv: list[str] | None = None) -> int:
 
     rclpy.init()
     node = rclpy.create_node("pingpong")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
     n = args.robots
     pubs = [node.create_publisher(ProximityScan, proximity_topic(i), QOS) for i in range(n)]
     scans = [ProximityScan(robot=i) for i in range(n)]
     got = np.zeros(n, dtype=bool)
-    for i in range(n):
-        node.create_subscription(WheelSpeeds, wheels_topic(i), partial(_mark, got, i), QOS_LIVE)
+    subs = [node.create_subscription(WheelSpeeds, wheels_topic(i), partial(_mark, got, i),
+                                     QOS_LIVE) for i in range(n)]
+    spin_once: Callable[[float], object]
+    if args.wait == "waiter":
+        from swarm_ros.waiter import Waiter
+
+        spin_once = Waiter(node, subs, services=[]).wait
+    else:
+        if args.wait == "events":
+            from rclpy.experimental import EventsExecutor
+
+            executor: Any = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+
+        def spin_once(timeout: float) -> None:
+            executor.spin_once(timeout_sec=timeout)
+
     while not all(pb.get_subscription_count() > 0 for pb in pubs) or not all(
             node.count_publishers(wheels_topic(i)) > 0 for i in range(n)):
-        executor.spin_once(timeout_sec=0.05)
+        spin_once(0.05)
     start = 0.0
     proximity = np.zeros(9, dtype=np.float32)
     for step in range(args.steps + 1):
@@ -58,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             pub.publish(scan)
         resend = time.monotonic() + 0.5
         while not got.all():
-            executor.spin_once(timeout_sec=0.1)
+            spin_once(0.1)
             if step == 0 and time.monotonic() > resend:  # discovery is not delivery
                 for pub, scan in zip(pubs, scans, strict=True):
                     pub.publish(scan)

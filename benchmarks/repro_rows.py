@@ -12,7 +12,7 @@ whole episodes (the network also with learning switched off, as after its 1000 l
 episodes), and multiplies out. Printed per row: CPU ms per step and the extrapolated row
 (process CPU: what the row costs whatever else runs on the machine), then the whole table's
 CPU and its time on `--jobs` processes as `table4` schedules it (long rows split into tasks,
-longest first). `--full` runs each row (`table4.run_row`, at `--scale`) and prints its CPU and
+longest first). `--full` runs each row (`tasks.run_row`, at `--scale`) and prints its CPU and
 wall seconds: the figures of docs/benchmarks.md.
 """
 
@@ -25,19 +25,13 @@ import time
 import numpy as np
 
 from sim_server.world.config import WorldConfig
+from swarm_batch.pso_batch import AVOIDER, evaluate_arenas, round_layout
+from swarm_batch.q_batch import run_q_batch
+from swarm_batch.rows import ROW_BY_KEY, ROWS, Row, Settings
+from swarm_batch.stacked import StackedWorlds
+from swarm_batch.tasks import run_row
 from swarm_common.rng import generator
-from swarmlab.repro.pso_batch import AVOIDER, evaluate_arenas, round_layout
-from swarmlab.repro.q_batch import run_q_batch
-from swarmlab.repro.stacked import StackedWorlds
-from swarmlab.repro.table4 import (
-    ROW_BY_KEY,
-    ROWS,
-    Row,
-    Settings,
-    plan_tasks,
-    run_row,
-    task_share,
-)
+from swarmlab.repro.plan import plan_tasks, task_share
 
 __all__ = ["measure_row", "schedule"]
 

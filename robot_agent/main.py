@@ -1,205 +1,130 @@
 """`python -m robot_agent`: parse and check every setting, then learn until done or stopped.
 
-Settings come from the defaults (the paper's), then `--set KEY=VALUE`, then the flags, then
-the node's ROS parameters (`--params-file FILE`, handed to rcl, and `--ros-args -p key:=value`
-or `--params-file`), which rcl matches to the node's name; every setting is a declared
-parameter of the running node (`ros_settings`), and `LIVE` ones may be set while it runs.
+The settings are `robot_agent.configure`'s; the process's life (start-up under a watchdog,
+the check for a rival agent, serving, shutdown) is `swarm_ros.program`'s, the same as the
+world's; this module says what is the agent's own: the resumed checkpoint, the loop that
+answers the newest scan, and giving up when there is no world.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from robot_agent.core.learner import AgentContext, learner, learners
-from robot_agent.settings import AgentConfig, learner_params_class
-from swarm_common.config import ConfigError
-from swarm_common.params import (
-    OneLineParser,
-    build_settings,
-    contradictions,
-    describe_table,
-    parse_overrides,
-    ros_arguments,
-    split_ros_args,
-)
+from robot_agent.configure import build_learner, checkpoint_file, describe, parse_arguments
+from robot_agent.core.learner import LearnerFailed
+from robot_agent.settings import AgentConfig
+from swarm_ros.program import NodeProgram, one_line, run
 
-if TYPE_CHECKING:
-    from rclpy.node import Node
+__all__ = ["EXIT_LEARNER_FAILED", "EXIT_NO_WORLD", "AgentProgram", "WorldWatch", "main"]
 
-__all__ = ["LIVE", "build_learner", "main", "parse_settings", "ros_settings"]
+# The exit code of an agent whose learner failed (returned what cannot be sent, or raised).
+EXIT_LEARNER_FAILED = 4
 
-# Settings the running agent reads live, so a ROS `set_parameters` may change them.
-LIVE = ("neighbour_timeout",)
+# The exit code of an agent that found no world: none came within world_timeout, or the
+# world it served went away.
+EXIT_NO_WORLD = 3
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="python -m robot_agent",
-                      description="One robot's learning agent, as a ROS 2 node.")
-    p.add_argument("--robot", type=int, help="this robot's index, 0-based")
-    p.add_argument("--robots", type=int, help="robots in the arena (default 4)")
-    p.add_argument("--algorithm", help="the learner: an installed plug-in, see ./swarm "
-                   "learners (default pso)")
-    p.add_argument("--control", help="PSO controller: cc, cd or dd (default cc)")
-    p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--iterations", type=int, help="PSO iterations (default 30)")
-    p.add_argument("--particles", type=int, help="PSO particles (default 20)")
-    p.add_argument("--episodes", type=int, help="Q-learning episodes (default: the paper's, "
-                   "1000 table, 1500 network)")
-    p.add_argument("--params-file", help="ROS 2 parameters YAML, read by rcl like --ros-args "
-                   "--params-file (sections /**, the node's name; wins over --set)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any agent or learner setting, e.g. --set gamma=0.9 (repeatable)")
-    p.add_argument("--exit-when-done", action="store_true",
-                   help="exit at the end instead of standing still until stopped")
-    p.add_argument("--describe-params", action="store_true",
-                   help="print a markdown table of every parameter and exit")
-    p.add_argument("--checkpoint-dir", metavar="DIR",
-                   help="checkpoint the learner into DIR/robot_<i>.npz at every safe point")
-    p.add_argument("--resume", metavar="PATH",
-                   help="start from a checkpoint: a robot_<i>.npz file, or a run folder "
-                        "(its checkpoints/robot_<i>.npz)")
-    return p
+class WorldWatch:
+    """Whether this agent still has a world: its first scan within `timeout` wall seconds
+    of the start, and, once scans came, a publisher of them (a world seen once whose scan
+    publisher is gone for `GONE_GRACE` s exited, or is cut off beyond DDS's lease)."""
+
+    GONE_GRACE = 10.0  # s
+    CHECK_EVERY = 1.0  # s between looks at the graph while no scan comes
+
+    def __init__(self, node: Any, timeout: float) -> None:
+        import time
+
+        self.node, self.timeout, self._clock = node, timeout, time.monotonic
+        self.started = self.last_scan = self._clock()
+        self.seen = False  # a scan came
+        self.present = False  # a publisher of the scans was seen
+        self.gone_since: float | None = None
+        self._next_check = 0.0
+        self._last_step = -1
+        from swarm_msgs.msg import ProximityScan
+
+        self.topic = next(s.topic_name for s in node.subscriptions
+                          if s.msg_type is ProximityScan)  # as resolved (namespace, remapping)
+
+    def heard(self, step: int) -> bool:
+        """Note the newest step answered; whether a new one came since the last call."""
+        if step == self._last_step:
+            return False
+        self._last_step, self.seen, self.last_scan = step, True, self._clock()
+        self.gone_since = None
+        return True
+
+    def missing(self) -> str:
+        """Why this agent has no world (a line), or "" while it may still come."""
+        now = self._clock()
+        if now < self._next_check:
+            return ""
+        self._next_check = now + self.CHECK_EVERY
+        topic = self.topic
+        domain = self.node.context.get_domain_id()
+        if self.seen and now - self.last_scan < 2.0:
+            return ""
+        if self.node.count_publishers(topic):
+            self.present, self.gone_since = True, None
+        elif self.present:  # a world was there (scans or not yet) and has gone
+            self.gone_since = self.gone_since or now
+            if now - self.gone_since >= self.GONE_GRACE:
+                last = f"last scan: step {self._last_step}" if self.seen else "no scan came"
+                return (f"the world went away: no publisher of {topic} on ROS domain "
+                        f"{domain} for {self.GONE_GRACE:g} s ({last})")
+        if not self.seen and now - self.started >= self.timeout:
+            return (f"no world on ROS domain {domain}: no scan on {topic} within "
+                    f"world_timeout = {self.timeout:g} s (is the world running, on this "
+                    f"domain, with this robot?)")
+        return ""
 
 
-def checkpoint_file(path: str, robot: int) -> Path:
-    """The checkpoint `--resume PATH` names for robot `robot`."""
-    p = Path(path)
-    if p.is_dir():
-        for candidate in (p / "checkpoints" / f"robot_{robot}.npz", p / f"robot_{robot}.npz"):
-            if candidate.is_file():
-                return candidate
-        raise ConfigError(f"--resume {path}: no checkpoints/robot_{robot}.npz or "
-                          f"robot_{robot}.npz in that folder")
-    if not p.is_file():
-        raise ConfigError(f"--resume {path}: no such checkpoint file or run folder")
-    return p
+class AgentProgram(NodeProgram):
+    """One robot's agent process: its learner behind its node, until done or stopped."""
 
+    prog = "robot_agent"
 
-def parse_settings(argv: list[str]) -> tuple[AgentConfig, Any]:
-    """(AgentConfig, the learner's Params) from --set and flags (later wins).
+    def __init__(self) -> None:
+        self.config: AgentConfig | None = None
+        self.params: Any = None
+        self.learner: Any = None
+        self.resume: Path | None = None
 
-    A `--set` key that contradicts a flag is refused. A `--params-file` is only checked
-    here (`read_params_file`); rcl reads it at start.
-    """
-    agent, learner, _ = _parse(argv)
-    return agent, learner
-
-
-# Flags that set a learner's setting (only for a learner that has it).
-_LEARNER_FLAGS = ("control", "iterations", "particles", "episodes")
-
-
-def _parse(argv: list[str]) -> tuple[AgentConfig, Any, argparse.Namespace]:
-    args = build_parser().parse_args(argv)
-    flags = {k: getattr(args, k) for k in ("robot", "robots", "algorithm", "seed",
-                                           *_LEARNER_FLAGS)}
-    if args.exit_when_done:
-        flags["exit_when_done"] = True
-    if args.checkpoint_dir:
-        flags["checkpoint_dir"] = str(Path(args.checkpoint_dir).resolve())
-    ros_arguments(args.params_file, [])
-    values: dict[str, Any] = parse_overrides(args.set)
-    contradictions(values, {k: (f"--{k.replace('_', '-')}", v) for k, v in flags.items()})
-    values.update({k: v for k, v in flags.items() if v is not None})
-    algorithm = values.get("algorithm", "pso")
-    spec = learner(str(algorithm))
-    for key in _LEARNER_FLAGS:
-        if flags[key] is not None and key not in spec.setting_names():
-            raise ConfigError(f"--{key} {flags[key]}: the learner {spec.name!r} has no setting "
-                              f"{key!r} (its settings: {', '.join(spec.setting_names())})")
-    agent, params = build_settings(values, AgentConfig, spec.settings)
-    return agent, params, args
-
-
-def ros_settings(node: Node, config: AgentConfig, params: Any,
-                 learner: Any) -> tuple[AgentConfig, Any, Any]:
-    """The agent node's settings, learner settings and learner with its ROS parameter
-    overrides, declared as parameters. Called by `AgentNode.__init__` before anything uses them.
-
-    Raises ConfigError for an unknown key or a bad value, and for a `robot` other than the
-    one the node is named for; a learner whose settings changed is built anew.
-    """
-    from swarm_ros.parameters import declare_settings, parameter_overrides, with_overrides
-
-    overrides = parameter_overrides(node)
-    algorithm = str(overrides.get("algorithm", config.algorithm))
-    settings = learner_params_class(algorithm)  # ConfigError naming the installed learners
-    new_config, new_params = with_overrides(overrides, (config, params), (AgentConfig, settings))
-    if new_config.robot != config.robot:
-        raise ConfigError(
-            f"robot = {new_config.robot} from ROS parameters, but this node "
-            f"({node.get_fully_qualified_name()}) drives robot {config.robot}: choose the "
-            f"robot with --robot")
-    if (new_config, new_params) != (config, params):
-        learner = build_learner(new_config, new_params)
-    declare_settings(node, {"config": new_config}, live=LIVE, fixed=(new_params,))
-    return new_config, new_params, learner
-
-
-def describe() -> str:
-    """The markdown table of an agent's parameters (its own, then each learner's)."""
-    return describe_table(
-        [("agent", (AgentConfig,)),
-         *((f"agent ({name})", (spec.settings,)) for name, spec in learners().items())],
-        {"agent": LIVE})
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
-
-
-def build_learner(agent: AgentConfig, params: Any) -> Any:
-    """A fresh learner of `agent.algorithm` with its settings `params`."""
-    from swarm_common.rng import generator
-
-    rng = generator(agent.seed, f"agent.{agent.algorithm}", agent.robot)
-    context = AgentContext(agent.robot, agent.robots, agent.seed, agent.evaluation_steps, rng)
-    return learner(agent.algorithm).build(context, params)
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
-    try:
-        agent_cfg, params, args = _parse(argv)
-        if args.describe_params:
+    def configure(self, argv: list[str]) -> int | None:
+        self.config, self.params, self.args = parse_arguments(argv)
+        self.watchdog_timeout = self.config.watchdog_timeout
+        if self.args.describe_params:
             print(describe(), end="")
             return 0
-        ros_args = ros_arguments(args.params_file, ros_args)
-        resume = checkpoint_file(args.resume, agent_cfg.robot) if args.resume else None
+        if self.args.resume:
+            self.resume = checkpoint_file(self.args.resume, self.config.robot)
         # The compiled Braitenberg controller, which PSO and plug-in learners call every
         # step: compiled (or loaded from numba's cache) before the agent joins the run.
         from robot_agent.core.controller import warm_up
+
         warm_up()
-        learner = build_learner(agent_cfg, params)
-    except ConfigError as exc:
-        print(f"robot_agent: {exc}", file=sys.stderr)
-        return 2
+        self.learner = build_learner(self.config, self.params)
+        return None
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    @property
+    def failures(self) -> Mapping[type[BaseException], int]:
+        return {LearnerFailed: EXIT_LEARNER_FAILED}  # a restart would do the same again
 
-    from robot_agent.node import AgentNode
-    from swarm_ros.process import init_node_process
+    def make_node(self) -> Any:
+        from robot_agent.node import AgentNode
 
-    try:
-        init_node_process(ros_args)
-    except Exception as exc:  # rcl refused the ROS arguments (e.g. a bad parameters file)
-        print(f"robot_agent: ROS arguments {' '.join(ros_args)!r}: {_one_line(exc)}",
-              file=sys.stderr)
-        return 2
-    try:
-        node = AgentNode(agent_cfg, params, learner)
-    except ConfigError as exc:
-        print(f"robot_agent: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    agent_cfg, learner = node.config, node.learner  # with the ROS parameters applied
-    log = node.get_logger()
-    if resume is not None:
+        assert self.config is not None
+        return AgentNode(self.config, self.params, self.learner)
+
+    def prepare(self, node: Any) -> str | None:
+        """Resume the checkpoint `--resume` named, if any."""
+        if self.resume is None:
+            return None
         from robot_agent.core.checkpoint import (
             Checkpointable,
             CheckpointError,
@@ -207,36 +132,39 @@ def main(argv: list[str] | None = None) -> int:
             restore,
         )
 
+        learner = node.learner  # with the ROS parameters applied
         try:
             if not isinstance(learner, Checkpointable):
-                raise CheckpointError(f"the learner {agent_cfg.algorithm!r} does not take "
+                raise CheckpointError(f"the learner {node.config.algorithm!r} does not take "
                                       f"checkpoints (no Checkpointable methods)")
-            checkpoint = load_checkpoint(resume)
+            checkpoint = load_checkpoint(self.resume)
             restore(learner, checkpoint)
         except (CheckpointError, OSError) as exc:
-            print(f"robot_agent: --resume {resume}: {_one_line(exc)}", file=sys.stderr)
-            node.destroy_node()
-            rclpy.try_shutdown()
-            return 2
+            return f"--resume {self.resume}: {one_line(exc)}"
         label = ", ".join(f"{k} {v}" for k, v in checkpoint.label.items())
-        log.info(f"resumed from {resume} at {label}")
-    from swarm_msgs.msg import WheelSpeeds
+        node.get_logger().info(f"resumed from {self.resume} at {label}")
+        return None
 
-    from swarm_ros.liveliness import others_alive
+    def alive_topic(self, node: Any) -> str:
+        return str(node.alive_pub.topic_name)
 
-    holders = others_alive(node, WheelSpeeds, node.wheels_pub.topic_name)
-    if holders:
-        domain = node.context.get_domain_id()
-        print(f"robot_agent: robot {agent_cfg.robot} is already driven on ROS domain {domain} "
-              f"by {', '.join(holders)}: give this agent another --robot, or another "
-              f"ROS_DOMAIN_ID", file=sys.stderr)
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 2
-    log.info(f"robot {agent_cfg.robot}/{agent_cfg.robots}: {agent_cfg.algorithm}, "
-             f"{learner.total_evaluations} evaluations to run")
-    announced = False
-    try:
+    def rival(self, node: Any, holders: list[str]) -> str:
+        return (f"robot {node.config.robot} is already driven on ROS domain "
+                f"{node.context.get_domain_id()} by {', '.join(holders)}: give this agent "
+                f"another --robot, or another ROS_DOMAIN_ID")
+
+    def started(self, node: Any) -> None:
+        config = node.config
+        node.get_logger().info(f"robot {config.robot}/{config.robots}: {config.algorithm}, "
+                               f"{node.learner.total_evaluations} evaluations to run")
+
+    def serve(self, node: Any) -> int:
+        """Answer the newest scan until the learner is done (and exit_when_done) or there is
+        no world (EXIT_NO_WORLD)."""
+        config, learner = node.config, node.learner  # with the ROS parameters applied
+        log = node.get_logger()
+        announced = False
+        world = WorldWatch(node, config.world_timeout)
         while node.waiter.ok():  # rclpy.ok(), cheaper
             node.waiter.wait(0.5)
             if node.scans:  # in lockstep one at a time; a rejoining agent finds a backlog
@@ -246,20 +174,29 @@ def main(argv: list[str] | None = None) -> int:
             if learner.done and not announced:
                 log.info(f"done after {node.answered} steps")
                 announced = True
-                if agent_cfg.exit_when_done:
+                if config.exit_when_done:
                     break
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while a call was under way: a clean stop.
-    finally:
-        late = node.flush() if rclpy.ok() else []  # the last messages reach their readers
+            if node.scans or world.heard(node.last_step):
+                continue
+            gone = world.missing()
+            if gone:  # no world to answer: exit 3, which a supervisor does not restart
+                print(f"robot_agent: robot {config.robot}: {gone}", file=sys.stderr,
+                      flush=True)
+                return EXIT_NO_WORLD
+        return 0
+
+    def shut_down(self, node: Any) -> None:
+        """The last messages to their readers (bounded), then ROS down."""
+        import rclpy
+
+        late = node.flush() if rclpy.ok() else []
         if late:
-            log.warning(f"not every subscriber acknowledged the last messages on "
-                        f"{', '.join(late)} within 3 s")
+            node.get_logger().warning(f"not every subscriber acknowledged the last messages "
+                                      f"on {', '.join(late)} within 3 s")
         node.waiter.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(AgentProgram(), argv)

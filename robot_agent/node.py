@@ -6,12 +6,15 @@ ROS remapping works as usual (`--ros-args -r __ns:=/other`, `-r wheels:=...`):
   /robot_<i>/proximity   in   the world's scan of step k
   /robot_<i>/wheels      out  the command answering step k
   /robot_<i>/evaluation  out  one Evaluation per finished evaluation / episode
+  /robot_<i>/alive       out  std_msgs/Empty, never published: this process's liveliness
   /pso/particle_<j>/best out  (PSO) the personal bests of the particles this robot owns
                          in   (PSO) the others' bests: the ring neighbours for the moves, all
                               of them for the final choice of the swarm's best
+  /pso/particle_<j>/alive out (PSO) never published: the liveliness of the owner of j
 
-Robustness: the command and best publishers offer a liveliness lease (`QOS_ALIVE`), so the
-world and the other agents notice within about a second that this process is gone; this
+Robustness: the node's writers on the liveliness-only topics offer a lease
+(`swarm_ros.liveliness.announce`), so the world and the other agents notice within about a
+second that this process is gone; this
 agent in turn does not wait for the bests of a particle whose owner is gone (see
 `wait_for_bests`). With `checkpoint_dir` set, the learner is checkpointed at every safe
 point (PSO: each iteration boundary; Q-learning: each episode start) into
@@ -26,31 +29,43 @@ channel it owns and subscriptions to those it hears.
 from __future__ import annotations
 
 import time
+import traceback
 from collections import deque
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
 
+from robot_agent.configure import ros_settings
 from robot_agent.core.checkpoint import Checkpointable, save_checkpoint
-from robot_agent.core.learner import EvaluationResult, Learner, SharedBest, Sharing, StepOutput
-from robot_agent.main import ros_settings
+from robot_agent.core.learner import (
+    EvaluationResult,
+    Learner,
+    LearnerFailed,
+    SharedBest,
+    Sharing,
+    StepOutput,
+    best_problem,
+    output_problem,
+)
 from robot_agent.settings import NODE_NAME, AgentConfig, robot_namespace
 from swarm_common.config import ConfigError
 from swarm_ros.cdr import WheelSpeedsWriter, read_scan
-from swarm_ros.liveliness import LivelinessWatch
+from swarm_ros.liveliness import LivelinessWatch, announce
 from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
+    ALIVE_RELATIVE,
     EVALUATION_RELATIVE,
     PROXIMITY_RELATIVE,
     QOS,
-    QOS_ALIVE,
     QOS_LIVE,
     WHEELS_RELATIVE,
+    channel_alive_topic,
     particle_topic,
 )
 from swarm_ros.waiter import Waiter
@@ -69,7 +84,8 @@ class AgentNode(Node):
         # The scans as they came (CDR): `answer_raw` reads the newest with struct, ~50 us
         # a step less than rclpy's message (swarm_ros.cdr); the command goes out as bytes.
         self.scans: deque[bytes] = deque()
-        self.wheels_pub = self.create_publisher(WheelSpeeds, WHEELS_RELATIVE, QOS_ALIVE)
+        self.alive_pub = announce(self, ALIVE_RELATIVE)  # /robot_<i>/alive: the world watches it
+        self.wheels_pub = self.create_publisher(WheelSpeeds, WHEELS_RELATIVE, QOS)
         self.eval_pub = self.create_publisher(Evaluation, EVALUATION_RELATIVE, QOS)
         self.command = WheelSpeeds(robot=i)
         self.command.header.frame_id = f"robot_{i}"
@@ -83,14 +99,32 @@ class AgentNode(Node):
         self.checkpointable: Checkpointable | None = (
             learner if isinstance(learner, Checkpointable) else None)
         self.best_pubs: dict[int, Any] = {}
+        self.channel_alive: list[Any] = []  # the other agents watch these
         heard: list[int] = []
+        # What a best of this learner's swarm keeps (`learner.best_problem`): the learner's
+        # own bounds if it declares them (PSO: `best_limits`), else its settings' dimension.
+        limits = getattr(learner, "best_limits", None)
+        self.best_limits: dict[str, int | None] = (
+            dict(limits()) if callable(limits)
+            else {"dimension": getattr(params, "dimensions", None)})
+        self.rejected_bests = 0  # bests heard that were malformed, dropped
+        self._best_warned = -float("inf")  # monotonic time of the last warning about one
         if self.sharing is not None:
             for j in self.sharing.owned_channels():
-                self.best_pubs[j] = self.create_publisher(ParticleBest, particle_topic(j),
-                                                          QOS_ALIVE)
+                self.best_pubs[j] = self.create_publisher(ParticleBest, particle_topic(j), QOS)
+                self.channel_alive.append(announce(self, channel_alive_topic(j)))
             heard = [int(j) for j in self.sharing.heard_channels()]
             for j in heard:
-                self.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
+                self.create_subscription(ParticleBest, particle_topic(j),
+                                         partial(self._on_best, j), QOS)
+        self.owned = set(self.best_pubs)
+        self.heard = set(heard)
+        # The learner's name in what the agent says of it, and its optional methods.
+        self.learner_name = config.algorithm
+        interrupt = getattr(learner, "interrupt", None)
+        self._interrupt = interrupt if callable(interrupt) else None
+        self.interruptions = 0  # gaps in the scans' steps mid-run (the robot was away)
+        self._strict_until = -1  # up to this step, any missed scan is an interruption
         self.answered = 0
         self.rejected_scans = 0  # scans with proximities outside [0, 1], not answered
         self.last_step = -1
@@ -99,7 +133,7 @@ class AgentNode(Node):
         self._stamps: dict[int, tuple[int, int]] = {}
         self.waiter = Waiter(self)  # a lean wait on the scan (and best) subscriptions
         # Made after the waiter: the watch's own readers stay out of the lean wait set.
-        self.watch = LivelinessWatch(self, {j: (ParticleBest, particle_topic(j)) for j in heard})
+        self.watch = LivelinessWatch(self, {j: channel_alive_topic(j) for j in heard})
         self.once_gone: set[int] = set()  # particles whose owner was gone at some point
         # Particle -> when (monotonic) its owner's lease was first seen lapsed, while it is.
         self._lapsed_since: dict[int, float] = {}
@@ -123,11 +157,48 @@ class AgentNode(Node):
         self._saved_label: dict[str, int] | None = None
         self.checkpoints = 0
 
-    def _on_best(self, msg: ParticleBest) -> None:
+    def _on_best(self, channel: int, msg: ParticleBest, info: Any) -> None:
+        """A best heard on channel `channel`'s topic: checked (`learner.best_problem`: the
+        channel it came on, its shape, finiteness, ranges) before the learner sees it; a
+        malformed one is dropped, counted and warned about (at most every 2 s)."""
         assert self.sharing is not None
-        self.sharing.receive_best(SharedBest(msg.particle, msg.iteration,
-                                             np.asarray(msg.position), msg.fitness,
-                                             msg.evaluations))
+        best = SharedBest(int(msg.particle), int(msg.iteration),
+                          np.asarray(msg.position, dtype=np.float64), float(msg.fitness),
+                          int(msg.evaluations))
+        problem = best_problem(best, (channel,), **self.best_limits)
+        if problem is None:
+            try:
+                self.sharing.receive_best(best)
+                return
+            except ValueError as exc:  # the learner's own check refused it
+                problem = str(exc)
+        self.rejected_bests += 1
+        now = time.monotonic()
+        if now - self._best_warned >= 2.0:
+            self._best_warned = now
+            topic = particle_topic(channel)
+            self.get_logger().warning(
+                f"dropped a malformed best on {topic} from {self._sender(topic, info)}: "
+                f"{problem} ({self.rejected_bests} dropped so far)")
+
+    def _sender(self, topic: str, info: Any) -> str:
+        """Who published on `topic`: the node of the message's publisher gid, if rclpy gives
+        it (`publisher_gid` in the message info; its hex if no node has it), else the nodes
+        publishing on the topic (rclpy 7.1 gives no gid)."""
+        gid = info.get("publisher_gid") if isinstance(info, dict) else None
+        data = gid.get("data") if isinstance(gid, dict) else gid
+        try:
+            found = self.get_publishers_info_by_topic(topic)
+        except Exception:  # the graph is not there (shutting down)
+            found = []
+        names = {bytes(e.endpoint_gid): f"{e.node_namespace.rstrip('/')}/{e.node_name}"
+                 for e in found}
+        if data is not None:
+            key = bytes(data)
+            return names.get(key[:16]) or names.get(key) or f"publisher gid {key.hex()}"
+        others = sorted(set(names.values()))
+        return f"one of its publishers: {', '.join(others)}" if others else \
+            "a publisher no longer there"
 
     # Wall s an owner's lease may stay lapsed before the owner counts as gone. A lease
     # (`topics.LIVELINESS_LEASE`, 0.5 s) also lapses when a live owner's process or the
@@ -251,14 +322,16 @@ class AgentNode(Node):
         """Before exiting: make sure the last command and Evaluation reached their readers
         (bounded); the topics still unacknowledged after `timeout` wall seconds.
 
-        The command publisher is acknowledged at once (it is busy), then destroyed, so the
-        world sees this robot leave at once instead of waiting `command_timeout` for its
-        next command. An Evaluation is acknowledged only at its publisher's next heartbeat
-        (up to 3 s here). The personal bests are not waited for: the last ones were
-        received before the final tests began.
+        The command publisher is acknowledged at once (it is busy), then destroyed with the
+        liveliness writer the world watches (`/robot_<i>/alive`), so the world sees this robot
+        leave at once instead of waiting `command_timeout` for its next command. An
+        Evaluation is acknowledged only at its publisher's next heartbeat (up to 3 s here).
+        The personal bests are not waited for: the last ones were received before the final
+        tests began.
         """
         late = wait_acked([self.wheels_pub], min(0.5, timeout))
         self.destroy_publisher(self.wheels_pub)
+        self.destroy_publisher(self.alive_pub)
         return late + wait_acked([self.eval_pub], timeout)
 
     def answer_raw(self, raw: bytes) -> None:
@@ -300,14 +373,25 @@ class AgentNode(Node):
         if step <= self.last_step:
             self.wheels_pub.publish(self.last_command)
             return
+        missed = step - self.last_step - 1 if self.last_step >= 0 else 0
         self.last_step = step
         if self._joined_late is None:
             self._joined_late = step > 0
         self._remember_stamp(step, stamp)
+        if missed and not self.learner.done and (
+                missed > self.MISSED_TOLERATED or step <= self._strict_until):
+            self._interrupted(step, missed)
         if self.sharing is not None and not self.learner.done:  # done: needs no more bests
             self._note_owners_gone(force=False)  # keep the neighbours' liveliness current
             self.wait_for_bests()
-        out = self.learner.on_scan(step, np.array(proximity, dtype=np.float64))
+        try:
+            out = self.learner.on_scan(step, np.array(proximity, dtype=np.float64))
+        except Exception as exc:
+            self._learner_raised(exc, step)
+        problem = output_problem(out, self.owned, self.best_limits.get("dimension"))
+        if problem is not None:
+            raise LearnerFailed(f"robot {self.config.robot}: learner {self.learner_name!r} "
+                                f"returned {problem} at step {step}; stopping")
         self._publish_results(out, stamp)
         sec, nanosec = stamp
         command: WheelSpeeds | bytes | None = self.command_writer.pack(
@@ -321,6 +405,41 @@ class AgentNode(Node):
         self.last_command = command
         self.answered += 1
         self.save_checkpoint()  # after the command: the world steps meanwhile
+
+    # Scans a robot may miss (the newest is answered, older ones skipped) before the agent
+    # takes it to have been away: a world in real time steps on without a slow agent; one
+    # in lockstep waits for it up to `command_timeout`, then misses one step. Away longer
+    # (frozen, cut off), the world parks the robot and re-poses it on its return.
+    # Back from an interruption, the robot is taken back in by the world a step or two
+    # later: for `STRICT_AFTER` steps, any missed scan is an interruption too.
+    MISSED_TOLERATED = 3
+    STRICT_AFTER = 100
+
+    def _interrupted(self, step: int, missed: int) -> None:
+        """The scans of `missed` steps before `step` never came (this process was frozen or
+        cut off): the learner is told (`Interruptible.interrupt`), if it listens."""
+        self.interruptions += 1
+        self._strict_until = step + self.STRICT_AFTER
+        what = ("the learner is told" if self._interrupt is not None
+                else f"the learner {self.learner_name!r} does not take interruptions")
+        self.get_logger().warning(
+            f"scan of step {step} after step {step - missed - 1}: {missed} steps missed "
+            f"(this agent was frozen or cut off; the world parked its robot): {what}")
+        if self._interrupt is not None:
+            try:
+                self._interrupt(step)
+            except Exception as exc:
+                self._learner_raised(exc, step)
+
+    def _learner_raised(self, exc: Exception, step: int) -> NoReturn:
+        """The learner raised: its traceback to the log (debug level), LearnerFailed with
+        one line naming learner and exception."""
+        self.get_logger().debug("".join(traceback.format_exception(exc)))
+        text = str(exc).strip().splitlines()
+        raise LearnerFailed(
+            f"robot {self.config.robot}: learner {self.learner_name!r} raised "
+            f"{type(exc).__name__}{': ' + text[0] if text else ''} at step {step}; "
+            f"stopping") from None
 
     def _reject(self, what: str) -> None:
         self.rejected_scans += 1

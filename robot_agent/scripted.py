@@ -28,12 +28,14 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
-    from swarm_ros.topics import QOS_ALIVE, QOS_LIVE, proximity_topic, wheels_topic
+    from swarm_ros.liveliness import announce
+    from swarm_ros.topics import QOS, QOS_LIVE, alive_topic, proximity_topic, wheels_topic
     from swarm_ros.waiter import Waiter
 
     rclpy.init()
     node = rclpy.create_node(f"scripted_agent_{args.robot}")
-    pub = node.create_publisher(WheelSpeeds, wheels_topic(args.robot), QOS_ALIVE)
+    alive = announce(node, alive_topic(args.robot))  # noqa: F841 (kept: the world watches it)
+    pub = node.create_publisher(WheelSpeeds, wheels_topic(args.robot), QOS)
     cmd = WheelSpeeds(robot=args.robot, left=args.left, right=args.right,
                       evaluation=args.evaluation)
     marks: dict[str, float] = {}

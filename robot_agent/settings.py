@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from robot_agent.core.learner import learner
-from swarm_common.config import ConfigError, check_range
+from swarm_common.config import check_ranges, invalid, setting
+from swarm_common.paper import EVALUATION_STEPS
 
 __all__ = ["NODE_NAME", "AgentConfig", "learner_params_class", "robot_namespace"]
 
@@ -17,27 +18,39 @@ NODE_NAME = "agent"
 class AgentConfig:
     """Which robot this agent drives and with which learner; defaults are the paper's."""
 
-    robot: int = 0  # this robot's index, 0-based (it names the node)
-    robots: int = 4  # robots in the arena (PSO splits the particles among them)
-    algorithm: str = "pso"  # the learner: an installed plug-in (./swarm learners)
-    seed: int = 0  # run seed: the learner's random draws follow from it
-    evaluation_steps: int = 625  # 20 s at 32 ms: one evaluation or Q-learning episode
-    neighbour_timeout: float = 10.0  # wall s to wait for a neighbour's best before going on
-    exit_when_done: bool = False  # exit at the end instead of standing still until stopped
-    # Write the learner's checkpoint into this folder at every safe point (empty: never).
-    checkpoint_dir: str = ""
+    robot: int = setting(0, "this robot's index, 0-based (it names the node)")
+    robots: int = setting(
+        4, "robots in the arena (PSO splits the particles among them)", low=1, high=64)
+    algorithm: str = setting("pso", "the learner: an installed plug-in (./swarm learners)")
+    seed: int = setting(
+        0, "run seed: the learner's random draws follow from it", low=0, high=2**63 - 1)
+    evaluation_steps: int = setting(
+        EVALUATION_STEPS, "20 s at 32 ms: one evaluation or Q-learning episode", low=1, high=10**7)
+    neighbour_timeout: float = setting(
+        10.0, "wall s to wait for a neighbour's best before going on", low=0.0, high=3600.0,
+        low_open=True)
+    exit_when_done: bool = setting(False, "exit at the end instead of standing still until stopped")
+    checkpoint_dir: str = setting(
+        "", "Write the learner's checkpoint into this folder at every safe point (empty: never).")
+    world_timeout: float = setting(
+        180.0,
+        "Wall s to wait for the world's first scan before exiting (code 3); a world seen once "
+        "whose scans' publisher is gone for 10 s ends the agent the same way.",
+        low=0.0, high=86400.0, low_open=True)
+    watchdog_timeout: float = setting(
+        60.0,
+        "Wall seconds start-up (to the first wait for scans) and shutdown may take: past it the "
+        "process writes every thread's stack to its log and exits (code 1), even if stuck inside "
+        "DDS (0: never).",
+        low=0.0, high=86400.0)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         name = type(self).__name__
-        check_range(name, "robots", self.robots, 1, 64)
         if not 0 <= self.robot < self.robots:
-            raise ConfigError(f"{name}.robot = {self.robot}: expected 0 <= robot < robots "
-                              f"= {self.robots}")
+            raise invalid(name, "robot", self.robot,
+                          f"expected 0 <= robot < robots = {self.robots}")
         learner(self.algorithm)  # ConfigError naming the installed learners
-        check_range(name, "seed", self.seed, 0, 2**63 - 1)
-        check_range(name, "evaluation_steps", self.evaluation_steps, 1, 10**7)
-        check_range(name, "neighbour_timeout", self.neighbour_timeout, 0.0, 3600.0,
-                    low_open=True)
 
 
 def learner_params_class(algorithm: str) -> type:

@@ -1,216 +1,98 @@
 """`python -m sim_server`: parse and check every setting, then serve the world until stopped.
 
-Settings come from the defaults (the paper's), then `--set KEY=VALUE`, then the flags, then
-the node's ROS parameters (`--params-file FILE`, handed to rcl, and `--ros-args -p key:=value`
-or `--params-file`), which rcl matches to the node's name; every setting is a declared
-parameter of the running node (`ros_settings`), and `LIVE` ones may be set while it runs.
+The settings are `sim_server.configure`'s; the process's life (start-up under a watchdog,
+the check for a rival world, serving, shutdown) is `swarm_ros.program`'s, the same as an
+agent's; this module says what is the world's own.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import sys
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping
+from typing import Any
 
+from sim_server.configure import build_world, describe, parse_settings
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
-from sim_server.world.khepera import KHEPERA
-from swarm_common.config import ConfigError
-from swarm_common.params import (
-    OneLineParser,
-    build_settings,
-    contradictions,
-    describe_table,
-    parse_overrides,
-    ros_arguments,
-    split_ros_args,
-)
+from swarm_ros.program import NodeProgram, run
 
-if TYPE_CHECKING:
-    from rclpy.node import Node
-
-    from sim_server.world.interface import World
-
-__all__ = ["LIVE", "build_world", "check_settings", "main", "parse_settings", "ros_settings"]
-
-# Settings the running world reads live, so a ROS `set_parameters` may change them.
-LIVE = ("command_timeout", "recorder_timeout", "command_expiry", "poses_every")
+__all__ = ["WorldProgram", "main"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(
-        prog="python -m sim_server",
-        description="The PyBullet world of Khepera III robots, as a ROS 2 node. ROS arguments "
-                    "follow --ros-args (e.g. --ros-args -p command_timeout:=1.5).")
-    p.add_argument("--robots", type=int, help="number of robots (default 4)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], help="default lockstep")
-    p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--params-file", help="ROS 2 parameters YAML, read by rcl like --ros-args "
-                   "--params-file (sections /**, world_server, /world_server; wins over --set)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any world or server setting, e.g. --set wheel_slip=0 (repeatable)")
-    p.add_argument("--print-params", action="store_true",
-                   help="print the parameters YAML of the defaults, --set and flags, and exit")
-    p.add_argument("--describe-params", action="store_true",
-                   help="print a markdown table of every parameter and exit")
-    return p
+class WorldProgram(NodeProgram):
+    """The world server's process: the world, its node, lockstep or real time."""
 
+    prog = "sim_server"
 
-def check_settings(world: WorldConfig, server: ServerConfig) -> None:
-    """Checks that span both classes: one start pose per robot, each robot's body inside
-    the arena, no two bodies overlapping."""
-    poses = len(server.initial_poses) // 3
-    if server.initial_poses and poses != world.robots:
-        raise ConfigError(f"initial_poses holds {poses} poses for {world.robots} robots: "
-                          f"give x, y, heading for each robot, or none")
-    limit = world.centre_limit
-    centres = [server.initial_poses[3 * i:3 * i + 2] for i in range(poses)]
-    for i, (x, y) in enumerate(centres):
-        if abs(x) > limit or abs(y) > limit:
-            raise ConfigError(
-                f"initial_poses: robot {i} at x = {x}, y = {y} is outside the "
-                f"{world.arena_size} m arena: expected |x|, |y| <= {limit:.3f} (arena_size / 2 "
-                f"- the robot's radius {KHEPERA.body_radius} m)")
-    for i, (x, y) in enumerate(centres):
-        for j in range(i):
-            gap = ((x - centres[j][0]) ** 2 + (y - centres[j][1]) ** 2) ** 0.5
-            if gap < 2 * KHEPERA.body_radius:
-                raise ConfigError(
-                    f"initial_poses: robots {j} and {i} overlap (centres {gap:.3f} m apart): "
-                    f"expected at least {2 * KHEPERA.body_radius:.3f} m (two radii)")
+    def __init__(self) -> None:
+        self.world_cfg: WorldConfig | None = None
+        self.server_cfg: ServerConfig | None = None
 
+    def configure(self, argv: list[str]) -> int | None:
+        self.world_cfg, self.server_cfg, self.args = parse_settings(argv)
+        self.watchdog_timeout = self.server_cfg.watchdog_timeout
+        if self.args.describe_params:
+            print(describe(), end="")
+            return 0
+        if self.args.print_params:
+            from swarm_common.params import to_parameters_yaml
 
-def parse_settings(argv: list[str]) -> tuple[WorldConfig, ServerConfig, argparse.Namespace]:
-    """Every setting from --set and flags (later wins); errors name the bad value.
+            print(to_parameters_yaml(NODE_NAME, self.world_cfg, self.server_cfg), end="")
+            return 0
+        return None
 
-    A `--set` key that contradicts a flag is refused. A `--params-file` is only checked
-    here (`read_params_file`); rcl reads it at start.
-    """
-    args = build_parser().parse_args(argv)
-    values: dict[str, Any] = parse_overrides(args.set)
-    flags = {key: getattr(args, key) for key in ("robots", "clock", "seed")}
-    contradictions(values, {k: (f"--{k}", v) for k, v in flags.items()})
-    values.update({k: v for k, v in flags.items() if v is not None})
-    world, server = build_settings(values, WorldConfig, ServerConfig)
-    check_settings(world, server)
-    ros_arguments(args.params_file, [])
-    return world, server, args
+    @property
+    def failures(self) -> Mapping[type[BaseException], int]:
+        from sim_server.node import RobotLost
 
+        return {TimeoutError: 3, RobotLost: 4}  # RobotLost: on_robot_lost = stop
 
-def build_world(config: WorldConfig, server: ServerConfig) -> World:
-    import numpy as np
+    def make_node(self) -> Any:
+        from sim_server.node import WorldServer
 
-    from sim_server.world.pybullet_world import PyBulletWorld
+        assert self.world_cfg is not None and self.server_cfg is not None
+        world = build_world(self.world_cfg, self.server_cfg)
+        try:
+            return WorldServer(world, self.world_cfg, self.server_cfg)
+        except BaseException:
+            world.close()
+            raise
 
-    world = PyBulletWorld(config, seed=server.seed)
-    if server.initial_poses:
-        world.set_poses(np.asarray(server.initial_poses, dtype=np.float64).reshape(-1, 3))
-    return world
+    def discard(self, node: Any | None) -> None:
+        if node is not None:
+            node.destroy_node()
+            node.world.close()
 
+    def alive_topic(self, node: Any) -> str:
+        from swarm_ros.topics import WORLD_ALIVE
 
-def ros_settings(node: Node, world: World, config: WorldConfig, server: ServerConfig
-                 ) -> tuple[World, WorldConfig, ServerConfig]:
-    """The world node's settings with its ROS parameter overrides, declared as parameters.
+        return WORLD_ALIVE
 
-    Called by `WorldServer.__init__` before anything uses the settings. Raises ConfigError
-    for an unknown key or a bad value; a world whose settings changed is built anew.
-    """
-    from swarm_ros.parameters import declare_settings, parameter_overrides, with_overrides
+    def rival(self, node: Any, holders: list[str]) -> str:
+        return (f"another world already serves ROS domain {node.context.get_domain_id()} "
+                f"({', '.join(holders)} is alive on {self.alive_topic(node)}): stop it, or "
+                f"start this one with another ROS_DOMAIN_ID")
 
-    new_config, new_server = with_overrides(parameter_overrides(node), (config, server))
-    check_settings(new_config, new_server)
-    if (new_config, new_server.seed, new_server.initial_poses) != (
-            config, server.seed, server.initial_poses):
-        world.close()
-        world = build_world(new_config, new_server)
-    declare_settings(node, {"config": new_config, "server": new_server}, live=LIVE)
-    return world, new_config, new_server
+    def started(self, node: Any) -> None:
+        node.get_logger().info(
+            f"serving {node.config.robots} robots on ROS domain "
+            f"{node.context.get_domain_id()} ({node.server.clock})")
 
-
-def describe() -> str:
-    """The markdown table of the world's parameters."""
-    return describe_table([(NODE_NAME, (WorldConfig, ServerConfig))], {NODE_NAME: LIVE})
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
-    try:
-        world_cfg, server_cfg, args = parse_settings(argv)
-        ros_args = ros_arguments(args.params_file, ros_args)
-    except ConfigError as exc:
-        print(f"sim_server: {exc}", file=sys.stderr)
-        return 2
-    if args.describe_params:
-        print(describe(), end="")
-        return 0
-    if args.print_params:
-        from swarm_common.params import to_parameters_yaml
-
-        print(to_parameters_yaml(NODE_NAME, world_cfg, server_cfg), end="")
-        return 0
-
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    from sim_server.node import RobotLost, WorldServer
-    from swarm_ros.process import init_node_process
-
-    try:
-        init_node_process(ros_args)
-    except Exception as exc:  # rcl refused the ROS arguments (e.g. a bad parameters file)
-        print(f"sim_server: ROS arguments {' '.join(ros_args)!r}: {_one_line(exc)}",
-              file=sys.stderr)
-        return 2
-    world = build_world(world_cfg, server_cfg)
-    try:
-        node = WorldServer(world, world_cfg, server_cfg)
-    except ConfigError as exc:
-        print(f"sim_server: {exc}", file=sys.stderr)
-        world.close()
-        rclpy.try_shutdown()
-        return 2
-    world = node.world
-    from rosgraph_msgs.msg import Clock
-
-    from swarm_ros.liveliness import others_alive
-
-    holders = others_alive(node, Clock, "/clock")
-    if holders:
-        print(f"sim_server: another world already serves ROS domain "
-              f"{node.context.get_domain_id()} ({', '.join(holders)} publishes /clock): stop "
-              f"it, or start this one with another ROS_DOMAIN_ID", file=sys.stderr)
-        node.destroy_node()
-        world.close()
-        rclpy.try_shutdown()
-        return 2
-    node.get_logger().info(
-        f"serving {world_cfg.robots} robots on ROS domain {node.context.get_domain_id()} "
-        f"({node.server.clock})")
-    code = 0
-    try:
+    def serve(self, node: Any) -> int:
         if node.server.clock == "lockstep":
             node.run_lockstep()
         else:
             node.run_realtime()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except TimeoutError as exc:
+        return 0
+
+    def report(self, node: Any, exc: BaseException) -> None:
         node.get_logger().error(str(exc))
-        code = 3
-    except RobotLost as exc:  # on_robot_lost = stop
-        node.get_logger().error(str(exc))
-        code = 4
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while a call was under way: a clean stop.
-    finally:
+
+    def shut_down(self, node: Any) -> None:
+        """The last status, the flush to the readers, the summary, and ROS down."""
+        import rclpy
+
         with contextlib.suppress(Exception):  # the context may be going down under us
             node.publish_status(force=True)
         if rclpy.ok():
@@ -221,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         node.waiter.close()
         node.pace.close()
         node.destroy_node()
-        world.close()
+        node.world.close()
         rclpy.try_shutdown()
-    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(WorldProgram(), argv)

@@ -5,11 +5,16 @@ Topics (robot i = 0 .. robots-1):
   /robot_<i>/proximity   swarm_msgs/ProximityScan step k's nine proximities of robot i
   /robot_<i>/wheels      swarm_msgs/WheelSpeeds   robot i's command answering step k
   /robot_<i>/cmd_vel     geometry_msgs/Twist      real-time driving by any ROS client
+  /world/alive           std_msgs/Empty           never published: this process's liveliness
   /world/poses           geometry_msgs/PoseArray  ground truth (x, y, heading), every
                                                   `poses_every` steps (while subscribed)
   /world/snapshot        swarm_msgs/WorldSnapshot poses and scans of one step, at most
                                                   `snapshot_rate` per wall second (while
                                                   subscribed): what viewers read
+  /world/applied         swarm_msgs/AppliedCommands  the speeds applied to every robot at step k
+                                                  and where they came from (while subscribed)
+  /world/incidents       swarm_msgs/Incident      what was refused or noticed: rejected
+                                                  messages, intruders, conflicting commands
   /world/status          diagnostic_msgs/DiagnosticStatus  step, misses, rejected commands, lost
   /diagnostics           diagnostic_msgs/DiagnosticArray   the same, with levels, per robot
 
@@ -17,10 +22,19 @@ Pacing (lockstep): every `PACE_WINDOW` steps the world waits while the recorder'
 (/recorder/progress) is more than `PACE_WINDOW` steps behind, so that a recorder starved of
 CPU loses nothing; see `sim_server.pacing` (and `recorder_timeout`).
 
-A robot whose agent is gone (the liveliness of its command publisher lapsed, or the agent
-left) is "lost": the world stops waiting for it and applies `on_robot_lost` (park, remove or
+A robot whose agent is gone (the liveliness of its `/robot_<i>/alive` writer lapsed, or the
+agent left) is "lost": the world stops waiting for it and applies `on_robot_lost` (park, remove or
 stop); its first valid command afterwards takes it back in (re-posed, as at an evaluation
 start).
+
+What the world applied is recorded apart from what the agents sent: /world/applied holds,
+every step, the speeds that drove each robot and their source (the robot's command, none: a
+miss, or lost), so a bag shows what the robots did even when a foreign participant commanded
+them. Who sent a message is not in rclpy's MessageInfo (Jazzy: timestamps and sequence
+numbers only), so intruders are found two ways: any publisher of a robot's command topic
+other than that robot's agent node (the ROS graph, looked at every second), and two
+different commands for one step of one robot (a `conflict`). Both become Incidents (and
+counts in the status); the first command of a step is applied, as before.
 
 The node only turns messages into arrays and back; the model is `sim_server.world`.
 """
@@ -39,34 +53,37 @@ from geometry_msgs.msg import Pose, PoseArray, Twist
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
-from swarm_msgs.msg import ProximityScan, WheelSpeeds, WorldSnapshot
+from swarm_msgs.msg import AppliedCommands, Incident, ProximityScan, WheelSpeeds, WorldSnapshot
 
 from sim_server.commands import CommandGate
-from sim_server.main import ros_settings
+from sim_server.configure import ros_settings
 from sim_server.pacing import RecorderPace
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
 from sim_server.world.interface import World
 from sim_server.world.khepera import KHEPERA
 from swarm_ros.cdr import ScanWriter, read_wheels
-from swarm_ros.liveliness import LivelinessWatch
+from swarm_ros.liveliness import LivelinessWatch, announce
 from swarm_ros.process import wait_acked
 from swarm_ros.topics import (
+    APPLIED,
     DIAGNOSTICS,
+    INCIDENTS,
     PACE_WINDOW,
     POSES,
     QOS,
-    QOS_ALIVE,
     QOS_LIVE,
     SNAPSHOT,
     STATUS,
+    WORLD_ALIVE,
+    alive_topic,
     cmd_vel_topic,
     proximity_topic,
     wheels_topic,
 )
 from swarm_ros.waiter import Waiter
 
-__all__ = ["RobotLost", "WorldServer"]
+__all__ = ["Incidents", "RobotLost", "WorldServer"]
 
 # Where a removed robot waits for its agent: far outside the arena, one metre apart.
 _OUTSIDE = (5.0, 5.0)
@@ -98,14 +115,23 @@ class WorldServer(Node):
         self.last_command_time = np.full(n, -math.inf)
         self.misses = np.zeros(n, dtype=np.int64)
         self.expected_step: int | None = 0 if server.clock == "lockstep" else None
-        # With a liveliness lease: a second world on the domain can tell this one is alive.
-        self.clock_pub = self.create_publisher(Clock, "/clock", QOS_ALIVE)
+        # Its liveliness: a second world on the domain can tell this one is alive, an env
+        # driving robots that it is gone.
+        self.alive_pub = announce(self, WORLD_ALIVE)
+        self.clock_pub = self.create_publisher(Clock, "/clock", QOS)
         self.clock = Clock()
         self.poses_pub = self.create_publisher(PoseArray, POSES, QOS)
         self.snapshot_pub = self.create_publisher(WorldSnapshot, SNAPSHOT, 1)
         self.snapshot = WorldSnapshot()
         self._next_snapshot = 0.0
         self.status_pub = self.create_publisher(DiagnosticStatus, STATUS, 10)
+        self.applied_pub = self.create_publisher(AppliedCommands, APPLIED, QOS)
+        self.applied = AppliedCommands()
+        self.incidents = Incidents(self, self.create_publisher(Incident, INCIDENTS, QOS))
+        # The latest accepted command of each robot: (step, left, right), as float32.
+        self.accepted_at: list[tuple[int, float, float] | None] = [None] * n
+        self.intruders: set[tuple[str, str, str]] = set()  # (topic, node, gid) seen
+        self._next_graph_look = 0.0
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self.scan_pubs = [self.create_publisher(ProximityScan, proximity_topic(i), QOS)
                           for i in range(n)]
@@ -123,17 +149,23 @@ class WorldServer(Node):
         self.pose_array.poses = [Pose() for _ in range(n)]
         self.waiter = Waiter(self)  # the lockstep loop's lean wait on the command topics
         # Made after the waiter: its own readers stay out of the lean wait set.
-        self.watch = LivelinessWatch(self, {i: (WheelSpeeds, wheels_topic(i)) for i in range(n)})
+        self.watch = LivelinessWatch(self, {i: alive_topic(i) for i in range(n)})
         self.pace = RecorderPace(self)  # waits on its own subscription only
         self.lost = np.zeros(n, dtype=bool)
         self.lapses_seen = np.zeros(n, dtype=np.int64)  # writer leases run out, as handled
         self.lost_events = np.zeros(n, dtype=np.int64)
         self.returns = np.zeros(n, dtype=np.int64)
         self.removed_at: dict[int, np.ndarray] = {}  # robot -> pose it left the arena from
+        self.lost_since = np.full(n, math.inf)  # monotonic time each robot was lost, while it is
+        self.silent = np.zeros(n, dtype=np.int64)  # steps in a row without a valid command
+        self.last_rejected: list[str] = [""] * n  # the reason of each robot's last rejection
         self._misses_reported = 0
 
     # --- commands -------------------------------------------------------------------------
     def _warn(self, robot: int, reason: str, detail: str, topic: str = "wheels") -> None:
+        self.last_rejected[robot] = f"{reason}: {detail}"
+        if reason != "duplicate":  # an agent repeats its answer to a repeated step 0
+            self.incidents.note(f"/robot_{robot}/{topic}", f"rejected_{reason}", detail)
         self.get_logger().warning(
             f"rejected a command on /robot_{robot}/{topic} ({reason}): {detail}",
             throttle_duration_sec=2.0)
@@ -158,13 +190,70 @@ class WorldServer(Node):
                                   and self.expected_step is not None)
         if not verdict.accepted:
             self._warn(topic_robot, verdict.reason, verdict.detail)
+            if verdict.reason in ("duplicate", "stale_step"):
+                self._check_conflict(topic_robot, step, left, right)
             return
+        self.accepted_at[topic_robot] = (step, left, right)
         self.wheels[topic_robot] = (left, right)
         self.received[topic_robot] = True
+        self.silent[topic_robot] = 0
         if self.lost[topic_robot]:
             self._take_back(topic_robot)
         self.pending_eval[topic_robot] = evaluation
         self.last_command_time[topic_robot] = time.monotonic()
+
+    def _check_conflict(self, robot: int, step: int, left: float, right: float) -> None:
+        """A second command for a step already taken that says something else: two senders
+        command this robot (an agent repeats the same command for a step it answered)."""
+        taken = self.accepted_at[robot]
+        if taken is None or taken[0] != step or taken[1:] == (left, right):
+            return
+        self.incidents.note(
+            wheels_topic(robot), "conflict",
+            f"two different commands for step {step} of robot {robot}: ({taken[1]:.4g}, "
+            f"{taken[2]:.4g}) applied, ({left:.4g}, {right:.4g}) refused: another "
+            f"participant commands this robot", warn=True)
+
+    def look_at_graph(self) -> None:
+        """Every second: publishers of the robots' command topics other than the robots'
+        agents, and a second node named like this one, become Incidents (once each)."""
+        now = time.monotonic()
+        if now < self._next_graph_look:
+            return
+        self._next_graph_look = now + 1.0
+        for i in range(self.config.robots):
+            topic = wheels_topic(i)
+            for info in self.get_publishers_info_by_topic(topic):
+                node = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                if node == f"/robot_{i}/agent" or "_UNKNOWN_" in node:
+                    continue  # its agent, or a name not known yet (asked again next time)
+                key = (topic, node, bytes(info.endpoint_gid).hex())
+                if key not in self.intruders:
+                    self.intruders.add(key)
+                    self.incidents.note(topic, "intruder", f"{node} publishes on {topic}, "
+                                        f"not robot {i}'s agent: its commands are not this "
+                                        f"run's", sender=node, warn=True)
+        names = self.get_node_names_and_namespaces()
+        rivals = sum(1 for name, ns in names if name == NODE_NAME and ns in ("/", ""))
+        key = ("", f"/{NODE_NAME}", str(rivals))
+        if rivals > 1 and key not in self.intruders:
+            self.intruders.add(key)
+            self.incidents.note("", "world_rival", f"{rivals} nodes named /{NODE_NAME} on this "
+                                f"domain: another world, or a node named like it, joined",
+                                sender=f"/{NODE_NAME}", warn=True)
+
+    def publish_applied(self) -> None:
+        """The speeds about to drive every robot from this step on, and their source."""
+        msg = self.applied
+        msg.header.stamp.sec, msg.header.stamp.nanosec = self._stamp()
+        msg.step = self.world.step_count
+        msg.left = self.wheels[:, 0].astype(np.float32)
+        msg.right = self.wheels[:, 1].astype(np.float32)
+        msg.evaluation = [ev or 0 for ev in self.pending_eval]
+        msg.source = np.where(self.lost, AppliedCommands.SOURCE_LOST,
+                              np.where(self.received, AppliedCommands.SOURCE_COMMAND,
+                                       AppliedCommands.SOURCE_MISSED)).astype(np.uint8)
+        self.applied_pub.publish(msg)
 
     def _on_twist(self, robot: int, msg: Twist) -> None:
         v, w = msg.linear.x, msg.angular.z
@@ -229,6 +318,8 @@ class WorldServer(Node):
         if not force and now - self._last_status < 1.0:
             return
         self._last_status = now
+        self.look_at_graph()
+        self.incidents.flush()
         values: dict[str, Any] = {"step": self.world.step_count, "time": self.world.time,
                                   "accepted": self.gate.accepted,
                                   "misses": int(self.misses.sum())}
@@ -237,6 +328,8 @@ class WorldServer(Node):
         values["lost"] = ",".join(map(str, np.flatnonzero(self.lost))) or "none"
         values.update({f"lost_robot_{i}": int(m) for i, m in enumerate(self.lost_events)})
         values.update({f"returned_robot_{i}": int(m) for i, m in enumerate(self.returns)})
+        values.update({f"incidents_{k}": v for k, v in sorted(self.incidents.totals.items())})
+        values["intruders"] = ",".join(sorted({n for _, n, _ in self.intruders})) or "none"
         status = DiagnosticStatus(name=NODE_NAME, hardware_id="world",
                                   message=f"step {self.world.step_count}")
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
@@ -286,14 +379,15 @@ class WorldServer(Node):
             if (state.gone or lapsed) and not self.lost[i]:
                 self._lose(i, failed=lapsed)  # gone without a lapse: it left cleanly
 
-    def _lose(self, i: int, failed: bool) -> None:
+    def _lose(self, i: int, failed: bool, why: str = "") -> None:
         self.lost[i] = True
+        self.lost_since[i] = time.monotonic()
         self.lost_events[i] += 1
         self.wheels[i] = 0.0
         self._last_status = -math.inf  # report it at once
         policy = self.server.on_robot_lost
-        why = ("its commands' liveliness lapsed (killed, hung or cut off)" if failed
-               else "its agent left")
+        why = why or ("its commands' liveliness lapsed (killed, hung or cut off)" if failed
+                      else "its agent left")
         if policy == "stop" and failed:
             raise RobotLost(f"robot {i} lost at step {self.world.step_count}: {why}; "
                             f"on_robot_lost = stop ends the run")
@@ -301,6 +395,7 @@ class WorldServer(Node):
             poses = self.world.poses()
             self.removed_at[i] = poses[i].copy()
             self.world.place_robot(i, np.array([_OUTSIDE[0] + i, _OUTSIDE[1], 0.0]))
+        self.incidents.note(wheels_topic(i), "lost", f"robot {i} lost: {why}")
         self.get_logger().warning(
             f"robot {i} lost at step {self.world.step_count}: {why}; the world steps on "
             f"without it ({'it left the arena' if policy == 'remove' else 'it parks'})")
@@ -308,12 +403,14 @@ class WorldServer(Node):
     def _take_back(self, i: int) -> None:
         """The first accepted command of a lost robot: it is back from the next step on."""
         self.lost[i] = False
+        self.lost_since[i] = math.inf
         self.returns[i] += 1
         self.evaluation[i] = None  # whatever id it sends is new: the world re-poses it
         pose = self.removed_at.pop(i, None)
         if pose is not None and not self.config.randomise_poses:
             self.world.place_robot(i, pose)
         self._last_status = -math.inf
+        self.incidents.note(wheels_topic(i), "back", f"robot {i} is back")
         self.get_logger().info(f"robot {i} is back at step {self.world.step_count}")
 
     def all_gone(self) -> bool:
@@ -323,6 +420,8 @@ class WorldServer(Node):
     # --- stepping -------------------------------------------------------------------------
     def advance(self) -> None:
         """Apply the commands in hand (new evaluation ids re-pose first), step the world."""
+        if self.applied_pub.get_subscription_count():
+            self.publish_applied()
         new = [False] * self.config.robots
         for i, ev in enumerate(self.pending_eval):
             if ev is not None and ev != self.evaluation[i]:
@@ -338,6 +437,21 @@ class WorldServer(Node):
         return all(p.get_subscription_count() >= readers for p in self.scan_pubs) and all(
             self.count_publishers(wheels_topic(i)) > 0 for i in range(self.config.robots))
 
+    def unconnected(self) -> str:
+        """Which robots' agents are not connected yet, and how, in words."""
+        readers = 1 + self.server.extra_subscribers
+        silent = [i for i in range(self.config.robots)
+                  if self.count_publishers(wheels_topic(i)) == 0]
+        deaf = [i for i, p in enumerate(self.scan_pubs) if p.get_subscription_count() < readers]
+        parts = []
+        if silent:
+            parts.append(f"no command publisher for robots {silent}")
+        if deaf:
+            extra = f" (with {self.server.extra_subscribers} extra readers: the recorder?)" \
+                if self.server.extra_subscribers else ""
+            parts.append(f"fewer than {readers} scan readers for robots {deaf}{extra}")
+        return "; ".join(parts) or "every one is connected now"
+
     def run_lockstep(self) -> None:
         """Step k: publish scans, wait for every robot's command for k (or its timeout), step."""
         log = self.get_logger()
@@ -347,7 +461,7 @@ class WorldServer(Node):
             if time.monotonic() > deadline:
                 raise TimeoutError(
                     f"not every agent connected within startup_timeout = "
-                    f"{self.server.startup_timeout} s")
+                    f"{self.server.startup_timeout} s: {self.unconnected()}")
         log.info(f"all {self.config.robots} agents connected; stepping in lockstep")
         # Step 0 is repeated until every agent answered once: discovery is not delivery.
         resend = 0.0
@@ -359,7 +473,12 @@ class WorldServer(Node):
             self.waiter.wait(0.05)
             if now > deadline:
                 missing = [i for i in range(self.config.robots) if not self.received[i]]
-                raise TimeoutError(f"robots {missing} never answered step 0")
+                rejected = "; ".join(f"robot {i}'s last command was rejected: "
+                                     f"{self.last_rejected[i]}" for i in missing
+                                     if self.last_rejected[i])
+                raise TimeoutError(f"robots {missing} never answered step 0 validly within "
+                                   f"startup_timeout = {self.server.startup_timeout} s"
+                                   f"{f' ({rejected})' if rejected else ''}")
         max_steps = self.server.max_steps
         poll = self.watch.interval
         while self.waiter.ok():  # rclpy.ok(), cheaper
@@ -385,6 +504,7 @@ class WorldServer(Node):
                 if self.server.exit_when_done and self.all_gone():
                     log.info("every robot's agent is done or gone: exiting")
                     return
+                self._give_up_on_lost()
                 self.publish_status()
                 until = time.monotonic() + 0.5
                 while time.monotonic() < until and not self.received.any():
@@ -397,13 +517,38 @@ class WorldServer(Node):
     def _count_misses(self) -> None:
         self._last_status = -math.inf  # report every miss at once: the run's result counts them
         self.check_agents(force=True)  # a robot found lost now is not counted a miss
+        limit = self.server.lost_after_misses
         for i in np.flatnonzero(~self.received & ~self.lost):
             self.misses[i] += 1
+            self.silent[i] += 1
             self.wheels[i] = 0.0
+            rejected = (f"; its last command was rejected ({self.last_rejected[i]})"
+                        if self.last_rejected[i] else "")
             self.get_logger().warning(
-                f"robot {i} sent no command for step {self.world.step_count} within "
+                f"robot {i} sent no valid command for step {self.world.step_count} within "
                 f"{self.server.command_timeout} s: it stands still this step "
-                f"({self.misses[i]} misses so far)", throttle_duration_sec=2.0)
+                f"({self.misses[i]} misses so far){rejected}", throttle_duration_sec=2.0)
+            if limit and self.silent[i] >= limit:  # alive (its lease holds) but no use
+                self.silent[i] = 0
+                self._lose(int(i), failed=True, why=(
+                    f"its agent is alive but sent no valid command for {limit} steps in a "
+                    f"row (lost_after_misses){rejected}"))
+
+    def _give_up_on_lost(self) -> None:
+        """Every robot is lost: raise RobotLost once those whose agent did not leave have
+        been lost for `lost_timeout` wall seconds (frozen, hung or cut off for good)."""
+        limit = self.server.lost_timeout
+        if not limit:
+            return
+        state = self.watch.state
+        waiting = [i for i in range(self.config.robots)  # all but those whose agent left
+                   if not (state[i].gone and state[i].not_alive == 0)]
+        now = time.monotonic()
+        if waiting and all(now - self.lost_since[i] >= limit for i in waiting):
+            raise RobotLost(
+                f"robots {waiting} lost for over lost_timeout = {limit} s and not back (their "
+                f"agents are frozen, hung or cut off; the others are done or gone): nothing "
+                f"left to step for")
 
     def run_realtime(self) -> None:
         """Step at wall rate with the latest commands; a robot silent for too long stops."""
@@ -446,3 +591,41 @@ class WorldServer(Node):
                   if self.pace.holds else "")
         return (f"stopped at step {self.world.step_count} (t = {self.world.time:.2f} s); "
                 f"misses {self.misses.tolist()}; rejected commands: {rejected}{lost}{waited}")
+
+
+class Incidents:
+    """Incidents on /world/incidents: the first of each (topic, reason) at once, the rest
+    counted and published at most once a second (`flush`); `totals` by reason."""
+
+    def __init__(self, node: WorldServer, pub: Any) -> None:
+        self.node, self.pub = node, pub
+        self.totals: dict[str, int] = {}
+        self._pending: dict[tuple[str, str], list[Any]] = {}  # -> [count, sender, detail]
+        self._seen: set[tuple[str, str]] = set()
+
+    def note(self, topic: str, reason: str, detail: str, sender: str = "",
+             warn: bool = False) -> None:
+        self.totals[reason] = self.totals.get(reason, 0) + 1
+        key = (topic, reason)
+        if key not in self._seen:
+            self._seen.add(key)
+            self._publish(topic, reason, detail, sender, 1)
+            if warn:
+                self.node.get_logger().warning(f"incident ({reason}) on {topic}: {detail}")
+            return
+        pending = self._pending.setdefault(key, [0, sender, detail])
+        pending[0] += 1
+        pending[1:] = sender or pending[1], detail
+
+    def flush(self) -> None:
+        for (topic, reason), (count, sender, detail) in self._pending.items():
+            self._publish(topic, reason, detail, sender, count)
+        self._pending.clear()
+
+    def _publish(self, topic: str, reason: str, detail: str, sender: str, count: int) -> None:
+        if not self.pub.get_subscription_count():
+            return
+        msg = Incident(topic=topic, sender=sender, reason=reason, detail=detail[:500],
+                       count=count, step=self.node.world.step_count)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = self.node._stamp()
+        self.pub.publish(msg)

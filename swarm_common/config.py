@@ -3,6 +3,18 @@
 Every component has one frozen dataclass whose defaults are the paper's values. This module
 turns a mapping (YAML, ROS parameters, CLI flags) into such a dataclass and back, with errors
 that name the bad key or value, what was expected, and what to do.
+
+A field says what it is with `setting`: its default, a description and its range, kept in
+the field's metadata, where the ROS parameters (`swarm_common.params.field_specs`), the docs
+and `./swarm learners` read them; the class's `__post_init__` calls `check_ranges(self)`,
+which refuses a value outside its field's range, and then checks what spans fields.
+
+    @dataclass(frozen=True)
+    class MySettings:
+        sigma: float = setting(0.5, "initial step size", low=0.0, high=100.0, low_open=True)
+
+        def __post_init__(self) -> None:
+            check_ranges(self)
 """
 
 from __future__ import annotations
@@ -14,7 +26,8 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "check_range", "from_mapping", "one_line", "to_mapping"]
+__all__ = ["ConfigError", "Range", "check_range", "check_ranges", "from_mapping", "invalid",
+           "one_line", "setting", "to_mapping"]
 
 T = TypeVar("T")
 
@@ -30,10 +43,29 @@ def one_line(text: str) -> str:
 
 class ConfigError(ValueError):
     """A configuration key or value is not acceptable. The message is one line (`one_line`:
-    a value it names may hold a newline)."""
+    a value it names may hold a newline).
 
-    def __init__(self, message: str) -> None:
+    `setting` is the field the message is about (None: not one field), `problem` what is
+    wrong with its value, without naming it ("expected a value in [0.0, 1.0)"); with both,
+    `named` says the same of the flag that set the value."""
+
+    def __init__(self, message: str, *, setting: str | None = None,
+                 problem: str | None = None) -> None:
         super().__init__(one_line(message))
+        self.setting = setting
+        self.problem = None if problem is None else one_line(problem)
+
+    def named(self, label: str) -> ConfigError:
+        """The same error about `label` (what the user typed, e.g. "--robots 0" or
+        "--set wheel_slip=2") instead of the setting's class and field; a message without a
+        `problem` is kept whole after the label."""
+        problem = str(self) if self.problem is None else self.problem
+        return ConfigError(f"{label}: {problem}", setting=self.setting, problem=problem)
+
+
+def invalid(owner: str, name: str, value: Any, problem: str) -> ConfigError:
+    """The error "owner.name = value: problem" about the field `name`."""
+    return ConfigError(f"{owner}.{name} = {value!r}: {problem}", setting=name, problem=problem)
 
 
 def _coerce(cls_name: str, name: str, kind: Any, value: Any) -> Any:
@@ -41,34 +73,35 @@ def _coerce(cls_name: str, name: str, kind: Any, value: Any) -> Any:
     if kind is bool:
         if isinstance(value, bool):
             return value
-        raise ConfigError(f"{cls_name}.{name} = {value!r}: expected true or false")
+        raise invalid(cls_name, name, value, "expected true or false")
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{cls_name}.{name} = {value!r}: expected an integer")
+            raise invalid(cls_name, name, value, "expected an integer")
         return value
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{cls_name}.{name} = {value!r}: expected a number")
+            raise invalid(cls_name, name, value, "expected a number")
         try:
             return float(value)
         except OverflowError:  # an integer beyond every double (YAML reads 1e400 as inf)
             digits = int(int(value).bit_length() * math.log10(2)) + 1
-            raise ConfigError(f"{cls_name}.{name} = an integer of {digits} digits: expected a "
-                              f"number within +-1.8e308") from None
+            problem = "expected a number within +-1.8e308"
+            raise ConfigError(f"{cls_name}.{name} = an integer of {digits} digits: {problem}",
+                              setting=name, problem=f"an integer of {digits} digits: "
+                                                    f"{problem}") from None
     if kind is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{cls_name}.{name} = {value!r}: expected a string")
+            raise invalid(cls_name, name, value, "expected a string")
         return value
     if origin is typing.Literal:
         allowed = typing.get_args(kind)
         if value not in allowed:
-            raise ConfigError(
-                f"{cls_name}.{name} = {value!r}: expected one of {', '.join(map(repr, allowed))}"
-            )
+            raise invalid(cls_name, name, value,
+                          f"expected one of {', '.join(map(repr, allowed))}")
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{cls_name}.{name} = {value!r}: expected a list")
+            raise invalid(cls_name, name, value, "expected a list")
         inner = typing.get_args(kind)[0]
         return tuple(_coerce(cls_name, name, inner, v) for v in value)
     if origin in (typing.Union, types.UnionType):
@@ -113,6 +146,54 @@ def to_mapping(config: Any) -> dict[str, Any]:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The values a setting may take: `low` <= value <= `high` (< with `low_open` /
+    `high_open`); a bound is a number, None (unbounded) or the name of another field of the
+    same settings (e.g. ``high="alpha0"``)."""
+
+    low: float | str | None = None
+    high: float | str | None = None
+    low_open: bool = False
+    high_open: bool = False
+
+    def bound(self, settings: Any, which: str) -> float | None:
+        value = self.low if which == "low" else self.high
+        return getattr(settings, value) if isinstance(value, str) else value
+
+    def text(self) -> str:
+        """The interval as the docs show it, e.g. "(0.0, 3600.0]" or "[0.0, alpha0]"."""
+        low = "-inf" if self.low is None else f"{self.low}"
+        high = "inf" if self.high is None else f"{self.high}"
+        return f"{'(' if self.low_open else '['}{low}, {high}{')' if self.high_open else ']'}"
+
+
+def setting(default: Any = dataclasses.MISSING, description: str = "", *,
+            low: float | str | None = None, high: float | str | None = None,
+            low_open: bool = False, high_open: bool = False,
+            factory: Any = dataclasses.MISSING) -> Any:
+    """A settings field with its `description` and range (see `Range`) in its metadata;
+    `factory` instead of `default` for a mutable default."""
+    metadata: dict[str, Any] = {"description": description}
+    if low is not None or high is not None:
+        metadata["range"] = Range(low, high, low_open, high_open)
+    if factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def check_ranges(settings: Any) -> None:
+    """Raise `ConfigError` for the first field of the dataclass `settings` outside the range
+    its metadata gives (`setting`)."""
+    owner = type(settings).__name__
+    for f in dataclasses.fields(settings):
+        span = f.metadata.get("range")
+        if span is not None:
+            check_range(owner, f.name, getattr(settings, f.name), span.bound(settings, "low"),
+                        span.bound(settings, "high"), low_open=span.low_open,
+                        high_open=span.high_open)
+
+
 def check_range(
     owner: str, name: str, value: float, low: float | None = None, high: float | None = None,
     *, low_open: bool = False, high_open: bool = False,
@@ -128,4 +209,4 @@ def check_range(
         hi = "inf" if high is None else f"{high}"
         lb = "(" if low_open else "["
         hb = ")" if high_open else "]"
-        raise ConfigError(f"{owner}.{name} = {value!r}: expected a value in {lb}{lo}, {hi}{hb}")
+        raise invalid(owner, name, value, f"expected a value in {lb}{lo}, {hi}{hb}")

@@ -2,11 +2,11 @@
 
 A node's settings are split over several frozen dataclasses (e.g. the world model and the
 server around it); `build_settings` hands each class the keys it owns and refuses any key
-that no class owns, naming the known ones. `field_specs` reads what a ROS parameter needs to
-know about each field (type, default, description, range) from the dataclass itself: the
-description is the field's `metadata["description"]` or else its source comment (on its line,
-or the comment lines right above it), the range the field's `check_range` call with constant
-bounds in `__post_init__`. A field without either simply has none.
+that no class owns, naming the known ones; an error about a value names what the user typed
+for it (`Overrides.sources`: the `--set KEY=VALUE` or the flag). `field_specs` reads what a
+ROS parameter needs to know about each field (type, default, description, range) from the
+dataclass itself: its field's metadata, as `swarm_common.config.setting` writes it. A field
+without a description or a range simply has none.
 
 Parameter files are only checked here (`swarm_common.params_file`: size, depth, text, layout)
 and then go to rcl (`--ros-args --params-file FILE`), which matches node names (`/**`,
@@ -16,29 +16,23 @@ and then go to rcl (`--ros-args --params-file FILE`), which matches node names (
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import inspect
-import io
 import math
-import operator
 import re
-import textwrap
-import tokenize
 import typing
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, NoReturn
 
 import yaml
 
-from swarm_common.config import ConfigError, from_mapping, one_line
+from swarm_common.config import ConfigError, Range, from_mapping, one_line
 from swarm_common.params_file import load_yaml, read_params_file
 
 __all__ = [
-    "FieldSpec", "OneLineParser", "build_settings", "check_ros_args", "contradictions",
-    "describe_table", "field_specs", "parse_overrides", "ros_arguments", "split_ros_args",
-    "to_parameters_yaml", "type_name",
+    "FieldSpec", "OneLineParser", "Overrides", "build_settings", "check_ros_args",
+    "contradictions", "describe_table", "field_specs", "parse_overrides", "ros_arguments",
+    "setting_of", "split_ros_args", "strict_int", "to_parameters_yaml", "type_name",
 ]
 
 
@@ -55,33 +49,56 @@ class FieldSpec(NamedTuple):
     interval: str  # the exact range, e.g. "(0.0, 3600.0]"; "" when there is none
 
 
-def parse_overrides(items: Sequence[str], flag: str = "--set") -> dict[str, Any]:
+class Overrides(dict[str, Any]):
+    """Settings by key, and where each came from: `sources` maps a key to what the user
+    typed for it ("--set wheel_slip=2", "--robots 0"), for errors that name it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.sources: dict[str, str] = {}
+
+
+def parse_overrides(items: Sequence[str], flag: str = "--set") -> Overrides:
     """`key=value` strings (the values of `flag`) to a mapping; values are parsed as YAML
     (1, 0.5, true, [1, 2]) within `load_yaml`'s limits. A key given twice with different
-    values is refused: which one was meant is anyone's guess."""
-    out: dict[str, Any] = {}
+    values is refused: which one was meant is anyone's guess. So are an empty value (YAML
+    would read it as null) and a value with spaces around it (YAML would drop them, so that
+    `robots= 4` read as 4)."""
+    out = Overrides()
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"{flag} {_short(item)!r}: expected KEY=VALUE, e.g. "
                               f"wheel_slip=0.05")
+        if not value.strip():
+            raise ConfigError(f"{flag} {_short(item)}: expected a value after '=', got an "
+                              f"empty value")
+        if value != value.strip():
+            raise ConfigError(f"{flag} {_short(item)!r}: the value {_short(value)!r} has "
+                              f"spaces around it; expected it without, e.g. "
+                              f"{key}={_short(value.strip())}")
         parsed = load_yaml(value, f"{flag} {_short(item)}")
         if key in out and out[key] != parsed:
             raise ConfigError(f"{flag} {key} is given twice ({_short(out[key])}, then "
                               f"{_short(parsed)}): give it once")
         out[key] = parsed
+        out.sources[key] = f"{flag} {_short(item)}"
     return out
 
 
 def contradictions(values: Mapping[str, Any], flags: Mapping[str, tuple[str, Any]],
                    flag: str = "--set") -> None:
     """ConfigError if a `flag KEY=VALUE` (`values`) says otherwise than the flag that sets the
-    same key: `flags` maps a key to (that flag, its value; None if not given)."""
+    same key: `flags` maps a key to (that flag, its value; None if not given). On
+    `Overrides`, a flag that is given becomes its key's source (the flag wins)."""
     for key, (name, given) in flags.items():
         if given is not None and key in values and values[key] != given:
             raise ConfigError(f"{flag} {key}={_short(values[key])} contradicts {name} "
                               f"{_short(given)}: give it once, with {name}")
+    if isinstance(values, Overrides):
+        values.sources.update({key: f"{name} {_short(given)}"
+                               for key, (name, given) in flags.items() if given is not None})
 
 
 def _short(value: Any, limit: int = 60) -> str:
@@ -90,7 +107,10 @@ def _short(value: Any, limit: int = 60) -> str:
 
 
 def build_settings(values: Mapping[str, Any], *classes: type) -> tuple[Any, ...]:
-    """One instance of each dataclass in `classes`, from the keys of `values` it owns."""
+    """One instance of each dataclass in `classes`, from the keys of `values` it owns.
+
+    An error about a setting whose source `values` knows (`Overrides.sources`) names that
+    source, e.g. "--set wheel_slip=2: expected a value in [0.0, 1.0)", not the class."""
     owned = {c: {f.name for f in dataclasses.fields(c)} for c in classes}
     known = set().union(*owned.values())
     unknown = sorted(set(values) - known)
@@ -98,9 +118,44 @@ def build_settings(values: Mapping[str, Any], *classes: type) -> tuple[Any, ...]
         raise ConfigError(
             f"unknown setting(s) {', '.join(unknown)}; known settings: {', '.join(sorted(known))}"
         )
-    return tuple(
-        from_mapping(c, {k: v for k, v in values.items() if k in owned[c]}) for c in classes
-    )
+    sources: Mapping[str, str] = getattr(values, "sources", {})
+    out: list[Any] = []
+    for c in classes:
+        try:
+            out.append(from_mapping(c, {k: v for k, v in values.items() if k in owned[c]}))
+        except ConfigError as exc:
+            setting = setting_of(exc, c.__name__, owned[c])
+            if setting is None or setting not in sources:
+                raise
+            raise exc.named(sources[setting]) from None
+    return tuple(out)
+
+
+def setting_of(exc: ConfigError, owner: str, names: Collection[str]) -> str | None:
+    """The setting `exc` is about: its `setting`, else the field of `names` that its message
+    begins with (as "owner.name = ..." or "owner.name[3] ..."); None if neither."""
+    if exc.setting is not None:
+        return exc.setting
+    text = str(exc)
+    for name in sorted(names, key=len, reverse=True):
+        head = f"{owner}.{name}"
+        if text.startswith(head) and not (text[len(head):len(head) + 1].isidentifier()):
+            return name
+    return None
+
+
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
+def strict_int(text: str) -> int:
+    """An integer written as one (ASCII digits, a sign at most): `int` also takes " 4",
+    "1_000" and other scripts' digits. An argparse `type` (named "int" in its errors)."""
+    if not _INTEGER.fullmatch(text):
+        raise ValueError(f"invalid literal for an integer: {text!r}")
+    return int(text)
+
+
+strict_int.__name__ = "int"
 
 
 def to_parameters_yaml(node_name: str, *configs: Any) -> str:
@@ -131,6 +186,13 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog.removeprefix('python -m ')}: {one_line(message)} (see "
                      f"{self.prog} --help)\n")
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
+        """As ArgumentParser's; an integer option takes only integers written as such
+        (`strict_int`: not " 4")."""
+        if kwargs.get("type") is int:
+            kwargs["type"] = strict_int
+        return super().add_argument(*args, **kwargs)
 
 
 def ros_arguments(params_file: str | None, ros_args: Sequence[str]) -> list[str]:
@@ -211,12 +273,6 @@ def field_specs(cls: type) -> tuple[FieldSpec, ...]:
 
 def _field_specs(cls: type) -> tuple[FieldSpec, ...]:
     hints = typing.get_type_hints(cls)
-    comments: dict[str, str] = {}
-    ranges: dict[str, tuple[float | None, float | None, str]] = {}
-    for base in reversed(cls.__mro__):  # a subclass's settings extend (or restate) its bases'
-        if dataclasses.is_dataclass(base):
-            comments.update(_source_comments(base))
-            ranges.update(_constant_ranges(base))
     out = []
     for f in dataclasses.fields(cls):
         if f.default is not dataclasses.MISSING:
@@ -225,114 +281,13 @@ def _field_specs(cls: type) -> tuple[FieldSpec, ...]:
             default = f.default_factory()
         else:
             default = None
-        description = str(f.metadata.get("description", "")) or comments.get(f.name, "")
-        low, high, interval = ranges.get(f.name, (None, None, ""))
+        description = str(f.metadata.get("description", ""))
+        span: Range | None = f.metadata.get("range")
+        low = span.low if span is not None and not isinstance(span.low, str) else None
+        high = span.high if span is not None and not isinstance(span.high, str) else None
         out.append(FieldSpec(f.name, cls, hints[f.name], default, description, low, high,
-                             interval))
+                             span.text() if span is not None else ""))
     return tuple(out)
-
-
-def _class_source(cls: type) -> tuple[str, ast.ClassDef] | None:
-    try:
-        source = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return None
-    tree = ast.parse(source)
-    node = tree.body[0] if tree.body else None
-    return (source, node) if isinstance(node, ast.ClassDef) else None
-
-
-def _source_comments(cls: type) -> dict[str, str]:
-    """Field name -> its comment: the one on its line, else the comment lines right above."""
-    found = _class_source(cls)
-    if found is None:
-        return {}
-    source, node = found
-    comments: dict[int, str] = {}
-    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
-        if tok.type == tokenize.COMMENT:
-            comments[tok.start[0]] = tok.string.lstrip("#").strip()
-    lines = source.splitlines()
-    out: dict[str, str] = {}
-    for stmt in node.body:
-        if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)):
-            continue
-        end = stmt.end_lineno or stmt.lineno
-        own = [comments[n] for n in range(stmt.lineno, end + 1) if n in comments]
-        if own:
-            out[stmt.target.id] = " ".join(own)
-            continue
-        above: list[str] = []
-        n = stmt.lineno - 1
-        while n in comments and lines[n - 1].lstrip().startswith("#"):
-            above.insert(0, comments[n])
-            n -= 1
-        if above:
-            out[stmt.target.id] = " ".join(above)
-    return out
-
-
-_OPERATORS: dict[type, Callable[[Any, Any], Any]] = {
-    ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
-    ast.Pow: operator.pow, ast.Div: operator.truediv,
-}
-
-
-def _constant(node: ast.expr | None) -> float | None:
-    """The value of a constant arithmetic expression (1e9, 2**63 - 1, -1.0), else None."""
-    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) \
-            and not isinstance(node.value, bool):
-        return node.value
-    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
-        v = _constant(node.operand)
-        return None if v is None else -v
-    if isinstance(node, ast.BinOp) and type(node.op) in _OPERATORS:
-        a, b = _constant(node.left), _constant(node.right)
-        if a is None or b is None:
-            return None
-        return _OPERATORS[type(node.op)](a, b)  # type: ignore[no-any-return]
-    return None
-
-
-def _constant_ranges(cls: type) -> dict[str, tuple[float | None, float | None, str]]:
-    """Field -> (low, high, "[low, high)") from `check_range` calls with constant bounds."""
-    post_init = cls.__dict__.get("__post_init__")
-    if post_init is None:
-        return {}
-    try:
-        tree = ast.parse(textwrap.dedent(inspect.getsource(post_init)))
-    except (OSError, TypeError, SyntaxError):
-        return {}
-    out: dict[str, tuple[float | None, float | None, str]] = {}
-    for call in ast.walk(tree):
-        if not (isinstance(call, ast.Call) and getattr(call.func, "id", None) == "check_range"):
-            continue
-        if len(call.args) < 3 or not isinstance(call.args[1], ast.Constant):
-            continue
-        keywords = {k.arg: k.value for k in call.keywords}
-        bound = {i: call.args[i] if len(call.args) > i else keywords.get(key)
-                 for i, key in ((3, "low"), (4, "high"))}
-        low, high = _constant(bound[3]), _constant(bound[4])
-        if low is None and high is None:
-            continue
-        low_open = _is_true(keywords.get("low_open"))
-        high_open = _is_true(keywords.get("high_open"))
-        text = (("(" if low_open else "[") + _bound_text(bound[3], low, "-inf") + ", "
-                + _bound_text(bound[4], high, "inf") + (")" if high_open else "]"))
-        out[str(call.args[1].value)] = (low, high, text)
-    return out
-
-
-def _bound_text(node: ast.expr | None, value: float | None, missing: str) -> str:
-    if value is not None:
-        return f"{value}"
-    if node is None:
-        return missing
-    return ast.unparse(node).replace("self.", "")  # another field, e.g. alpha0
-
-
-def _is_true(node: ast.expr | None) -> bool:
-    return isinstance(node, ast.Constant) and node.value is True
 
 
 # --- a table for people ----------------------------------------------------------------------

@@ -2,9 +2,14 @@
 
 The ROS graph is no use for noticing a dead process: Fast DDS keeps a killed participant's
 endpoints in the graph until its participant lease (20 s) runs out. Liveliness is per
-writer: our lockstep publishers offer `LIVELINESS_LEASE` (`topics.QOS_ALIVE`), DDS asserts it
-on their behalf while the process lives, and a reader's liveliness-changed status says
-within about a lease when a writer is gone. A writer that is destroyed cleanly (the process
+writer: each lockstep process `announce`s itself with a writer on a liveliness-only topic
+(`/world/alive`, `/robot_<i>/alive`, `/pso/particle_<j>/alive`; std_msgs/Empty, never
+published) that offers `LIVELINESS_LEASE` (`topics.QOS_ALIVE`); DDS asserts it on the
+process's behalf while it lives, and a reader's liveliness-changed status says within about
+a lease when a writer is gone. The watch readers are on those topics only: a reader that
+hears of liveliness requests a finite lease, which a default-QoS publisher (infinite lease)
+does not offer, so on a data topic it would be an incompatible reader that such a publisher
+(`ros2 topic pub`) warns about. A writer that is destroyed cleanly (the process
 exits) leaves `alive_count` without entering `not_alive_count`; one whose lease ran out (a
 killed process, a cut link) enters `not_alive_count`.
 
@@ -15,12 +20,15 @@ polled with a zero timeout is a timed futex wait, which costs ~60 us here and, o
 machine, the rest of the caller's time slice. The take goes through each rclpy
 `EventHandler`'s Waitable API (`add_to_wait_set`, `is_ready`, `take_data`) with `_READY`, a
 stand-in wait set that reports the event ready, so rclpy still owns the events' lifetime.
+That is rclpy's internal protocol (Jazzy's): a watch checks at its creation that a take
+returns a status, and any later take that does not is an error, not a silent "nobody is
+lost" (`WatchBroken`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Hashable, Mapping
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,10 +37,13 @@ from rclpy.event_handler import (
     SubscriptionEventCallbacks,
 )
 from rclpy.node import Node
+from rclpy.publisher import Publisher
+from std_msgs.msg import Empty
 
-from swarm_ros.topics import QOS_WATCH, WATCH_LEASE
+from swarm_ros.topics import QOS_ALIVE, QOS_WATCH, WATCH_LEASE
 
-__all__ = ["Liveliness", "LivelinessWatch"]
+__all__ = ["Liveliness", "LivelinessWatch", "WatchBroken", "announce", "live_writers",
+           "others_alive"]
 
 _CAP = 10.0  # s: the longest `others_alive` waits for discovery
 
@@ -48,6 +59,24 @@ class _Ready:
 
 
 _READY = _Ready()
+
+
+class WatchBroken(RuntimeError):
+    """rclpy's event handlers no longer hand out a liveliness status this way."""
+
+
+def _take(handler: Any, topic: str) -> Any:
+    handler.is_ready(_READY)  # lets take_data take the current status
+    info = handler.take_data()
+    if info is None:
+        import rclpy
+
+        version = getattr(rclpy, "__version__", "?")
+        raise WatchBroken(
+            f"the liveliness watch took no status for {topic} from rclpy's EventHandler "
+            f"(rclpy {version}): its Waitable protocol changed, so lost robots could not be "
+            f"noticed; swarm_ros/liveliness.py needs updating for this rclpy")
+    return info
 
 
 @dataclass(frozen=True)
@@ -66,31 +95,39 @@ class Liveliness:
         return self.seen and self.alive == 0
 
 
+def announce(node: Node, topic: str) -> Publisher:
+    """A writer on the liveliness-only `topic` that says, while this process lives, that it
+    does (keep a reference: it is never published on)."""
+    return node.create_publisher(Empty, topic, QOS_ALIVE)
+
+
 class LivelinessWatch:
-    """Liveliness of the writers of each watched topic (key -> (message type, topic)).
+    """Liveliness of the writers of each watched liveliness-only topic (key -> topic).
 
     Each topic gets a reader of its own that requests `WATCH_LEASE`: only such a reader
-    hears of liveliness, and only writers offering at most that lease (ours: `QOS_ALIVE`)
-    match it, so writers with other QoS (a user's tool) are simply not watched. Its
-    messages are never taken (history depth 1); create the watch after the node's `Waiter`
+    hears of liveliness, and only writers offering at most that lease (`announce`) match
+    it. Nothing is ever taken (history depth 1); create the watch after the node's `Waiter`
     so that the lean wait set does not include these readers.
     """
 
-    def __init__(self, node: Node, topics: Mapping[Hashable, tuple[Any, str]],
+    def __init__(self, node: Node, topics: Mapping[Hashable, str],
                  interval: float = 0.05) -> None:
         self.node, self.interval = node, interval
         self.state: dict[Hashable, Liveliness] = {k: Liveliness() for k in topics}
         callbacks = SubscriptionEventCallbacks(liveliness=lambda _info: None,
                                                incompatible_qos=lambda _info: None)
         self._handlers: list[tuple[Hashable, Any]] = []
-        for key, (msg_type, topic) in topics.items():
-            sub = node.create_subscription(msg_type, topic, lambda _m: None, QOS_WATCH,
+        self._topics: dict[Hashable, str] = {}
+        for key, topic in topics.items():
+            sub = node.create_subscription(Empty, topic, lambda _m: None, QOS_WATCH,
                                            event_callbacks=callbacks, raw=True)
             handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
             handler = next(h for h in handlers if h.event_type ==
                            QoSSubscriptionEventType.RCL_SUBSCRIPTION_LIVELINESS_CHANGED)
             handler.add_to_wait_set(_READY)
+            _take(handler, topic)  # fails here, at start-up, if rclpy's protocol changed
             self._handlers.append((key, handler))
+            self._topics[key] = topic
         self._next = 0.0
 
     def poll(self, force: bool = False) -> list[Hashable]:
@@ -106,10 +143,7 @@ class LivelinessWatch:
         self._next = now + self.interval
         changed = []
         for key, handler in self._handlers:
-            handler.is_ready(_READY)  # lets take_data take the current status
-            info = handler.take_data()
-            if info is None:
-                continue
+            info = _take(handler, self._topics[key])
             old = self.state[key]
             alive, not_alive = int(info.alive_count), int(info.not_alive_count)
             lapses = old.lapses + max(0, not_alive - old.not_alive)
@@ -127,8 +161,39 @@ def _watchable(node: Node, topic: str) -> int:
                if info.qos_profile.liveliness_lease_duration.nanoseconds <= lease)
 
 
-def others_alive(node: Node, msg_type: Any, topic: str, window: float = 3.5) -> list[str]:
-    """The other live writers of `topic` seen within `window` wall seconds of discovery.
+def live_writers(domain: int, topics: Sequence[str],
+                 window: float = 3.5) -> dict[str, list[str]]:
+    """The live writers of each of `topics` on `domain` (graph names; only topics that have
+    some), as a fresh participant sees them within `window` wall seconds (see `others_alive`
+    for why 3.5 s). For refusing to start agents for robots that live agents already drive."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    found: dict[str, list[str]] = {}
+    try:
+        probe = rclpy.create_node("liveliness_probe", context=context,
+                                  start_parameter_services=False, enable_rosout=False)
+        watch = LivelinessWatch(probe, dict(enumerate(topics)), interval=0.0)
+        deadline = time.monotonic() + window
+        while time.monotonic() < deadline:
+            watch.poll(force=True)
+            time.sleep(0.02)
+        for key, topic in enumerate(topics):
+            if watch.state[key].alive:
+                infos = probe.get_publishers_info_by_topic(topic)
+                found[topic] = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
+                                ] or ["a node"]
+        probe.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    return found
+
+
+def others_alive(node: Node, topic: str, window: float = 3.5) -> list[str]:
+    """The other live writers of the liveliness-only `topic` (this node `announce`s itself
+    there) seen within `window` wall seconds of discovery.
 
     A fresh participant learns of some of the others only from their periodic announcements,
     every 3 s in Fast DDS (measured: a second agent found its rival 2.8-3.0 s after its
@@ -150,7 +215,7 @@ def others_alive(node: Node, msg_type: Any, topic: str, window: float = 3.5) -> 
         probe = rclpy.create_node("liveliness_probe", context=context,
                                   start_parameter_services=False,
                                   enable_rosout=False)
-        watch = LivelinessWatch(probe, {0: (msg_type, topic)}, interval=0.0)
+        watch = LivelinessWatch(probe, {0: topic}, interval=0.0)
         # The probe has found this node when it hears a writer of the topic alive: the
         # others are found alongside, more slowly on a loaded machine (other processes get
         # less time). So the wait goes on `window`, or three times as long as finding this

@@ -60,7 +60,12 @@ def parameter_overrides(node: Node) -> dict[str, Any]:
 
     Call it before declaring the node's own parameters.
     """
-    overrides: Mapping[str, Parameter] = getattr(node, "_parameter_overrides", {})
+    overrides = getattr(node, "_parameter_overrides", None)  # rclpy's (Jazzy) internal: no
+    if not isinstance(overrides, Mapping):  # public reader of them exists; never silently none
+        raise RuntimeError(
+            f"rclpy's Node no longer keeps its parameter overrides in _parameter_overrides (got "
+            f"{type(overrides).__name__}): the --ros-args -p values and parameter files could "
+            f"not be read; swarm_ros/parameters.py needs updating for this rclpy")
     return {name: p.value for name, p in overrides.items() if not node.has_parameter(name)}
 
 

@@ -31,8 +31,14 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
+from rclpy.subscription import Subscription
 
 __all__ = ["SERVICE_LATENCY", "SERVICE_PERIOD", "Waiter"]
+
+# As rclpy's executors do: a callback taking two arguments gets the message and its
+# MessageInfo (Jazzy's: source and reception timestamps and sequence numbers; no publisher
+# gid, so a subscriber cannot tell who sent a message).
+_WITH_INFO = Subscription.CallbackType.WithMessageInfo
 
 SERVICE_PERIOD = 0.01  # s: how often a busy node's waits include its services
 SERVICE_LATENCY = 0.05  # s: the longest wait without them
@@ -102,8 +108,12 @@ class Waiter:
         try:
             for pointer in ws.get_ready_entities("subscription"):
                 sub = self._by_pointer[pointer]
+                with_info = sub._callback_type is _WITH_INFO
                 while (info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                    sub.callback(info[0])
+                    if with_info:  # a callback of two arguments gets the MessageInfo too
+                        sub.callback(info[0], info[1])
+                    else:
+                        sub.callback(info[0])
                     taken += 1
             if serve:
                 for pointer in ws.get_ready_entities("service"):

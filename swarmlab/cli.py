@@ -14,11 +14,38 @@ __all__ = ["main"]
 Handler = Callable[[argparse.Namespace], int]
 
 
+def test_workers() -> int:
+    """Workers of the whole suite: one per core, at most 4 (with more, the ROS tests' start-up
+    deadlines are met less surely on a loaded machine: seen with 3 workers on 2 cores, a
+    restarted agent's start-up past its lost_timeout); `SWARM_TEST_WORKERS` if set (1: one
+    process, no workers)."""
+    given = os.environ.get("SWARM_TEST_WORKERS")
+    if given:
+        return max(1, int(given))
+    return min(4, os.cpu_count() or 1)
+
+
 def _cmd_test(args: argparse.Namespace) -> int:
     os.chdir(toolchain.ROOT)
-    argv = [sys.executable, "-m", "pytest", *args.pytest_args]
+    # The plug-ins a user installed are not the suite's: its tests install their own.
+    mine = str(toolchain.learners_dir())
+    os.environ["PYTHONPATH"] = os.pathsep.join(
+        p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and p != mine)
+    extra = list(args.pytest_args)
+    workers = test_workers()
+    if not extra and workers > 1:
+        # The whole suite: its files spread over workers, each file's tests on one worker
+        # (a file's tests share fixtures and names, e.g. the multi-host test's namespaces).
+        extra = ["-n", str(workers), "--dist", "loadfile"]
+    argv = [sys.executable, "-m", "pytest", *extra]
     os.execv(sys.executable, argv)
     return 0
+
+
+def _cmd_lint(_args: argparse.Namespace) -> int:
+    from swarmlab.lint import lint
+
+    return lint()
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -58,8 +85,19 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
 
 def _cmd_learners(args: argparse.Namespace) -> int:
-    from swarmlab.learners import list_learners
+    from swarmlab.learners import (
+        check_learners,
+        install_learners,
+        list_learners,
+        remove_learners,
+    )
 
+    if args.check:
+        return check_learners([*args.check, *args.names])
+    if args.install:
+        return install_learners(args.install)
+    if args.remove:
+        return remove_learners(args.remove)
     return list_learners(args)
 
 
@@ -89,9 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("test", help="run the test suite (pytest; extra arguments go to pytest)")
+    p = sub.add_parser("test", help="run the test suite (pytest; extra arguments go to pytest; "
+                       "without any, the whole suite on several workers)")
     p.add_argument("pytest_args", nargs=argparse.REMAINDER)
     p.set_defaults(handler=_cmd_test)
+
+    p = sub.add_parser("lint", help="the static checks: ruff and mypy (a CI step of its own)")
+    p.set_defaults(handler=_cmd_lint)
 
     p = sub.add_parser("run", help="a learning run: the world, one agent per robot, a recorder")
     add_run_arguments(p)
@@ -132,6 +174,15 @@ def build_parser() -> argparse.ArgumentParser:
                        "settings and defaults")
     p.add_argument("names", nargs="*", help="only these learners")
     p.add_argument("--brief", action="store_true", help="one line per learner")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--install", nargs="+", metavar="PATH", help="install plug-ins from "
+                       "these source folders into .learners/ (the source stays clean; "
+                       "their dependencies must be in the venv)")
+    which.add_argument("--remove", nargs="+", metavar="NAME", help="remove these installed "
+                       "plug-ins (distribution names, as --install printed them)")
+    which.add_argument("--check", nargs="+", metavar="NAME", help="drive these installed "
+                       "learners through a short run with random scans and report every "
+                       "protocol violation (exit 1), as Gymnasium's check_env")
     p.set_defaults(handler=_cmd_learners)
 
     from swarmlab.bag.cli import add_bag_arguments

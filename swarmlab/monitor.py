@@ -4,9 +4,16 @@ It runs inside `./swarm run` on the run's domain, in a context of its own, so on
 monitor several runs one after the other (tests do).
 
 An agent restarted from a checkpoint publishes again the evaluations it had reported after
-that checkpoint, with the same `evaluation` ids: the monitor keeps one Evaluation per robot
-and (kind, evaluation id), the latest, and counts the ones received again
-(`evaluations_redone`), so counts, completion and results are those of the evaluations run.
+that checkpoint, from the id after the checkpoint's on (an agent numbers its evaluations 1,
+2, ... and never goes back, so an id at or below one received is such a re-run): the
+monitor drops what its predecessor reported after the checkpoint (`restarting`, told by the
+supervisor; else from that id on), counts them
+(`evaluations_redone`), and keeps the new ones, so counts, completion and results are those
+of the evaluations run. The ids of the two runs need not match: one the restarted agent
+found interrupted is run again under the next id (`evaluations_interrupted`).
+A personal best is counted only if it is well formed (`best_problem`: the channel of its
+topic, the learner's dimension, finite, its iteration within the run); the others are
+dropped and counted (`bests_rejected`).
 """
 
 from __future__ import annotations
@@ -25,8 +32,9 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from swarm_msgs.msg import Evaluation, ParticleBest
 
-from robot_agent.core.learner import learner
+from robot_agent.core.learner import SharedBest, best_limits, best_problem, learner
 from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic
+from swarmlab.bag.series import skipped_ids
 
 __all__ = ["Monitor", "Progress"]
 
@@ -49,29 +57,41 @@ class Monitor:
         self.executor.add_node(self.node)
         self.evaluations: list[list[Evaluation]] = [[] for _ in range(robots)]
         # Per robot: (kind, evaluation id) -> its place in `evaluations[robot]`.
-        self._places: list[dict[tuple[str, int], int]] = [{} for _ in range(robots)]
         self.redone = [0] * robots  # evaluations received again (from a restarted agent)
+        # Robot -> the last evaluation id of the checkpoint its restarted agent resumes from.
+        self.restart_floor: dict[int, int] = {}
         self.bests: dict[int, dict[int, float]] = defaultdict(dict)  # iteration -> particle
         self.status: dict[str, str] = {}
         self._evaluation_subs = {
             i: self.node.create_subscription(Evaluation, evaluation_topic(i),
                                              partial(self._on_evaluation, i), QOS)
             for i in self.robot_ids}
+        self.best_limits = best_limits(self.settings)
+        self.rejected_bests = 0  # malformed bests heard, not counted (`best_problem`)
         for j in range(self.spec.channels(self.settings)):
-            self.node.create_subscription(ParticleBest, particle_topic(j), self._on_best, QOS)
+            self.node.create_subscription(ParticleBest, particle_topic(j),
+                                          partial(self._on_best, j), QOS)
         self.node.create_subscription(DiagnosticStatus, STATUS, self._on_status, 10)
 
     def _on_evaluation(self, robot: int, msg: Evaluation) -> None:
-        key = (msg.kind, int(msg.evaluation))
-        place = self._places[robot].get(key)
-        if place is None:
-            self._places[robot][key] = len(self.evaluations[robot])
-            self.evaluations[robot].append(msg)
-        else:  # run again by a restarted agent: the latest stands, counted once
-            self.evaluations[robot][place] = msg
-            self.redone[robot] += 1
+        records = self.evaluations[robot]
+        k = int(msg.evaluation)
+        if records and k <= int(records[-1].evaluation):  # a restarted agent runs again
+            # What its predecessor reported after the checkpoint (`restarting`; without one,
+            # from this id on) is superseded: counted once, as run again.
+            cut = min(self.restart_floor.pop(robot, k - 1), k - 1)
+            kept = [e for e in records if int(e.evaluation) <= cut]
+            self.redone[robot] += len(records) - len(kept)
+            records[:] = kept
+        records.append(msg)
 
-    def _on_best(self, msg: ParticleBest) -> None:
+    def _on_best(self, channel: int, msg: ParticleBest) -> None:
+        best = SharedBest(int(msg.particle), int(msg.iteration),
+                          np.asarray(msg.position, dtype=np.float64), float(msg.fitness),
+                          int(msg.evaluations))
+        if best_problem(best, (channel,), **self.best_limits) is not None:
+            self.rejected_bests += 1  # garbage never counts as an iteration
+            return
         self.bests[msg.iteration][msg.particle] = msg.fitness
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
@@ -95,9 +115,20 @@ class Monitor:
         every Evaluation it publishes reaches this monitor, even if it dies right after)."""
         return all(self._evaluation_subs[i].get_publisher_count() > 0 for i in robots)
 
-    def has_all_up_to(self, robot: int, evaluation: int) -> bool:
-        """Whether every one of `robot`'s evaluations with ids 1..`evaluation` is in."""
-        return sum(int(e.evaluation) <= evaluation for e in self.evaluations[robot]) >= evaluation
+    def has_all_up_to(self, robot: int, evaluation: int, skipped: int = 0) -> bool:
+        """Whether every one of `robot`'s evaluations with ids 1..`evaluation` is in, but for
+        `skipped` ids that were never reported (an interrupted evaluation runs again under a
+        new id)."""
+        have = sum(int(e.evaluation) <= evaluation for e in self.evaluations[robot])
+        return have >= evaluation - skipped
+
+    def restarting(self, robot: int, reported: int) -> int:
+        """`robot`'s agent is restarted from a checkpoint that had reported evaluations up to
+        id `reported` (0: from scratch): what it reports again supersedes every evaluation
+        received after that id (its ids may differ from its predecessor's where it finds one
+        interrupted). How many of those have been received so far."""
+        self.restart_floor[robot] = reported
+        return self.reported_after(robot, reported)
 
     def reported_after(self, robot: int, evaluation: int) -> int:
         """How many of `robot`'s evaluations received so far have an id above `evaluation`."""
@@ -189,6 +220,11 @@ class Monitor:
                                           for k, v in self.status.items()
                                           if k.startswith("rejected_")},
                     "evaluations_received": [len(e) for e in self.evaluations],
+                    # Ids never reported: evaluations interrupted (the robot froze or was
+                    # parked part way) and run again under a new id, not scored.
+                    "evaluations_interrupted": [skipped_ids(e.evaluation for e in ev)
+                                                for ev in self.evaluations],
+                    "bests_rejected": self.rejected_bests,
                     "evaluations_expected": [int(n) for n in self.expected],
                     # The world's counts: robots lost (their agent gone) and taken back.
                     "robots_lost": [int(self.status.get(f"lost_robot_{i}", 0))

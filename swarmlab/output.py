@@ -29,7 +29,7 @@ from typing import IO, Any
 
 from swarmlab.procs import _PARENT_DEATH_EXEC, ProcessGroup, Spawned
 
-__all__ = ["TAIL_LINES", "RunLog", "Tail", "TeeGroup", "death_cause", "death_report",
+__all__ = ["TAIL_LINES", "RunLog", "Tail", "TeeGroup", "death_cause", "death_report", "stuck_cause",
            "write_error"]
 
 TAIL_LINES = 20  # kept in memory per process
@@ -37,6 +37,9 @@ _SHOWN = 10  # of them, in a death report
 _F_SETPIPE_SZ = 1031  # Linux fcntl
 _PIPE_SIZE = 1 << 20  # bytes: the default /proc/sys/fs/pipe-max-size
 _LONGEST_LINE = 4096  # bytes; a longer line is cut into pieces in memory (not in the log)
+# faulthandler's stack dump when a watchdog's deadline passed (swarm_common.watchdog).
+_STUCK = re.compile(r"^Timeout \((\d+:\d\d:\d\d)(\.\d+)?\)!$")
+_FRAME = re.compile(r'^\s*File "(.*)", line (\d+) in (\S+)$')
 _DISK_FULL = re.compile(r"No space left on device|ENOSPC|Errno 28\b|Disk quota exceeded")
 _EXCEPTION = re.compile(r"^([A-Za-z_][\w.]*(Error|Exception|Exit|Interrupt|Warning)|"
                         r"[A-Za-z_][\w.]*\.[A-Z]\w*)(: .*)?$")
@@ -191,6 +194,38 @@ def death_cause(code: int | None, lines: Sequence[str], log_error: OSError | Non
     return "; ".join(causes)
 
 
+def stuck_cause(log: Path | None) -> str:
+    """What a watchdog's stack dump at the end of `log` says ("" if there is none): the stage
+    it was stuck in, for how long, and the innermost function of the main thread."""
+    from swarm_common.watchdog import STAGE_PREFIX
+
+    if log is None:
+        return ""
+    try:
+        if not log.is_file():  # e.g. a log pointed at /dev/full: reading it never ends
+            return ""
+        with open(log, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 65536))
+            lines = f.read(65536).decode(errors="replace").splitlines()
+    except OSError:
+        return ""
+    heads = [i for i, line in enumerate(lines) if _STUCK.match(line.strip())]
+    if not heads:
+        return ""
+    dump = lines[heads[-1]:]
+    match = _STUCK.match(dump[0].strip())
+    assert match is not None
+    frames = [m.groups() for line in dump[1:] if (m := _FRAME.match(line))]
+    stage = next((func[len(STAGE_PREFIX):] for _, _, func in frames
+                  if func.startswith(STAGE_PREFIX)), "a stage")
+    where = ""
+    if frames:
+        path, line, func = frames[0]
+        where = f" inside {func} ({Path(path).name}:{line})"
+    return (f"stuck in {stage} for {match.group(1)}{where}: its watchdog ended it "
+            f"(watchdog_timeout; the stacks are in its log)")
+
+
 def death_report(dead: Sequence[Spawned], group: ProcessGroup, note: str = "") -> str:
     """Which processes died, how, why (as far as can be seen) and their last lines."""
     parts = []
@@ -205,7 +240,7 @@ def death_report(dead: Sequence[Spawned], group: ProcessGroup, note: str = "") -
                      if log_error is not None else f"the end of its log ({m.log_path}):")
         else:
             lines, where = _read_tail(m.log_path)
-        cause = death_cause(code, lines, log_error)
+        cause = stuck_cause(m.log_path) or death_cause(code, lines, log_error)
         shown = "\n    ".join(lines) if lines else "(no output)"
         parts.append(f"{m.name} (pid {m.pid}) exited with code {code}"
                      f"{f' ({cause})' if cause else ''}; {where}\n    {shown}")

@@ -1,100 +1,42 @@
 """The parts of a run and the supervision of its agents.
 
-A run may be split over hosts (`RunPart`): `--part world` starts the world, the recorder and
-the monitor, `--part agents --robot-ids I,J` some of the agents, each part with its own run
-folder, all on the `--domain` that every host is given. `LocalAgents` supervises the agents
-that this part starts: with `--max-restarts N`, a dead agent is restarted from its last
-checkpoint, N times in all, each restart logged with its cause and listed in result.json.
+A run may be split over hosts (`swarmlab.spec.RunPart`): `--part world` starts the world,
+the recorder and the monitor, `--part agents --robot-ids I,J` some of the agents, each part
+with its own run folder, all on the `--domain` that every host is given. `LocalAgents`
+supervises the agents that this part starts: with `--max-restarts N`, a dead agent is
+restarted from its last checkpoint, N times in all, each restart logged with its cause and
+listed in result.json.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import json
+import os
+import signal
+import subprocess
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from robot_agent.core.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from robot_agent.core.learner import learner
-from swarm_common.config import ConfigError
+from swarmlab.fingerprint import publish, wait_for_world
 from swarmlab.monitor import Monitor
-from swarmlab.procs import DOMAIN_IDS, ProcessGroup, Restarts, Spawned, exit_cause
+from swarmlab.procs import ProcessGroup, Restarts, Spawned, exit_cause
+from swarmlab.spec import RunPart, RunSpec
 
-if TYPE_CHECKING:
-    from swarmlab.spec import RunSpec
+__all__ = ["NO_RESTART", "LocalAgents", "LostWatch", "PartRefused", "agents_result",
+           "start_part", "write_pids"]
 
-__all__ = ["PARTS", "LocalAgents", "RunPart", "agents_result", "part_from_args", "start_part",
-           "write_pids"]
-
-PARTS = ("all", "world", "agents")
+# Exit codes of an agent that a restart would not mend (robot_agent's): 2 it refused its
+# settings (or its robot is driven by another agent), 3 it found no world (none came, or
+# it went away), 4 its learner failed (a restart would replay the same steps).
+NO_RESTART = {2: "it refused to start", 3: "it found no world", 4: "its learner failed"}
 # An agent that exited 0 in an agents part: how long its last Evaluations may take to arrive.
 _SETTLE = 2.0  # s
 VIEW = "view"  # the live viewer's process name (--view)
-
-
-@dataclass(frozen=True)
-class RunPart:
-    """What of a run this process starts, and on which ROS domain.
-
-    `name`: "all" (world, recorder, every agent), "world" (world, recorder, monitor; the
-    agents run elsewhere) or "agents" (`robot_ids`, default every robot). `domain` None: a
-    leased free domain; else that id, shared with the other parts of the run on this host.
-    `discovery`: "localhost" or "subnet". `max_restarts`: restarts of dead agents in all.
-    """
-
-    name: str = "all"
-    robot_ids: tuple[int, ...] | None = None
-    domain: int | None = None
-    discovery: str = "localhost"
-    max_restarts: int = 0
-
-    def agents(self, robots: int) -> list[int]:
-        """The robots whose agents this part starts."""
-        if self.name == "world":
-            return []
-        return list(self.robot_ids) if self.robot_ids is not None else list(range(robots))
-
-
-
-def part_from_args(args: argparse.Namespace) -> RunPart:
-    """The part of the run this host starts (`--part`, `--robot-ids`, `--domain`, ...), or
-    ConfigError naming the bad combination."""
-    name = getattr(args, "part", "all")
-    ids_text = getattr(args, "robot_ids", None)
-    domain = getattr(args, "domain", None)
-    discovery = getattr(args, "discovery", None)
-    max_restarts = getattr(args, "max_restarts", 0)
-    if name != "all" and domain is None:
-        raise ConfigError(f"--part {name} needs --domain N: the ROS domain id that every host "
-                          f"of the run is given (e.g. --domain 42)")
-    if domain is not None and domain not in DOMAIN_IDS:
-        raise ConfigError(f"--domain {domain}: expected a ROS domain id in 0-232 (0-101 work "
-                          f"with every DDS implementation)")
-    if max_restarts < 0:
-        raise ConfigError(f"--max-restarts {max_restarts}: expected 0 or more")
-    robot_ids = None
-    if ids_text is not None:
-        if name != "agents":
-            raise ConfigError(f"--robot-ids is for --part agents only (the agents to start on "
-                              f"this host), not --part {name}")
-        try:
-            robot_ids = tuple(int(t) for t in ids_text.split(","))
-        except ValueError:
-            raise ConfigError(f"--robot-ids {ids_text}: expected robot indices separated by "
-                              f"commas, e.g. --robot-ids 2,3") from None
-        bad = [i for i in robot_ids if not 0 <= i < args.robots]
-        if bad:
-            raise ConfigError(f"--robot-ids {ids_text}: robot {bad[0]} does not exist; the "
-                              f"robots are 0-{args.robots - 1} (--robots {args.robots})")
-        if len(set(robot_ids)) != len(robot_ids):
-            raise ConfigError(f"--robot-ids {ids_text}: a robot named twice")
-    if discovery is None:
-        discovery = "localhost" if domain is None else "subnet"
-    return RunPart(name, robot_ids, domain, discovery, max_restarts)
-
 
 
 class LocalAgents:
@@ -117,6 +59,9 @@ class LocalAgents:
         self.finished: set[str] = set()  # agents part: exited 0 with every Evaluation in
         self.view_ended = False  # the live viewer (--view) exited
         self._pending: dict[str, dict[str, Any]] = {}  # process name -> its restart's record
+        self.killed: dict[str, str] = {}  # process name -> why the run killed it
+        self.fingerprint_pub: Any = None  # the run's fingerprint (world part), while it runs
+        self.spawned_at: dict[int, float] = {}  # robot -> when its agent was (re)started
 
     def argv(self, robot: int, resume: Path | None = None) -> list[str]:
         argv = ["robot_agent", *self.spec.agent_argv(robot),
@@ -130,6 +75,7 @@ class LocalAgents:
             self.checkpoints.mkdir(parents=True, exist_ok=True)
         for i in robots:
             self.robot_of[f"agent_{i}"] = i
+            self.spawned_at[i] = time.monotonic()
             self.group.spawn(f"agent_{i}", self.argv(i))
 
     def all_finished(self) -> bool:
@@ -154,6 +100,8 @@ class LocalAgents:
                 fatal.append(m)
             elif self.part.name == "agents" and m.popen.returncode == 0 and self._in(robot):
                 self.finished.add(m.name)
+            elif m.popen.returncode in NO_RESTART:
+                fatal.append(m)
             elif self.restarts.schedule(m):
                 self._note_death(m, robot, wall)
             else:
@@ -170,15 +118,18 @@ class LocalAgents:
     def _note_death(self, m: Spawned, robot: int, wall: float) -> None:
         code = m.popen.returncode
         sim = self.monitor.sim_time()
+        cause = exit_cause(code)
+        if m.name in self.killed:
+            cause += f" by the run: {self.killed.pop(m.name)}"
         record: dict[str, Any] = {
             "robot": robot, "process": m.name, "pid": m.pid, "exit_code": code,
-            "cause": exit_cause(code), "wall_time_s": wall, "sim_time_s": sim,
+            "cause": cause, "wall_time_s": wall, "sim_time_s": sim,
             "resumed_from": None, "checkpoint": None, "evaluations_redone": None,
             "restarted_pid": None, "log": None}
         self.records.append(record)
         self._pending[m.name] = record
         r = self.restarts
-        self.say(f"{m.name} (pid {m.pid}) {exit_cause(code)} at wall {wall:.1f} s, sim "
+        self.say(f"{m.name} (pid {m.pid}) {cause} at wall {wall:.1f} s, sim "
                  f"{sim:.1f} s: restart {r.used} of {r.limit} (--max-restarts) in {r.delay} s")
 
     def restart_due(self) -> bool:
@@ -198,14 +149,16 @@ class LocalAgents:
                     why = f"its checkpoint cannot be read: {exc}"
                 else:
                     reported = _reported(checkpoint)
-                    if self.monitor.has_all_up_to(robot, reported):
+                    skipped = int(checkpoint.state.scalars.get("interrupted", 0))
+                    if self.monitor.has_all_up_to(robot, reported, skipped):
                         resume, label = path, dict(checkpoint.label)
                     else:  # they would never come again: the run could not complete
                         why = (f"the monitor missed some of the {reported} evaluations before "
                                f"its checkpoint")
                         reported = 0
-            redone = self.monitor.reported_after(robot, reported)
+            redone = self.monitor.restarting(robot, reported)
             new = self.group.respawn(m, self.argv(robot, resume), self.restarts.log_name(m))
+            self.spawned_at[robot] = time.monotonic()
             record.update(resumed_from=label, checkpoint=str(resume) if resume else None,
                           evaluations_redone=redone, restarted_pid=new.pid,
                           log=str(new.log_path))
@@ -224,10 +177,81 @@ class LocalAgents:
         return names
 
     def budget_note(self, dead: list[Spawned]) -> str:
-        if self.restarts.limit == 0 or not any(m.name in self.robot_of for m in dead):
+        notes = [f"the run killed {m.name}: {self.killed[m.name]}" for m in dead
+                 if m.name in self.killed]
+        unmendable = [f"{m.name} is not restarted: {NO_RESTART[m.popen.returncode]}"
+                      for m in dead if m.name in self.robot_of
+                      and m.popen.returncode in NO_RESTART]
+        if unmendable and self.restarts.limit:
+            notes += unmendable
+        elif self.restarts.limit and any(m.name in self.robot_of for m in dead):
+            notes.append(f"the restart budget is spent (--max-restarts {self.restarts.limit}: "
+                         f"{self.restarts.used} of {self.restarts.limit} used)")
+        return "; ".join(notes)
+
+    def kill_frozen(self, robot: int, why: str) -> bool:
+        """SIGKILL `robot`'s agent if this part runs it and it is alive (it then dies like
+        any agent: restarted while the budget lasts, else the run ends); whether it did."""
+        name = f"agent_{robot}"
+        if name not in self.robot_of:
+            return False
+        member = next((m for m in self.group.members if m.name == name), None)
+        if member is None or member.popen.poll() is not None or self.restarts.waiting(member):
+            return False
+        self.killed[name] = why
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(member.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            member.popen.wait(timeout=5.0)
+        return True
+
+
+class LostWatch:
+    """Robots the world reports lost (its status' `lost`) for `timeout` wall seconds while
+    their evaluations are not all in: an agent of this part that is still alive is frozen
+    or hung and is killed (then restarted or reported like a death); one elsewhere ends the
+    run. Says on the terminal what it waits for while a robot is lost."""
+
+    def __init__(self, monitor: Monitor, crew: LocalAgents, timeout: float,
+                 say: Callable[[str], None], startup: float = 60.0) -> None:
+        self.monitor, self.crew, self.timeout, self.say = monitor, crew, timeout, say
+        # An agent of this part just (re)started is not judged before its start-up deadline
+        # (its own watchdog_timeout) has passed: until its first command its robot is lost.
+        self.startup = startup
+        self.since: dict[int, float] = {}  # robot -> when it was first seen lost, while it is
+
+    def lost(self) -> set[int]:
+        text = self.monitor.status.get("lost", "none")
+        return set() if text in ("", "none") else {int(t) for t in text.split(",")}
+
+    def check(self) -> str:
+        """A report that ends the run, or ""."""
+        if not self.timeout:
             return ""
-        return (f"the restart budget is spent (--max-restarts {self.restarts.limit}: "
-                f"{self.restarts.used} of {self.restarts.limit} used)")
+        now = time.monotonic()
+        lost = {r for r in self.lost() if not self.monitor.robot_complete(r)}
+        for robot in set(self.since) - lost:
+            del self.since[robot]
+        for robot in sorted(lost - set(self.since)):
+            self.since[robot] = now
+            self.say(f"robot {robot} is lost (the world has no live agent for it): waiting up "
+                     f"to lost_timeout = {self.timeout:g} s for it to come back")
+        for robot, since in sorted(self.since.items()):
+            spawned = self.crew.spawned_at.get(robot)
+            if spawned is not None:
+                since = max(since, spawned + self.startup)
+            if now - since < self.timeout:
+                continue
+            del self.since[robot]
+            why = (f"its robot was lost for {self.timeout:g} s (lost_timeout) while the process "
+                   f"lived: frozen or hung")
+            if self.crew.kill_frozen(robot, why):
+                self.say(f"agent_{robot} {why}: killed")
+                continue
+            return (f"robot {robot} was lost for over lost_timeout = {self.timeout:g} s and did "
+                    f"not come back (its agent, run elsewhere, is frozen, hung, cut off or "
+                    f"gone), so the run was stopped: it cannot complete without it")
+        return ""
 
 
 def _reported(checkpoint: Checkpoint) -> int:
@@ -251,10 +275,50 @@ def agents_result(monitor: Monitor, spec: RunSpec, config: dict[str, Any], wall:
             "evaluations_expected": [int(config["expected_evaluations"][i]) for i in robots]}
 
 
+class PartRefused(Exception):
+    """This part starts nothing: `refused` (its settings are not its world part's, or its
+    robots are driven already: exit code 2), or no world part came (a failed run)."""
+
+    def __init__(self, message: str, refused: bool) -> None:
+        super().__init__(message)
+        self.refused = refused
+
+
+def _check_agents_part(monitor: Monitor, part: RunPart, robots: list[int],
+                       config: dict[str, Any], fp: dict[str, Any],
+                       stop_asked: Callable[[], bool], say: Callable[[str], None]) -> None:
+    """Before an agents part starts any agent: its world part is there with the same run
+    fingerprint, and none of its robots is driven by a live agent already."""
+    from swarm_ros.liveliness import live_writers
+    from swarm_ros.topics import alive_topic
+
+    timeout = float(config["server"]["startup_timeout"])
+    say(f"waiting up to startup_timeout = {timeout:g} s for the world part's fingerprint on "
+        f"ROS domain {part.domain}")
+    line = wait_for_world(monitor.node, monitor.spin, fp, timeout, stop_asked)
+    if line:
+        raise PartRefused(line, refused="differ" in line)
+    driven = live_writers(monitor.node.context.get_domain_id(), [alive_topic(i) for i in robots])
+    if driven:
+        taken = "; ".join(f"robot {t.split('/')[1].split('_')[1]} by {', '.join(names)}"
+                          for t, names in driven.items())
+        raise PartRefused(f"robots of --robot-ids are driven already on ROS domain "
+                          f"{part.domain}: {taken}: give this part other --robot-ids",
+                          refused=True)
+
+
 def start_part(spec: RunSpec, out: Path, config: dict[str, Any], part: RunPart,
                group: ProcessGroup, crew: LocalAgents, monitor: Monitor,
-               stop_asked: Callable[[], bool], say: Callable[[str], None]) -> None:
-    """Start this part's processes: the recorder, the world and the agents, as it has them."""
+               stop_asked: Callable[[], bool], say: Callable[[str], None],
+               fp: dict[str, Any] | None = None) -> None:
+    """Start this part's processes: the recorder, the world and the agents, as it has them.
+
+    A world part (or a whole run) first publishes the run's fingerprint `fp`; an agents part
+    first checks it (`_check_agents_part`) and raises PartRefused, starting nothing."""
+    if fp is not None and part.name != "agents":
+        crew.fingerprint_pub = publish(monitor.node, fp)  # kept while the run lasts
+    if fp is not None and part.name == "agents":
+        _check_agents_part(monitor, part, part.agents(spec.robots), config, fp, stop_asked, say)
     if part.name != "agents" and spec.view:
         page, ws = spec.view
         group.spawn(VIEW, ["swarmlab", "view", "--http-port", str(page), "--port", str(ws)])

@@ -296,6 +296,8 @@ class ProcessGroup:
             for m in alive:
                 try:
                     os.kill(m.pid, sig)
+                    if sig != signal.SIGKILL:  # a stopped (SIGSTOP) member takes it only so
+                        os.kill(m.pid, signal.SIGCONT)
                 except ProcessLookupError:
                     pass
             deadline = time.monotonic() + wait

@@ -3,7 +3,8 @@
     python -m swarmlab.recorder --bag RUN_DIR/bag --robots N [--particles P]
         [--record all|learning] [--info RUN_DIR/run_info.yaml] [--flush-every 1.0]
 
-Subscriptions are raw: the serialised bytes go into the bag untouched. The first message of
+Subscriptions are raw: the serialised bytes go into the bag untouched, once they are known
+to decode as the topic's declared type (below). The first message of
 the bag is `/run/info` (swarm_msgs/RunInfo from --info, logged at time 0), also published
 latched on /run/info for live inspectors. Topic sets (see `recorded_topics`):
 
@@ -17,6 +18,28 @@ every scan and /clock), which a lockstep world keeps within 50 steps of
 (`sim_server.pacing`): a recorder starved of CPU slows the run instead of losing the oldest
 messages. A stopped recorder (SIGSTOP) holds the run for the world's `recorder_timeout`
 (10 s), after which the world steps on without it.
+
+What is not written: bytes that do not decode as the topic's type (a foreign participant's
+other message type on our topic name, garbage, a truncated message). They are counted per
+topic, warned of (rate-limited, naming the topic), and the first few per topic are kept in
+`BAG/undecodable.jsonl` (topic, type, size, the simulated time they came at, the bytes in
+hex). Kept beside the bag, not in it: so every message in the bag decodes as its topic's
+type for every reader (and `ros2 bag play` never replays foreign bytes into a live graph),
+the bag's topics stay those of the run, and a flood costs a counter, not the bag's size.
+Decoding: the per-step types (scans, commands, /clock, /world/poses, /world/applied:
+hundreds a second) are checked by their layout (`swarm_ros.cdr` for scans and commands; a
+few microseconds a message, against the recorder's 70-85); what is not in that plain
+form, and the low-rate topics, must decode with both rclpy's deserialize_message (what a
+ROS subscriber decodes with) and rosbags' deserialiser (what the bag tools read with; it
+also refuses trailing bytes, which rclpy accepts), see `swarmlab.bag.record`.
+
+What is missing: the recorder follows the step sequence of each robot's scans and of
+/clock, and notes every gap (steps it never received: a recorder stopped past the world's
+`recorder_timeout` loses what the publishers' history no longer holds), with a warning. At
+its close (and at each flush that has news) it writes `BAG/recording.json`: the messages
+and last step of each paced topic, the gaps (steps, sim-time window), the steps missing
+and the undecodable counts per topic; `swarmlab.bag.record.recording_report` reads it for
+the run's result.json.
 
 Time axis: a message is logged at its own simulated time, read from the first bytes of its
 CDR payload (every recorded type but DiagnosticStatus starts with a Header or a Time);
@@ -38,6 +61,7 @@ from __future__ import annotations
 import argparse
 import functools
 import importlib
+import json
 import signal
 import struct
 import sys
@@ -56,10 +80,20 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import RunInfo
 
+from sim_server.world.config import WorldConfig
 from swarm_ros import topics as t
 from swarm_ros.topics import LATCHED, PROGRESS_QOS, RECORDER_PROGRESS, RUN_INFO
 from swarmlab.bag.definitions import lab_typestore
 from swarmlab.bag.errors import BagError
+from swarmlab.bag.record import (
+    PROXIMITY,
+    RECORDING_FILE,
+    UNDECODABLE_FILE,
+    StepTracker,
+    check_payload,
+    clock_step,
+    missing_steps,
+)
 from swarmlab.bag.writer import BagWriter, offered_qos
 
 __all__ = ["RecordedTopic", "Recorder", "load_run_info", "main", "recorded_topics"]
@@ -69,6 +103,8 @@ _RUN_INFO_FIELDS = {"run_id": str, "seed": int, "algorithm": str, "robots": int,
 _STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
 _STAMP = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}  # by the CDR endianness byte
 _PROGRESS_EVERY = 16  # paced messages between progress reports (4 robots: ~3 steps)
+_KEEP_UNDECODABLE = 10  # per topic, in undecodable.jsonl
+_KEEP_BYTES = 4096  # of each of them
 
 
 @dataclass(frozen=True)
@@ -90,12 +126,15 @@ def recorded_topics(robots: int, particles: int, record: str) -> list[RecordedTo
     out += [RecordedTopic(t.particle_topic(j), "swarm_msgs/msg/ParticleBest")
             for j in range(particles)]  # the learner's exchange channels (PSO: particles)
     out.append(RecordedTopic(t.STATUS, _STATUS, depth=10, transient_local=False))
+    out.append(RecordedTopic(t.INCIDENTS, "swarm_msgs/msg/Incident"))  # what the world refused
     if record == "all":
         out += [RecordedTopic(t.proximity_topic(i), "swarm_msgs/msg/ProximityScan")
                 for i in range(robots)]
         out += [RecordedTopic(t.wheels_topic(i), "swarm_msgs/msg/WheelSpeeds")
                 for i in range(robots)]
         out.append(RecordedTopic(t.POSES, "geometry_msgs/msg/PoseArray"))
+        # What drove each robot, whoever sent it: the bag's record of what happened.
+        out.append(RecordedTopic(t.APPLIED, "swarm_msgs/msg/AppliedCommands"))
         out.append(RecordedTopic("/clock", "rosgraph_msgs/msg/Clock", depth=10,
                                  transient_local=False))
     return out
@@ -140,9 +179,24 @@ def _serialise_run_info(info: dict[str, Any]) -> bytes:
     return bytes(store.serialize_cdr(msg, "swarm_msgs/msg/RunInfo"))
 
 
+@functools.cache
 def _message_class(msgtype: str) -> Any:
     package, _, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def _control_period_ns(info: dict[str, Any]) -> int:
+    """The world's control period (ns) from the run's configuration, else its default."""
+    period = WorldConfig().control_period
+    try:
+        config = yaml.safe_load(info.get("config_yaml") or "") or {}
+    except yaml.YAMLError:
+        config = {}
+    world = config.get("world") if isinstance(config, dict) else None
+    value = world.get("control_period") if isinstance(world, dict) else None
+    if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
+        period = float(value)
+    return max(1, round(period * 1e9))
 
 
 class Recorder(Node):
@@ -156,6 +210,10 @@ class Recorder(Node):
         self.counts: dict[str, int] = {}
         self.total = 0  # messages written
         self.failed: BagError | None = None  # a write failed (disk full): stop recording
+        self.undecodable: dict[str, int] = {}  # topic -> messages not written: not its type
+        self._store = lab_typestore()
+        self._period_ns = _control_period_ns(info)
+        self._news = False  # a gap or an undecodable message since recording.json was written
         self._last_flush = time.monotonic()
         self._cpu0, self._wall0 = time.process_time(), time.monotonic()
         run_info = RunInfo(**info)  # header stamp 0: the run's start
@@ -189,6 +247,10 @@ class Recorder(Node):
         paced = {t.proximity_topic(i) for i in range(robots)} | {"/clock"}
         self._paced = {self.connections[topic.name].id: -1 for topic in topics
                        if topic.name in paced}
+        # The step sequence of each of them (scans from step 0; /clock from its first).
+        self._steps = {self.connections[topic.name].id: StepTracker(
+            topic.name, from_zero=topic.msgtype == PROXIMITY) for topic in topics
+            if topic.name in paced}
         self._until_progress = _PROGRESS_EVERY
         self.progress_pub = (self.create_publisher(Clock, RECORDER_PROGRESS, PROGRESS_QOS)
                              if self._paced else None)
@@ -232,9 +294,15 @@ class Recorder(Node):
         if self.progress_pub is not None:  # recording from here on: the world may wait for it
             self.progress_pub.publish(self.progress)  # (time 0)
 
+    def _decode(self, msgtype: str, data: bytes) -> Any:
+        """Decode with rclpy and with rosbags; raises if either refuses."""
+        deserialize_message(data, _message_class(msgtype))
+        return self._store.deserialize_cdr(data, msgtype)
+
     def _on_stamped(self, conn: Any, data: bytes) -> None:
-        if len(data) < 12:  # too short for a stamp (a foreign writer?): keep it, at "now"
-            self._write(conn, self.latest, data)
+        ok, step = check_payload(conn.msgtype, data, self._decode)
+        if not ok or len(data) < 12:  # (every decodable stamped type has a stamp)
+            self._reject(conn, data)
             return
         sec, nsec = _STAMP[data[1] & 1].unpack_from(data, 4)
         stamp = max(0, sec * 1_000_000_000 + nsec)
@@ -242,6 +310,14 @@ class Recorder(Node):
             self.latest = stamp
         self._write(conn, stamp, data)
         if conn.id in self._paced:
+            gap = self._steps[conn.id].see(
+                step if step >= 0 else clock_step(stamp, self._period_ns), stamp)
+            if gap is not None:
+                self._news = True
+                self.get_logger().warning(
+                    f"{gap.topic}: steps {gap.first}-{gap.last} never arrived ({gap.steps} "
+                    f"steps before t = {gap.before_ns * 1e-9:.3f} s): the record misses them",
+                    throttle_duration_sec=5.0)
             self._paced[conn.id] = stamp
             self._until_progress -= 1
             if self._until_progress <= 0:
@@ -258,7 +334,12 @@ class Recorder(Node):
 
     def _on_status(self, conn: Any, data: bytes) -> None:
         stamp = self.latest  # once a second: cheap enough to decode for the world's time
-        status = deserialize_message(data, DiagnosticStatus)
+        try:
+            status = deserialize_message(data, DiagnosticStatus)
+            self._store.deserialize_cdr(data, _STATUS)
+        except Exception:  # not a DiagnosticStatus
+            self._reject(conn, data)
+            return
         for kv in status.values:
             if kv.key == "time":
                 try:
@@ -267,6 +348,48 @@ class Recorder(Node):
                     pass
                 break
         self._write(conn, stamp, data)
+
+    def _reject(self, conn: Any, data: bytes) -> None:
+        """A message that does not decode as its topic's type: counted, the first few kept in
+        undecodable.jsonl, never written into the bag."""
+        topic = conn.topic
+        n = self.undecodable.get(topic, 0) + 1
+        self.undecodable[topic] = n
+        self._news = True
+        self.get_logger().warning(
+            f"{topic}: {len(data)} bytes that do not decode as {conn.msgtype} (a foreign "
+            f"publisher?): not recorded ({sum(self.undecodable.values())} so far, counted in "
+            f"{RECORDING_FILE})", throttle_duration_sec=5.0)
+        if n > _KEEP_UNDECODABLE:
+            return
+        line = {"topic": topic, "type": conn.msgtype, "after_s": self.latest * 1e-9,
+                "bytes": len(data), "hex": bytes(data[:_KEEP_BYTES]).hex()}
+        try:
+            with (self.bag.path / UNDECODABLE_FILE).open("a") as f:
+                f.write(json.dumps(line) + "\n")
+        except OSError:
+            pass  # the count still goes into recording.json
+
+    def recording(self, closed: bool) -> dict[str, Any]:
+        """What recording.json holds: the paced topics' steps, the gaps, the undecodable."""
+        gaps = [g for tracker in self._steps.values() for g in tracker.gaps]
+        return {"closed": closed, "messages": self.total,
+                "paced": {tr.topic: tr.as_dict() for tr in self._steps.values()},
+                "missing_steps": missing_steps(gaps),
+                "gaps": [g.as_dict() for g in sorted(gaps, key=lambda g: (g.first, g.topic))],
+                "undecodable": dict(sorted(self.undecodable.items())),
+                "undecodable_kept": UNDECODABLE_FILE if self.undecodable else None}
+
+    def write_recording(self, closed: bool = False) -> None:
+        """Write recording.json into the bag folder (whole, or not at all)."""
+        self._news = False
+        path = self.bag.path / RECORDING_FILE
+        try:
+            partial = path.with_suffix(".json.part")
+            partial.write_text(json.dumps(self.recording(closed), indent=1))
+            partial.replace(path)
+        except OSError as exc:
+            self.get_logger().warning(f"cannot write {path}: {exc}")
 
     def _write(self, conn: Any, stamp: int, data: bytes) -> None:
         if self.failed is not None:
@@ -288,14 +411,22 @@ class Recorder(Node):
                 self.bag.flush()
             except BagError as exc:
                 self.failed = exc
+            if self._news:
+                self.write_recording()
 
     def summary(self) -> str:
         total = sum(self.counts.values())
         size = self.bag.file.stat().st_size if self.bag.file.exists() else 0
         cpu, wall = time.process_time() - self._cpu0, time.monotonic() - self._wall0
+        gaps = [g for tracker in self._steps.values() for g in tracker.gaps]
+        missing = (f"; {missing_steps(gaps)} steps never arrived ({len(gaps)} gaps, see "
+                   f"{RECORDING_FILE})" if gaps else "")
+        foreign = (f"; not recorded: {sum(self.undecodable.values())} messages that do not "
+                   f"decode ({', '.join(f'{k} {v}' for k, v in self.undecodable.items())})"
+                   if self.undecodable else "")
         return (f"recorded {total} messages on {sum(1 for c in self.counts.values() if c)} "
                 f"topics, {size / 1e6:.1f} MB, to {self.bag.path}; CPU {cpu:.1f} s in "
-                f"{wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f}% of a core)")
+                f"{wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f}% of a core){missing}{foreign}")
 
 
 class _Stop:
@@ -391,6 +522,7 @@ def main(argv: list[str] | None = None) -> int:
         except BagError as exc:
             failed = failed or exc
         if recorder is not None:
+            recorder.write_recording(closed=failed is None)
             print(f"[recorder] {recorder.summary()}", file=sys.stderr, flush=True)
             recorder.destroy_node()
         rclpy.try_shutdown()

@@ -40,30 +40,34 @@ import yaml
 
 from swarm_common.config import ConfigError
 from swarmlab import provenance, toolchain
+from swarmlab.fingerprint import fingerprint
 from swarmlab.monitor import Monitor, Progress
 from swarmlab.output import RunLog, TeeGroup, death_report, write_error
 from swarmlab.parts import (
     LocalAgents,
-    RunPart,
+    LostWatch,
+    PartRefused,
     agents_result,
-    part_from_args,
     start_part,
     write_pids,
 )
 from swarmlab.procs import DomainBusy, DomainLease, ros_environment
 from swarmlab.spec import (
+    RunPart,
     RunSpec,
     add_run_arguments,
     check,
     default_out,
+    part_from_args,
     run_folder,
     run_key,
     spec_from_args,
 )
+from swarmlab.waiting import StallWatch
 
 __all__ = ["LocalAgents", "RunFailed", "RunFolderError", "RunInterrupted", "RunLog", "RunPart",
-           "RunSpec", "StopSignals", "add_run_arguments", "check", "default_out", "demo",
-           "execute", "part_from_args", "run_from_args", "spec_from_args", "summary"]
+           "RunRefused", "RunSpec", "StopSignals", "add_run_arguments", "check", "default_out",
+           "demo", "execute", "part_from_args", "run_from_args", "spec_from_args", "summary"]
 
 # An agents part whose evaluations are all in: how long its agents may take to exit.
 _EXIT_GRACE = 15.0  # s
@@ -86,6 +90,11 @@ class RunFolderError(RunFailed):
     def __init__(self, message: str, started: bool) -> None:
         super().__init__(message)
         self.started = started
+
+
+class RunRefused(RunFailed):
+    """This part of a run refused to start (its world part's settings differ, or its
+    robots are driven already): nothing of it was started."""
 
 
 class RunInterrupted(RunFailed):
@@ -190,6 +199,9 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
                 log.write(text)
 
             crew = LocalAgents(spec, out, group, monitor, part, say)
+            lost_watch = LostWatch(monitor, crew, float(config["server"]["lost_timeout"]), say,
+                                   float(config["agent"]["watchdog_timeout"]))
+            stall = StallWatch(monitor, config, part.name, say)
             where = f"ROS domain {lease.domain}, {part.discovery} discovery; part {part.name}"
             if part.name == "agents":
                 where += f": agents {', '.join(map(str, agents))}"
@@ -200,11 +212,16 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
             t0 = time.monotonic()
             wall = 0.0
             interrupted: signal.Signals | None = None  # the signal that stopped the run
+            refused = False  # an agents part that is not of this run's world part
             try:
-                start_part(spec, out, config, part, group, crew, monitor,
-                           lambda: signals.received is not None, say)
+                try:
+                    start_part(spec, out, config, part, group, crew, monitor,
+                               lambda: signals.received is not None, say,
+                               fingerprint(config, str(info["git_commit"])))
+                except PartRefused as exc:  # nothing of this part was started
+                    report, refused = str(exc), exc.refused
                 complete_since: float | None = None
-                while True:
+                while not report:
                     if part.name != "agents" and monitor.complete():
                         break
                     if part.name == "agents":
@@ -222,6 +239,10 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
                     if dead:
                         report = death_report(dead, group, crew.budget_note(dead))
                         break
+                    report = lost_watch.check()
+                    if report:
+                        break
+                    stall.check()
                     if crew.restart_due():
                         write_pids(out, group)
                     line = monitor.progress_line(time.monotonic() - t0)
@@ -239,11 +260,20 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
                 monitor.close()
             not_restarted = crew.cancel_pending()  # dead agents of a run that is complete
             bad = {k: v for k, v in codes.items() if v not in (0, -2) and k not in not_restarted}
+            shutdown = ""
             if not report and interrupted is None and bad:
-                report = f"processes did not stop cleanly: {bad} (logs in {out / 'logs'})"
+                from swarmlab.bag.record import recording_report
+
+                closed = bool(spec.record) and part.name != "agents" and \
+                    recording_report(out / "bag").get("closed") is True
+                shutdown = lenient_shutdown(bad, set(crew.robot_of), closed)
+                if shutdown:
+                    say(shutdown)
+                else:
+                    report = f"processes did not stop cleanly: {bad} (logs in {out / 'logs'})"
             # Still inside StopSignals: a late signal cannot cut result.json short.
-            status = ("interrupted" if interrupted is not None else "failed" if report
-                      else "completed")
+            status = ("interrupted" if interrupted is not None else "refused" if refused
+                      else "failed" if report else "completed")
             done = (agents_result(monitor, spec, config, wall, agents)
                     if part.name == "agents" else monitor.result(config, wall))
             result = {"status": status, **done}
@@ -251,11 +281,18 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
                 result["signal"] = interrupted.name
             if report:
                 result["report"] = report
+            if shutdown:
+                result["shutdown"] = shutdown
+            result.update(_incidents(monitor.status))
+            from swarmlab.bag.record import recording_report
             result.update({
                 "run_id": run_id, "seed": spec.seed, "git_commit": info["git_commit"],
                 "out": str(out), "part": part.name, "domain": lease.domain,
                 "discovery": part.discovery,
                 "bag": str(out / "bag") if spec.record and part.name != "agents" else None,
+                # What the record misses (steps the recorder lost, bytes it did not write).
+                "record": recording_report(out / "bag")
+                if spec.record and part.name != "agents" else None,
                 "max_restarts": part.max_restarts, "restarts": crew.records,
                 # Evaluations received again: run anew by restarted agents (deduplicated).
                 "evaluations_redone": sum(monitor.redone), "exit_codes": codes})
@@ -280,10 +317,39 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
             log.write(ending)
     if interrupted is not None:
         raise RunInterrupted(ending, int(interrupted), result)
+    if refused:
+        raise RunRefused(ending, result)
     if report:
         raise RunFailed(ending, result)
     return result
 
+
+
+def lenient_shutdown(bad: dict[str, int], agents: set[str], bag_closed: bool) -> str:
+    """The note of a complete run whose processes `bad` (name -> exit code) did not exit
+    cleanly at the end, if the run keeps its results; "" if it failed.
+
+    A world or agent killed at the end (SIGTERM or SIGKILL after ignoring SIGINT) leaves the
+    results complete (every Evaluation is in); so does a recorder killed after it closed its
+    bag (`bag_closed`: its recording.json says so; seen on a loaded machine, slow in DDS
+    teardown). A recorder killed before may have left its bag unclosed, and any other exit
+    code is a real failure."""
+    killed = {k: v for k, v in bad.items() if v in (-signal.SIGTERM, -signal.SIGKILL)
+              and (k == "world" or k in agents or (k == "recorder" and bag_closed))}
+    if not killed or len(killed) != len(bad):
+        return ""
+    how = ", ".join(f"{k} ({signal.Signals(-v).name})" for k, v in killed.items())
+    return (f"{how}: did not stop on SIGINT at the end and had to be killed; the results "
+            f"are complete" + ("; the bag was closed first" if "recorder" in killed else ""))
+
+
+def _incidents(status: dict[str, str]) -> dict[str, Any]:
+    """What the world refused or noticed (its last status): counts by reason, and the nodes
+    that published on a robot's command topic without being its agent."""
+    counts = {k.removeprefix("incidents_"): int(v) for k, v in status.items()
+              if k.startswith("incidents_")}
+    intruders = [n for n in status.get("intruders", "none").split(",") if n and n != "none"]
+    return {"incidents": counts, "intruders": intruders}
 
 
 def _finite(value: Any) -> Any:
@@ -319,6 +385,12 @@ def summary(result: dict[str, Any]) -> str:
              f"results: {result['out']}/result.json"]
     if result.get("bag"):
         lines.append(f"bag:     {result['bag']}  (./swarm bag info {result['bag']})")
+    foreign = {k: v for k, v in (result.get("incidents") or {}).items()
+               if k in ("intruder", "conflict", "world_rival")}
+    if foreign or result.get("intruders"):
+        lines.append(f"warning: other participants on the run's topics: "
+                     f"{', '.join(result.get('intruders') or []) or 'unnamed'} ({foreign}); "
+                     f"./swarm bag rescore tells whether they moved the robots")
     return "\n".join(lines)
 
 
@@ -344,6 +416,9 @@ def run_from_args(args: argparse.Namespace) -> int:
     except RunInterrupted as exc:
         _tell(f"./swarm run: {exc}", sys.stderr)
         return 128 + exc.signum  # the shells' convention: 130 SIGINT, 143 SIGTERM, 129 SIGHUP
+    except RunRefused as exc:
+        _tell(f"./swarm run: {exc}", sys.stderr)
+        return 2
     except RunFailed as exc:
         _tell(f"./swarm run: {exc}", sys.stderr)
         return 1

@@ -13,7 +13,9 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 __all__ = [
@@ -45,8 +47,30 @@ def venv_dir() -> Path:
     return Path(os.environ.get("SWARM_VENV", ROOT / ".venv")).resolve()
 
 
+def jit_cache_dir() -> Path:
+    """Where numba keeps the project's compiled functions (`swarm_common.jitcache`): under
+    the user's cache, `$SWARM_JIT_CACHE` if set, in a folder keyed on the lock file, Python
+    and numba (its entries are keyed on their sources), so that every checkout of the same
+    sources, a fresh clone too, loads what another compiled."""
+    given = os.environ.get("SWARM_JIT_CACHE")
+    if given:
+        return Path(given).resolve()
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    numba = next(iter(sorted(_site_packages(venv_dir()).glob("numba-*.dist-info"))), None)
+    key = _digest([_lock_file()], extra=f"{sys.version} {numba.name if numba else ''}")
+    return base / "swarm-lab" / "numba" / key[:16]
+
+
 def workspace_dir() -> Path:
     return ROOT / "ros2_ws"
+
+
+def learners_dir(env: Mapping[str, str] | None = None) -> Path:
+    """Where `./swarm learners --install` puts plug-ins: `.learners` at the root (outside the
+    venv and the source tree), or `$SWARM_LEARNERS_DIR` if set. On every command's
+    PYTHONPATH but the test suite's (the tests install their own)."""
+    env = os.environ if env is None else env
+    return Path(env.get("SWARM_LEARNERS_DIR", ROOT / ".learners")).resolve()
 
 
 def check_python(version: tuple[int, int] | None = None) -> None:
@@ -200,63 +224,45 @@ def _setup_msgs(force: bool) -> bool:
     return True
 
 
-def _project_metadata() -> dict[str, str]:
-    """This project's installed metadata, as `pip install -e .` would write it without a
-    build back-end: METADATA and the entry points of pyproject.toml (file name -> text)."""
-    text = (ROOT / "pyproject.toml").read_text()
-    try:
-        import tomllib
-    except ImportError:  # Python 3.10: the few keys needed, read line by line
-        tomllib = None  # type: ignore[assignment]
-    groups: dict[str, dict[str, str]] = {}
-    if tomllib is not None:
-        project = tomllib.loads(text)["project"]
-        name, version = project["name"], project["version"]
-        groups = project.get("entry-points", {})
-    else:
-        name = version = ""
-        section = ""
-        for line in text.splitlines():
-            line = line.split("#")[0].strip()
-            if line.startswith("["):
-                section = line.strip("[]")
-            elif "=" in line:
-                key, value = (s.strip().strip('"') for s in line.split("=", 1))
-                if section == "project" and key in ("name", "version"):
-                    name, version = (value, version) if key == "name" else (name, value)
-                elif section.startswith("project.entry-points."):
-                    group = section.removeprefix("project.entry-points.").strip('"')
-                    groups.setdefault(group, {})[key] = value
-    points = "".join(f"[{g}]\n" + "".join(f"{k} = {v}\n" for k, v in eps.items()) + "\n"
-                     for g, eps in groups.items())
-    return {"METADATA": f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n",
-            "entry_points.txt": points, "INSTALLER": "swarm-setup\n"}
+def _metadata_stamp() -> Path:
+    return venv_dir() / ".swarm-project-stamp"
 
 
-def _metadata_dir(files: dict[str, str]) -> Path:
-    fields = dict(line.split(": ", 1) for line in files["METADATA"].splitlines())
-    name, version = fields["Name"].replace("-", "_"), fields["Version"]
-    return _site_packages(venv_dir()) / f"{name}-{version}.dist-info"
+def _metadata_fingerprint() -> str:
+    return _digest([ROOT / "pyproject.toml"], extra=f"project-{SETUP_VERSION}")
 
 
-def _metadata_current(files: dict[str, str]) -> bool:
-    info = _metadata_dir(files)
-    return all((info / f).is_file() and (info / f).read_text() == v for f, v in files.items())
+def _metadata_current() -> bool:
+    """The metadata of this pyproject.toml is installed, by pip (it has a RECORD; a dist-info
+    written by hand, as set-up did before, has none)."""
+    site = _site_packages(venv_dir())
+    installed = any((d / "RECORD").is_file() for d in site.glob("swarm_learning_lab-*.dist-info"))
+    return installed and _current(_metadata_stamp(), _metadata_fingerprint())
 
 
 def _setup_metadata() -> bool:
-    """Write (or update) the project's dist-info in the venv; whether anything changed."""
-    files = _project_metadata()
-    if _metadata_current(files):
+    """Install the project's metadata (its name, version and entry points: the built-in
+    learners, registered as any plug-in is) into the venv with its build back-end
+    (setuptools, pinned in pyproject.toml's [build-system]), as a wheel that holds no code:
+    the code is on the path from the checkout. Built from a copy of pyproject.toml, so that
+    the back-end leaves nothing (build/, *.egg-info) in the checkout. Whether anything was
+    done."""
+    want = _metadata_fingerprint()
+    if _metadata_current():
         return False
-    info = _metadata_dir(files)
-    prefix = info.name.split("-")[0]
-    for old in _site_packages(venv_dir()).glob(f"{prefix}-*.dist-info"):
-        shutil.rmtree(old)
-    info.mkdir(parents=True)
-    for f, v in files.items():
-        (info / f).write_text(v)
-    _log(f"registered the project's entry points ({info.name})")
+    site = _site_packages(venv_dir())
+    for old in site.glob("swarm_learning_lab-*.dist-info"):  # written by hand before
+        installer = old / "INSTALLER"
+        if installer.is_file() and installer.read_text().strip() == "swarm-setup":
+            shutil.rmtree(old)
+    with tempfile.TemporaryDirectory(prefix="swarm-project-") as tmp:
+        shutil.copy2(ROOT / "pyproject.toml", Path(tmp) / "pyproject.toml")
+        _run([str(_venv_python(venv_dir())), "-m", "pip", "install", "--quiet", "--no-deps",
+              "--force-reinstall", "--disable-pip-version-check", tmp],
+             "installing the project's metadata (the built-in learners' entry points)",
+             env=os.environ.copy())
+    _metadata_stamp().write_text(want)
+    _log("registered the project's entry points (pip, setuptools)")
     return True
 
 
@@ -287,7 +293,7 @@ def is_current() -> bool:
     if not _current(venv_dir() / ".swarm-stamp", _venv_fingerprint()) or not _current(
             workspace_dir() / "install" / ".swarm-stamp", _msgs_fingerprint()):
         return False
-    return _metadata_current(_project_metadata())
+    return _metadata_current()
 
 
 def environment(base: dict[str, str] | None = None) -> dict[str, str]:
@@ -310,10 +316,12 @@ def environment(base: dict[str, str] | None = None) -> dict[str, str]:
 
     prepend("PATH", [str(venv / "bin")])
     prepend("LD_LIBRARY_PATH", libs)
-    prepend("PYTHONPATH", [str(ROOT), str(install / "lib" / pyver / "site-packages")])
+    prepend("PYTHONPATH", [str(ROOT), str(install / "lib" / pyver / "site-packages"),
+                           str(learners_dir(env))])
     prepend("AMENT_PREFIX_PATH", [str(install), str(venv)])
     env["VIRTUAL_ENV"] = str(venv)
     env["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
+    env["SWARM_JIT_CACHE"] = str(jit_cache_dir())
     return env

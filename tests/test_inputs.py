@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 
 from robot_agent import main as agent_main
+from sim_server import configure as world_configure
 from sim_server import main as world_main
 from swarm_common.params_file import MAX_BYTES, MAX_DEPTH
 from swarmlab import cli, output, procs, toolchain
@@ -80,16 +81,16 @@ def test_a_busy_view_port_is_refused_before_anything_starts(capsys, tmp_path) ->
 
 @pytest.mark.parametrize(("args", "named"), [
     (["--robots", "-1"], "-1"),
-    (["--robots", "0"], "robots = 0"),
+    (["--robots", "0"], "--robots 0: expected a value in [1, 64]"),
     (["--robots", "x"], "'x'"),
-    (["--particles", "0"], "particles = 0"),
-    (["--iterations", "0"], "iterations = 0"),
-    (["--evaluation-steps", "0"], "evaluation_steps = 0"),
+    (["--particles", "0"], "--particles 0: expected"),
+    (["--iterations", "0"], "--iterations 0: expected"),
+    (["--evaluation-steps", "0"], "--evaluation-steps 0: expected"),
     (["--seed", "-3"], "-3"),
     (["--max-restarts", "-1"], "--max-restarts -1"),
     (["--domain", "999"], "--domain 999"),
     (["--algorithm", "sgd"], "'sgd'"),
-    (["--world-set", "wheel_slip=abc"], "'abc'"),
+    (["--world-set", "wheel_slip=abc"], "--world-set wheel_slip=abc: expected a number"),
     (["--world-set", "wheel_slip"], "'wheel_slip'"),
     (["--world-set", "no_such=1"], "no_such"),
     (["--world-set", "initial_poses=[1,2"], "initial_poses=[1,2"),
@@ -120,6 +121,57 @@ def test_a_busy_view_port_is_refused_before_anything_starts(capsys, tmp_path) ->
 ])
 def test_bad_run_settings_are_refused(capsys, tmp_path, args, named) -> None:
     _run(capsys, tmp_path / "run", args, named)
+
+
+# Issue 22: settings each node takes but that cannot work in ./swarm run, empty and padded
+# values, and errors that named internal classes (WorldConfig.robots) instead of the flags.
+@pytest.mark.parametrize(("args", "named"), [
+    (["--world-set", "max_steps=300"],
+     "--world-set max_steps=300: the world would stop at step 300, before this run's"),
+    (["--robots", "1", "--algorithm", "qlearn-table", "--episodes", "2", "--evaluation-steps",
+      "5", "--world-set", "max_steps=100"], "max_steps is for a world run by hand"),
+    (["--world-set", "startup_timeout=0.001"], "--world-set startup_timeout=0.001: expected"),
+    (["--world-set", "startup_timeout=5"], "--world-set startup_timeout=5: expected 10 s or"),
+    (["--world-set", "control_period=0.064"],
+     "--world-set control_period=0.064: an evaluation is 625 control steps, so it would last "
+     "40 s instead of 20 s; give the evaluation length in steps with it: --evaluation-steps "
+     "312"),
+    (["--agent-set", "inertia="], "--agent-set inertia=: expected a value after '=', got an "
+                                  "empty value"),
+    (["--agent-set", "inertia=  "], "--agent-set inertia=  : expected a value"),
+    (["--agent-set", "inertia=x"], "--agent-set inertia=x: expected a number"),
+    (["--world-set", "wheel_slip=2"], "--world-set wheel_slip=2: expected a value in"),
+    (["--world-set", "on_robot_lost=fly"], "--world-set on_robot_lost=fly: expected one of"),
+    (["--robots", "60"], "--robots 60: too many robots"),
+    (["--agent-set", "evaluation_steps=0"], "--agent-set evaluation_steps=0: expected"),
+    (["--final-evaluations", "-1"], "--final-evaluations -1: expected"),
+    (["--algorithm", "qlearn-table", "--episodes", "0"], "--episodes 0: expected"),
+    (["--agent-set", "inertia=.inf"], "--agent-set inertia=.inf: expected a value in"),
+    (["--out", ""], "--out '': expected a folder path"),
+    (["--world-set", "robots= 4"], "--world-set 'robots= 4': the value ' 4' has spaces"),
+    (["--agent-set", "inertia=0.5 "], "the value '0.5 ' has spaces"),
+    (["--robots", " 4"], "--robots: invalid int value: ' 4'"),
+    (["--seed", "1_000"], "--seed: invalid int value: '1_000'"),
+    (["--part", "agents", "--domain", "7", "--robot-ids", " 1"], "--robot-ids  1: expected"),
+    (["--part", "agents", "--domain", "7", "--robot-ids", "0, 1"], "--robot-ids 0, 1"),
+])
+def test_settings_that_cannot_work_are_refused_naming_the_flag(capsys, tmp_path, args,
+                                                               named) -> None:
+    line = _run(capsys, tmp_path / "run", args, named)
+    assert "Config." not in line and "Settings." not in line, line  # no internal class
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_control_period_with_an_evaluation_length_is_accepted() -> None:
+    """A period other than 32 ms goes with --evaluation-steps (tests/ros/test_control_period):
+    accepted, as the run's own check sees it."""
+    from swarmlab.spec import check, spec_from_args
+
+    parser = cli.build_parser()
+    for given in (["--evaluation-steps", "30"], ["--agent-set", "evaluation_steps=30"]):
+        args = parser.parse_args(["run", "--robots", "2", "--world-set",
+                                  "control_period=0.064", *given])
+        assert check(spec_from_args(args))["world"]["control_period"] == 0.064
 
 
 @pytest.mark.parametrize("where", ["/proc/x", "/sys/x", "file", "full", "nul"])
@@ -222,7 +274,7 @@ def test_params_files_that_are_not_files(capsys, tmp_path, what) -> None:
     (["--robots", "x"], "'x'"),
     (["--robots", "4", "--set", "robots=3"], "robots=3"),
     (["--seed", "1", "--set", "seed=2"], "seed=2"),
-    (["--set", "wheel_slip=abc"], "'abc'"),
+    (["--set", "wheel_slip=abc"], "--set wheel_slip=abc: expected a number"),
     (["--set", "wheel_slip=[1"], "wheel_slip=[1"),
     (["--robots", "1", "--set", "initial_poses=[.nan, 0, 0]"], "nan"),
     (["--robots", "1", "--set", "initial_poses=[0, 0, .inf]"], "inf"),
@@ -232,6 +284,12 @@ def test_params_files_that_are_not_files(capsys, tmp_path, what) -> None:
     (["--ros-args", "-p", "poses_every"], "poses_every"),
     (["--ros-args", "--params-file"], "--params-file"),
     (["--ros-args", "-p", "initial_poses:=" + "[" * 500], "nested"),
+    (["--set", "wheel_slip=2"], "--set wheel_slip=2: expected a value in [0.0, 1.0)"),
+    (["--set", "robots= 4"], "the value ' 4' has spaces"),
+    (["--set", "startup_timeout=0.001"], "--set startup_timeout=0.001: expected a value in "
+                                         "[1.0, 86400.0]"),
+    (["--robots", " 4"], "--robots: invalid int value: ' 4'"),
+    (["--robots", "0"], "--robots 0: expected a value in [1, 64]"),
 ])
 def test_bad_world_flags_are_refused(capsys, argv, named) -> None:
     _refused(capsys, lambda: world_main.main(argv), named, "sim_server: ")
@@ -243,8 +301,11 @@ def test_bad_world_flags_are_refused(capsys, argv, named) -> None:
     (["--robot", "0", "--set", "robot=1"], "robot=1"),
     (["--robot", "0", "--checkpoint-dir", "/tmp/a", "--set", "checkpoint_dir=/tmp/b"],
      "checkpoint_dir"),
-    (["--robot", "0", "--particles", "0"], "particles = 0"),
-    (["--robot", "5", "--robots", "2"], "robot = 5"),
+    (["--robot", "0", "--particles", "0"], "--particles 0: expected"),
+    (["--robot", "5", "--robots", "2"], "--robot 5: expected 0 <= robot < robots = 2"),
+    (["--robot", " 1"], "--robot: invalid int value: ' 1'"),
+    (["--robot", "0", "--set", "inertia="], "--set inertia=: expected a value"),
+    (["--robot", "0", "--set", "particles=0"], "--set particles=0: expected a value in"),
     (["--robot", "0", "--set", "inertia=0.5", "--set", "inertia=0.6"], "inertia"),
 ])
 def test_bad_agent_flags_are_refused(capsys, argv, named) -> None:
@@ -252,7 +313,7 @@ def test_bad_agent_flags_are_refused(capsys, argv, named) -> None:
 
 
 def test_initial_poses_inside_the_arena_are_accepted() -> None:
-    _, server, _ = world_main.parse_settings(
+    _, server, _ = world_configure.parse_settings(
         ["--robots", "2", "--set", "initial_poses=[0.436, -0.436, 3.0, 0, 0, 0]"])
     assert server.initial_poses[0] == 0.436
 

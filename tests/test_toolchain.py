@@ -50,9 +50,15 @@ def test_unsupported_interpreters_are_refused(version) -> None:
     assert "3.10 to 3.13" in text and "SWARM_PYTHON" in text
 
 
-@pytest.mark.parametrize("version", [(3, 10), (3, 11), (3, 12), (3, 13)])
-def test_supported_interpreters_pass(version) -> None:
-    toolchain.check_python(version)
+def test_exactly_the_supported_interpreters_pass() -> None:
+    passed = []
+    for version in [(3, minor) for minor in range(6, 17)]:
+        try:
+            toolchain.check_python(version)
+        except toolchain.SetupError:
+            continue
+        passed.append(version)
+    assert passed == [(3, 10), (3, 11), (3, 12), (3, 13)]
 
 
 def test_unreachable_registry_names_what_failed(tmp_path) -> None:

@@ -13,6 +13,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Evaluation.msg"
   "msg/RunInfo.msg"
   "msg/WorldSnapshot.msg"
+  "msg/AppliedCommands.msg"
+  "msg/Incident.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

@@ -12,7 +12,9 @@ answers with bit-identical commands, Evaluations and shared bests:
   biases, alpha, T, step and episode counts), the episode counter and the episode's running
   sums, the generator state.
 - Both: the settings the agent was built from (robot, robots, learner parameters, control,
-  schedule lengths); a restore into an agent built otherwise is refused, naming the mismatch.
+  schedule lengths) and the origin of its generator (`origin`: the seed and the stream of its
+  `SeedSequence`, i.e. the run's seed, the learner and the robot); a restore into an agent
+  built otherwise (another seed included) is refused, naming the mismatch.
 
 Safe points (`agent.at_safe_point()`) are the moments where nothing is half-done:
 
@@ -31,7 +33,8 @@ Safe points (`agent.at_safe_point()`) are the moments where nothing is half-done
 
 File format: one ``.npz`` archive (no pickle: only bool, integer and float arrays) with a
 ``meta`` entry, the UTF-8 JSON of {format, version, algorithm, settings, label, rng (the
-generator's ``bit_generator.state``), scalars, and the dtype and shape of every array}, and
+generator's ``bit_generator.state``), origin, scalars, and the dtype and shape of every
+array}, and
 one entry per array: ``array/NAME`` (shapes fixed by the settings) and ``list/NAME`` (first
 axis a count that may vary, e.g. the received bests). It is written through `write_atomic`,
 so a crash while saving leaves the previous checkpoint intact. A file that cannot be read as
@@ -63,12 +66,13 @@ __all__ = [
     "decode",
     "encode",
     "load_checkpoint",
+    "origin",
     "restore",
     "save_checkpoint",
 ]
 
 FORMAT = "swarm-learner-checkpoint"
-VERSION = 2  # 2: meta.reported
+VERSION = 3  # 2: meta.reported; 3: meta.origin
 _KINDS = "biuf"  # bool, signed and unsigned integers, floats: nothing that needs pickle
 
 
@@ -96,6 +100,8 @@ class Checkpoint:
     state: LearnerState
     source: str = "<memory>"
     reported: int = 0  # `agent.last_reported()`: the id of the last Evaluation reported
+    # The generator's seed and stream ({"seed", "stream"}, `origin`); None: not known.
+    origin: dict[str, Any] | None = None
 
 
 @runtime_checkable
@@ -142,6 +148,16 @@ def _json(value: Any) -> Any:
     return json.loads(json.dumps(_plain(value)))
 
 
+def origin(rng: np.random.Generator) -> dict[str, Any] | None:
+    """Where a generator's draws come from: {"seed": its SeedSequence's entropy (the run's
+    seed, for `swarm_common.rng.generator`), "stream": its spawn key (the purpose and the
+    robot)}; None for a generator not made from a SeedSequence."""
+    seq = getattr(rng.bit_generator, "seed_seq", None)
+    if not isinstance(seq, np.random.SeedSequence):
+        return None
+    return {"seed": _json(seq.entropy), "stream": _json(list(seq.spawn_key))}
+
+
 def capture(agent: Checkpointable) -> Checkpoint:
     """The agent's checkpoint now (copies); raises `CheckpointError` if not at a safe point."""
     if not agent.at_safe_point():
@@ -156,7 +172,7 @@ def capture(agent: Checkpointable) -> Checkpoint:
         label=_json(agent.safe_point_label()), rng=_json(agent.rng.bit_generator.state),
         state=LearnerState(_json(scalars), {k: np.array(v) for k, v in arrays.items()},
                            {k: np.array(v) for k, v in lists.items()}),
-        reported=int(agent.last_reported()))
+        reported=int(agent.last_reported()), origin=origin(agent.rng))
 
 
 def _flatten(settings: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -187,6 +203,22 @@ def _settings_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | 
     return f"saved with {show(old)}; this agent has {show(new)}"
 
 
+def _origin_mismatch(saved: dict[str, Any] | None, current: dict[str, Any] | None
+                     ) -> str | None:
+    """Why a generator of origin `saved` is not this agent's (None: it is, or one is not
+    known): another seed, or another stream (learner or robot) of the same seed."""
+    if saved is None or current is None:
+        return None
+    if saved.get("seed") != current.get("seed"):
+        return (f"saved with seed = {saved.get('seed')!r}; this agent has seed = "
+                f"{current.get('seed')!r}")
+    if saved.get("stream") != current.get("stream"):
+        return (f"saved from the generator stream {saved.get('stream')!r} (learner, robot); "
+                f"this agent's is {current.get('stream')!r}: a checkpoint of another robot "
+                f"or learner")
+    return None
+
+
 def _layout_mismatch(checkpoint: Checkpoint, target: LearnerState) -> str | None:
     """Why the saved state cannot fill the target agent's (None: it can)."""
     saved = checkpoint.state
@@ -213,15 +245,20 @@ def _layout_mismatch(checkpoint: Checkpoint, target: LearnerState) -> str | None
 def restore(agent: Checkpointable, checkpoint: Checkpoint) -> None:
     """Put the checkpoint's learner, schedule position and generator state into `agent`.
 
-    The agent must have been built with the same settings (it is usually a fresh one); it
-    then stands at the checkpoint's safe point. Raises `CheckpointError` (and changes
-    nothing) if the settings differ or the checkpoint does not fit the agent.
+    The agent must have been built with the same settings and a generator of the same
+    origin (seed, learner, robot; it is usually a fresh one); it then stands at the
+    checkpoint's safe point. Raises `CheckpointError` (and changes nothing) if the settings
+    or the origin differ or the checkpoint does not fit the agent.
     """
     where = f"checkpoint {checkpoint.source}"
     mismatch = _settings_mismatch(checkpoint.settings, _json(agent.checkpoint_settings()))
     if mismatch:
         raise CheckpointError(f"{where}: {mismatch}; build the agent with the checkpoint's "
                               "settings, or start afresh")
+    other = _origin_mismatch(checkpoint.origin, origin(agent.rng))
+    if other:
+        raise CheckpointError(f"{where}: {other}; start afresh, or resume with the "
+                              "checkpoint's settings")
     layout = _layout_mismatch(checkpoint, LearnerState(*agent.checkpoint_state()))
     if layout:
         raise CheckpointError(f"{where}: {layout}")
@@ -258,7 +295,8 @@ def encode(checkpoint: Checkpoint) -> bytes:
             layout[f"{kind}s"][name] = {"dtype": a.dtype.str, "shape": list(a.shape)}
     meta = {"format": FORMAT, "version": VERSION, "algorithm": checkpoint.algorithm,
             "settings": checkpoint.settings, "label": checkpoint.label, "rng": checkpoint.rng,
-            "scalars": checkpoint.state.scalars, "reported": checkpoint.reported, **layout}
+            "scalars": checkpoint.state.scalars, "reported": checkpoint.reported,
+            "origin": checkpoint.origin, **layout}
     text = json.dumps(_plain(meta), sort_keys=True)
     entries["meta"] = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
     buffer = io.BytesIO()
@@ -330,12 +368,16 @@ def decode(data: bytes, source: str = "<memory>") -> Checkpoint:
     extra = sorted(entries.keys() - listed)
     if extra:
         raise CheckpointError(f"{where}: entries {extra} are not in the meta entry")
+    found = meta.get("origin")
+    if found is not None and not (isinstance(found, dict) and set(found) == {"seed", "stream"}):
+        raise CheckpointError(f"{where}: meta.origin = {found!r}, expected null or "
+                              "{seed, stream}")
     label = meta["label"]
     if not all(isinstance(v, int) for v in label.values()):
         raise CheckpointError(f"{where}: meta.label = {label!r}, expected integers")
     return Checkpoint(meta["algorithm"], meta["settings"], label, meta["rng"],
                       LearnerState(meta["scalars"], state["arrays"], state["lists"]), source,
-                      meta["reported"])
+                      meta["reported"], found)
 
 
 def save_checkpoint(agent: Checkpointable, path: str | os.PathLike[str]) -> Checkpoint:

@@ -28,6 +28,10 @@ from typing import Literal, get_args
 import numba
 import numpy as np
 
+from swarm_common import jitcache
+
+jitcache.install()  # its cached kernels go stale with every project file it imports
+
 __all__ = [
     "CONTROLS",
     "PROXIMITY_SENSORS",
@@ -115,7 +119,7 @@ def wheel_speed(w: np.ndarray, i: int, wheel: int, p: np.ndarray, j: int, levels
                 binary: bool) -> float:
     """One wheel's speed from weights row ``w[i]`` and proximities row ``p[j]`` (2-D arrays),
     compiled: the arithmetic that defines the controller, for `braitenberg` and for the
-    batched evaluations of `swarmlab.repro.pso_batch` alike.
+    batched evaluations of `swarm_batch.pso_batch` alike.
 
     v = bias + w_1 i_1 + ... + w_9 i_9, summed in that order (``binary``: each i_k
     binarised first, as `binarise`), clipped to [-1, 1] (NaN stays NaN), then rounded to

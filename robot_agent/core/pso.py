@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm_common.config import check_range
+from swarm_common.config import check_ranges, setting
 
 __all__ = [
     "PsoParams",
@@ -64,27 +64,22 @@ __all__ = [
 class PsoParams:
     """Noise-resistant PSO settings; defaults are the paper's Table I."""
 
-    particles: int = 20  # N_p
-    iterations: int = 30  # N_i
-    dimensions: int = 20  # D (the Braitenberg weights)
-    inertia: float = 0.8  # w_I
-    w_personal: float = 2.0  # w_p
-    w_neighbour: float = 2.0  # w_n
-    init_range: float = 20.0  # positions and velocities start uniform in [-r, r]
-    v_max: float = 20.0  # velocities are clamped to [-v_max, v_max]; positions are not
-    reevaluations: int = 1  # N_re, re-evaluations of each personal best per iteration
+    particles: int = setting(20, "N_p", low=1, high=100_000)
+    iterations: int = setting(30, "N_i", low=1, high=1_000_000)
+    dimensions: int = setting(20, "D (the Braitenberg weights)", low=1, high=100_000)
+    inertia: float = setting(0.8, "w_I", low=0.0, high=10.0)
+    w_personal: float = setting(2.0, "w_p", low=0.0, high=100.0)
+    w_neighbour: float = setting(2.0, "w_n", low=0.0, high=100.0)
+    init_range: float = setting(
+        20.0, "positions and velocities start uniform in [-r, r]", low=0.0, high=1e9)
+    v_max: float = setting(
+        20.0, "velocities are clamped to [-v_max, v_max]; positions are not", low=0.0, high=1e9,
+        low_open=True)
+    reevaluations: int = setting(
+        1, "N_re, re-evaluations of each personal best per iteration", low=0, high=1000)
 
     def __post_init__(self) -> None:
-        name = type(self).__name__
-        check_range(name, "particles", self.particles, 1, 100_000)
-        check_range(name, "iterations", self.iterations, 1, 1_000_000)
-        check_range(name, "dimensions", self.dimensions, 1, 100_000)
-        check_range(name, "inertia", self.inertia, 0.0, 10.0)
-        check_range(name, "w_personal", self.w_personal, 0.0, 100.0)
-        check_range(name, "w_neighbour", self.w_neighbour, 0.0, 100.0)
-        check_range(name, "init_range", self.init_range, 0.0, 1e9)
-        check_range(name, "v_max", self.v_max, 0.0, 1e9, low_open=True)
-        check_range(name, "reevaluations", self.reevaluations, 0, 1000)
+        check_ranges(self)
 
 
 @dataclass

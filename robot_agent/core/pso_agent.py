@@ -13,9 +13,12 @@ iteration; a robot with fewer particles stands still through its missing rounds 
 all robots reach an iteration's end at the same step and nobody waits in simulated time.
 After the last iteration every agent tests the swarm's best with `final_evaluations`.
 
-The node feeds `on_scan` and `receive_best`; at an iteration boundary `missing_bests()` says
-which neighbours' bests it still needs (the node waits for them, bounded, then calls
-`proceed_without_missing`).
+An evaluation interrupted (`interrupt`: the robot missed scans while it was frozen or cut
+off, parked and re-posed by the world) is discarded and run again under a new id.
+
+The node feeds `on_scan` and `receive_best` (which refuses a malformed best); at an
+iteration boundary `missing_bests()` says which neighbours' bests it still needs (the node
+waits for them, bounded, then calls `proceed_without_missing`).
 """
 
 from __future__ import annotations
@@ -42,9 +45,12 @@ from robot_agent.core.learner import (
     LearnerSpec,
     SharedBest,
     StepOutput,
+    best_limits,
+    best_problem,
     final_tests,
 )
-from swarm_common.config import ConfigError, check_range
+from swarm_common.config import ConfigError, check_ranges, setting
+from swarm_common.paper import EVALUATION_STEPS
 
 __all__ = ["SPEC", "PsoAgent", "PsoSettings", "Task"]
 
@@ -64,22 +70,23 @@ class Task:
 class PsoSettings(pso.PsoParams):
     """The PSO learner's settings: the swarm's (Table I) and the on-board schedule's."""
 
-    control: Control = "cc"  # the Braitenberg discretisation (CC, CD, DD; Section IV-A)
-    final_evaluations: int = 40  # tests of the swarm's best at the end, on every robot
+    control: Control = setting("cc", "the Braitenberg discretisation (CC, CD, DD; Section IV-A)")
+    final_evaluations: int = setting(
+        40, "tests of the swarm's best at the end, on every robot", low=0, high=10**6)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         super().__post_init__()
         if self.control not in CONTROLS:
             raise ConfigError(f"{type(self).__name__}.control = {self.control!r}: expected "
                               f"one of {', '.join(CONTROLS)}")
-        check_range(type(self).__name__, "final_evaluations", self.final_evaluations, 0, 10**6)
 
 
 class PsoAgent:
     """The PSO schedule of robot `robot` of `robots`."""
 
     def __init__(self, robot: int, robots: int, params: pso.PsoParams, control: Control,
-                 rng: np.random.Generator, evaluation_steps: int = 625,
+                 rng: np.random.Generator, evaluation_steps: int = EVALUATION_STEPS,
                  final_evaluations: int = 40) -> None:
         self.robot, self.robots, self.params, self.control = robot, robots, params, control
         kernel_control(control)  # a bad discretisation: one clear error, now
@@ -101,6 +108,8 @@ class PsoAgent:
         self.evaluation = 0  # the id of the evaluation under way (0: none yet)
         self.start_step = 0
         self._gave_up_at = -1  # task index at which missing bests were given up on
+        self._rerun = False  # the task under way was interrupted: run again, not moved again
+        self.interrupted = 0  # evaluations discarded (interrupted) and run again
         self.best_position: np.ndarray | None = None
         self.done = False
         self._zero = (0.0, 0.0)
@@ -131,10 +140,19 @@ class PsoAgent:
     def heard_channels(self) -> Sequence[int]:
         return [j for j in range(self.params.particles) if j not in self.block]
 
+    def best_limits(self) -> dict[str, int]:
+        """The bounds a best of this swarm keeps (`learner.best_problem`'s keywords): its
+        dimension, the last iteration, the most evaluations a personal best can average."""
+        return best_limits(self.params)  # type: ignore[no-any-return]
+
     def receive_best(self, best: SharedBest) -> None:
-        """A personal best shared by another robot (ignored if it is one of ours)."""
-        if best.particle in self.block or not 0 <= best.particle < self.params.particles:
+        """A personal best shared by another robot (ignored if it is one of ours); raises
+        ValueError, taking nothing, for a malformed one (`learner.best_problem`)."""
+        if type(best) is SharedBest and best.particle in self.block:
             return
+        problem = best_problem(best, range(self.params.particles), **self.best_limits())
+        if problem:
+            raise ValueError(f"a malformed best: {problem}")
         self.received.setdefault(best.particle, {})[best.iteration] = (
             np.asarray(best.position, dtype=np.float64), float(best.fitness), best.evaluations)
 
@@ -193,7 +211,10 @@ class PsoAgent:
             return StepOutput(0.0, 0.0, self.evaluation)
         task = self.tasks[self.task_index]
         if self.step_in_task == -1:  # settling step of a new evaluation
-            if self.task_index == 0 or self.tasks[self.task_index - 1].iteration != task.iteration:
+            if self._rerun:  # run again: the iteration has begun (moved) already
+                self._rerun = False
+            elif self.task_index == 0 or \
+                    self.tasks[self.task_index - 1].iteration != task.iteration:
                 self._begin_iteration(task)
             self.step_in_task = 0
             self.fitness.reset()
@@ -214,6 +235,18 @@ class PsoAgent:
         if self.step_in_task >= self.evaluation_steps:
             self._finish(task, step, out)
         return out
+
+    def interrupt(self, step: int) -> None:
+        """The robot missed the scans before `step` (frozen or cut off; the world parked and
+        re-posed it): an evaluation under way is discarded and run again from its settling
+        step, with a fresh evaluation id (so the world re-poses the robot), `step` its
+        settling scan. Nothing is recorded of it; an idle slot or a settling step that comes
+        next is not affected."""
+        if self.done or self.step_in_task < 0 or self.tasks[self.task_index].kind == "idle":
+            return
+        self.step_in_task = -1
+        self._rerun = True
+        self.interrupted += 1
 
     def _finish(self, task: Task, step: int, out: StepOutput) -> None:
         if task.kind != "idle":
@@ -246,7 +279,7 @@ class PsoAgent:
     def at_safe_point(self) -> bool:
         """Whether a checkpoint may be taken: the first evaluation of an iteration (or of the
         finals) comes next, and nothing of it has begun (not even its move)."""
-        if self.done or self.step_in_task != -1:
+        if self.done or self.step_in_task != -1 or self._rerun:
             return False
         i = self.task_index
         return i == 0 or self.tasks[i - 1].iteration != self.tasks[i].iteration
@@ -277,7 +310,8 @@ class PsoAgent:
         array) and the received bests (one row per particle and iteration, in arrival order)
         and `best_position` (0 or 1 rows). Copies."""
         scalars = {"task_index": self.task_index, "evaluation": self.evaluation,
-                   "gave_up_at": self._gave_up_at, "start_step": self.start_step}
+                   "gave_up_at": self._gave_up_at, "start_step": self.start_step,
+                   "interrupted": self.interrupted}  # ids skipped: reruns take new ones
         arrays = {name: np.array(value) for name, value in vars(self.state).items()}
         rows = [(p, i, *best) for p, by_iteration in self.received.items()
                 for i, best in by_iteration.items()]
@@ -325,9 +359,10 @@ class PsoAgent:
             self.received.setdefault(p, {})[it] = (position.copy(), fitness, count)
         self.task_index, self.evaluation = i, int(scalars["evaluation"])
         self._gave_up_at, self.start_step = int(scalars["gave_up_at"]), int(scalars["start_step"])
+        self.interrupted = int(scalars["interrupted"])
         best = lists["best_position"]
         self.best_position = best[0].copy() if len(best) else None
-        self.step_in_task, self.done = -1, False
+        self.step_in_task, self.done, self._rerun = -1, False, False
         self.fitness.reset()
 
 
@@ -343,4 +378,4 @@ SPEC = LearnerSpec(
     settings=PsoSettings, build=_build, final=final_tests("the swarm's best on each robot"),
     curve="shared-best", scoring="evaluation",
     channels=lambda s: int(s.particles), learning_kinds=("candidate", "reevaluation"),
-    batched="swarmlab.repro.leaderboard:table4_pso")  # Table IV's CC row (the batch engine)
+    batched="swarm_batch.forms:table4_pso")  # Table IV's CC row (the batch engine)

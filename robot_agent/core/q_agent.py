@@ -7,7 +7,8 @@ of the action taken at scan k is the per-step fitness of its consequence,
 k + 1, and it is learnt from (Eq. 9) as soon as scan k + 1 arrives; the scan that answers an
 episode's last action is the next episode's settling scan (taken before the re-pose). An
 episode's fitness is its mean reward (the paper's Q-learning performance measure), with f_v
-and f_i the means of the two factors.
+and f_i the means of the two factors. A transition across a gap in the scans (`interrupt`:
+the robot was away, parked and re-posed) is neither learnt nor scored.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from robot_agent.core.learner import (
     StepOutput,
 )
 from robot_agent.core.softmax import float_max
-from swarm_common.config import check_range
+from swarm_common.config import check_ranges, setting
+from swarm_common.paper import EVALUATION_STEPS
 
 __all__ = ["QNET_SPEC", "QTABLE_SPEC", "QAgent", "QNetAgent", "QNetSettings", "QTableAgent",
            "QTableSettings", "final_window", "q_agent", "warm_up"]
@@ -71,7 +73,8 @@ class QAgent:
     algorithm: Algorithm
 
     def __init__(self, params: qtable.QTableParams | qnet.QNetParams,
-                 rng: np.random.Generator, episodes: int, episode_steps: int = 625) -> None:
+                 rng: np.random.Generator, episodes: int,
+                 episode_steps: int = EVALUATION_STEPS) -> None:
         warm_up(self.algorithm)
         self.params, self.rng = params, rng
         self.episodes, self.episode_steps = episodes, episode_steps
@@ -85,6 +88,7 @@ class QAgent:
         self.count = 0
         self.start_step = 0
         self.done = False
+        self.interrupted = 0  # transitions across a gap in the scans, not learnt
 
     @property
     def total_evaluations(self) -> int:
@@ -155,6 +159,16 @@ class QAgent:
             self.step_in_episode = -1
         return StepOutput(float(left), float(right), self.episode)
 
+    def interrupt(self, step: int) -> None:
+        """The robot missed the scans before `step` (frozen or cut off; the world parked and
+        re-posed it): the last action's consequence is not seen, so that transition is not
+        learnt (nor scored). The episode goes on; its Evaluation then has fewer `steps`
+        than `last_step - first_step + 1`, which marks it as interrupted."""
+        if self.done or self.prev_state is None:
+            return
+        self.prev_state = None
+        self.interrupted += 1
+
     def _finish(self, step: int) -> EvaluationResult:
         self._end_episode()
         self.prev_state = None
@@ -224,7 +238,7 @@ class QTableAgent(QAgent):
     algorithm: Algorithm = "qlearn-table"
 
     def __init__(self, params: qtable.QTableParams, rng: np.random.Generator, episodes: int,
-                 episode_steps: int = 625) -> None:
+                 episode_steps: int = EVALUATION_STEPS) -> None:
         super().__init__(params, rng, episodes, episode_steps)
         self.table_params = params
         self.table = qtable.init(params, rng=rng)  # draws only with q_init_noise > 0
@@ -252,7 +266,7 @@ class QNetAgent(QAgent):
     algorithm: Algorithm = "qlearn-nn"
 
     def __init__(self, params: qnet.QNetParams, rng: np.random.Generator, episodes: int,
-                 episode_steps: int = 625) -> None:
+                 episode_steps: int = EVALUATION_STEPS) -> None:
         super().__init__(params, rng, episodes, episode_steps)
         self.net_params = params
         self.net = qnet.init(rng, params)
@@ -275,7 +289,8 @@ class QNetAgent(QAgent):
 
 
 def q_agent(algorithm: str, params: qtable.QTableParams | qnet.QNetParams,
-            rng: np.random.Generator, episodes: int, episode_steps: int = 625) -> QAgent:
+            rng: np.random.Generator, episodes: int,
+            episode_steps: int = EVALUATION_STEPS) -> QAgent:
     """The Q-learner named `algorithm` ("qlearn-table" or "qlearn-nn")."""
     if algorithm == "qlearn-table":
         assert isinstance(params, qtable.QTableParams)
@@ -288,22 +303,22 @@ def q_agent(algorithm: str, params: qtable.QTableParams | qnet.QNetParams,
 class QTableSettings(qtable.QTableParams):
     """The table learner's settings (Table II) and its schedule."""
 
-    episodes: int = 1000  # episodes to run (the paper's: 1000)
+    episodes: int = setting(1000, "episodes to run (the paper's: 1000)", low=1, high=10**7)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         super().__post_init__()
-        check_range(type(self).__name__, "episodes", self.episodes, 1, 10**7)
 
 
 @dataclass(frozen=True)
 class QNetSettings(qnet.QNetParams):
     """The network learner's settings (Table III) and its schedule."""
 
-    episodes: int = 1500  # episodes to run (the paper's: 1500)
+    episodes: int = setting(1500, "episodes to run (the paper's: 1500)", low=1, high=10**7)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         super().__post_init__()
-        check_range(type(self).__name__, "episodes", self.episodes, 1, 10**7)
 
 
 def _final(algorithm: str) -> Any:
@@ -329,10 +344,10 @@ QTABLE_SPEC = LearnerSpec(
     "softmax exploration (the paper's Section IV-B)", settings=QTableSettings,
     build=_build_table,
     final=_final("qlearn-table"), learning_kinds=("episode",), scoring="reward",
-    batched="swarmlab.repro.leaderboard:table4_qtable")  # Table IV's row (the batch engine)
+    batched="swarm_batch.forms:table4_qtable")  # Table IV's row (the batch engine)
 QNET_SPEC = LearnerSpec(
     name="qlearn-nn", summary="Q-learning with a 9-input network, one Q-value per action "
     "(the paper's Section IV-C)", settings=QNetSettings,
     build=_build_net,
     final=_final("qlearn-nn"), learning_kinds=("episode",), scoring="reward",
-    batched="swarmlab.repro.leaderboard:table4_qnet")  # Table IV's row (the batch engine)
+    batched="swarm_batch.forms:table4_qnet")  # Table IV's row (the batch engine)

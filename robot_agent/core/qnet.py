@@ -42,7 +42,7 @@ from robot_agent.core.controller import PROXIMITY_SENSORS
 from robot_agent.core.qtable import action_wheels as _table_action_wheels
 from robot_agent.core.qtable import check_levels
 from robot_agent.core.softmax import sample_softmax
-from swarm_common.config import ConfigError, check_range
+from swarm_common.config import ConfigError, check_ranges, setting
 
 __all__ = [
     "Gradients",
@@ -65,48 +65,46 @@ __all__ = [
 class QNetParams:
     """Neural-network Q-learning settings; defaults are the paper's Table III where it has one."""
 
-    hidden: int = 18  # hidden units
-    gamma: float = 0.5  # discount factor
-    alpha0: float = 1.0  # initial learning rate
-    alpha_decay: float = 1.000001  # alpha <- alpha / alpha_decay per step
-    learning_episodes: int = 1000  # alpha = 0 (no learning) from then on
-    temperature0: float = 20.0  # initial softmax temperature
-    temperature_decay: float = 1.000007  # T <- T / temperature_decay per step
-    temperature_min: float = 0.0  # the paper gives no floor; 0 keeps its schedule
-    backprop_repeats: int = 4  # gradient steps per control step, same input and target
-    # Backprop step size (not in the paper). 0.1: at the initial operating point one step
-    # moves the chosen (scaled) output ~3 % of the way to its target (sigmoid slope^2 1/16
-    # times |hidden|^2 + 1 ~ 5.5, plus the hidden layer's share; measured 3.2 %), so the 4
-    # repeats close ~12 % per 32 ms step, and a region of the state space the robot stays in
-    # for ~1 s (30 steps) is learnt to > 95 %. Much larger steps (1.0 closes 80 % per
-    # control step) let the long runs of correlated free-space samples overwrite the rare
-    # near-wall ones (interference in online backprop); much smaller ones only slow it down.
-    learning_rate: float = 0.1
-    init_scale: float = 0.5  # initial weights and biases uniform in [-init_scale, init_scale]
-    levels: tuple[float, ...] = (-1.0, 0.0, 1.0)  # speed levels per wheel
-    outputs: str = "scaled"  # "scaled": Q = y / (1 - gamma); "raw": Q = y, targets clipped to 1
-    schedule: str = "step"  # "step": alpha and T decay every step; "episode": once per episode
-    output_bias0: float = 0.0  # added to the initial output biases (> 0: optimistic values)
+    hidden: int = setting(18, "hidden units", low=1, high=10_000)
+    gamma: float = setting(0.5, "discount factor", low=0.0, high=1.0, high_open=True)
+    alpha0: float = setting(1.0, "initial learning rate", low=0.0, high=1.0)
+    alpha_decay: float = setting(1.000001, "alpha <- alpha / alpha_decay per step", low=1.0)
+    learning_episodes: int = setting(1000, "alpha = 0 (no learning) from then on", low=0)
+    temperature0: float = setting(20.0, "initial softmax temperature", low=0.0, low_open=True)
+    temperature_decay: float = setting(1.000007, "T <- T / temperature_decay per step", low=1.0)
+    temperature_min: float = setting(
+        0.0, "the paper gives no floor; 0 keeps its schedule", low=0.0, high='temperature0')
+    backprop_repeats: int = setting(
+        4, "gradient steps per control step, same input and target", low=0, high=1000)
+    learning_rate: float = setting(
+        0.1,
+        "Backprop step size (not in the paper). 0.1: at the initial operating point one step "
+        "moves the chosen (scaled) output ~3 % of the way to its target (sigmoid slope^2 1/16 "
+        "times |hidden|^2 + 1 ~ 5.5, plus the hidden layer's share; measured 3.2 %), so the 4 "
+        "repeats close ~12 % per 32 ms step, and a region of the state space the robot stays in "
+        "for ~1 s (30 steps) is learnt to > 95 %. Much larger steps (1.0 closes 80 % per control "
+        "step) let the long runs of correlated free-space samples overwrite the rare near-wall "
+        "ones (interference in online backprop); much smaller ones only slow it down.",
+        low=0.0, high=100.0)
+    init_scale: float = setting(
+        0.5, "initial weights and biases uniform in [-init_scale, init_scale]", low=0.0,
+        high=100.0)
+    levels: tuple[float, ...] = setting((-1.0, 0.0, 1.0), "speed levels per wheel")
+    outputs: str = setting(
+        "scaled", '"scaled": Q = y / (1 - gamma); "raw": Q = y, targets clipped to 1')
+    schedule: str = setting(
+        "step", '"step": alpha and T decay every step; "episode": once per episode')
+    output_bias0: float = setting(
+        0.0, "added to the initial output biases (> 0: optimistic values)", low=-100.0, high=100.0)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         name = type(self).__name__
         if self.outputs not in ("scaled", "raw"):
             raise ConfigError(f"{name}.outputs = {self.outputs!r}: expected 'scaled' or 'raw'")
         if self.schedule not in ("step", "episode"):
             raise ConfigError(f"{name}.schedule = {self.schedule!r}: expected 'step' or "
                               "'episode'")
-        check_range(name, "output_bias0", self.output_bias0, -100.0, 100.0)
-        check_range(name, "hidden", self.hidden, 1, 10_000)
-        check_range(name, "gamma", self.gamma, 0.0, 1.0, high_open=True)
-        check_range(name, "alpha0", self.alpha0, 0.0, 1.0)
-        check_range(name, "alpha_decay", self.alpha_decay, 1.0)
-        check_range(name, "learning_episodes", self.learning_episodes, 0)
-        check_range(name, "temperature0", self.temperature0, 0.0, low_open=True)
-        check_range(name, "temperature_decay", self.temperature_decay, 1.0)
-        check_range(name, "temperature_min", self.temperature_min, 0.0, self.temperature0)
-        check_range(name, "backprop_repeats", self.backprop_repeats, 0, 1000)
-        check_range(name, "learning_rate", self.learning_rate, 0.0, 100.0)
-        check_range(name, "init_scale", self.init_scale, 0.0, 100.0)
         check_levels(name, self.levels)
 
     @property

@@ -1,7 +1,7 @@
 """The network Q-learner's arithmetic, compiled (numba): learner by learner, or in lanes.
 
 `qnet.update` and `qnet.act` (one agent, or a batch) call `learn` and `q_values`, and the
-batched Table IV runner (`swarmlab.repro.q_batch`, whole episodes at once) calls the lanes
+batched Table IV runner (`swarm_batch.q_batch`, whole episodes at once) calls the lanes
 kernels (`_learn_chunk` etc.); both do per learner the same scalar arithmetic in the same
 order with the same `sigmoid`, so one robot and 400 batched learners get the same numbers,
 bit for bit (`tests/agent/test_qnet_kernel.py`).
@@ -56,11 +56,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from robot_agent.core import vexp
 from robot_agent.core.vexp import exp, sigmoid
-from swarm_common.jitcache import depends_on
+from swarm_common import jitcache
 
-depends_on(__file__, vexp)  # the cache goes stale with the functions it inlines
+jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = ["LANES", "chunks", "forward", "learn", "learn_lanes", "pack", "q_values",
            "q_values_lanes", "sample", "scratch", "sigmoid", "unpack"]

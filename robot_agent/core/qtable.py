@@ -34,7 +34,7 @@ import numpy as np
 
 from robot_agent.core.controller import PROXIMITY_SENSORS, SENSOR_THRESHOLD
 from robot_agent.core.softmax import float_max, float_maximum, sample_softmax
-from swarm_common.config import ConfigError, check_range
+from swarm_common.config import ConfigError, check_range, check_ranges, setting
 
 __all__ = [
     "STATES",
@@ -66,34 +66,31 @@ def check_levels(owner: str, levels: tuple[float, ...]) -> None:
 class QTableParams:
     """Tabular Q-learning settings; defaults are the paper's Table II."""
 
-    gamma: float = 0.5  # discount factor
-    alpha0: float = 1.0  # initial learning rate
-    alpha_decay: float = 1.0001  # alpha <- alpha / alpha_decay per step
-    alpha_min: float = 0.3  # floor of the learning rate
-    temperature0: float = 20.0  # initial softmax temperature
-    temperature_decay: float = 1.0008  # T <- T / temperature_decay per step
-    temperature_min: float = 0.05  # floor of the softmax temperature
-    threshold: float = SENSOR_THRESHOLD  # proximity >= threshold is an obstacle bit
-    levels: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)  # speed levels per wheel
-    schedule: str = "step"  # alpha and T decay: "step" every step, "state" per state, "episode"
-    q_init: float = 0.0  # initial Q of every state and action (the paper gives none)
-    q_init_noise: float = 0.0  # plus uniform noise in +-q_init_noise (0: none)
+    gamma: float = setting(0.5, "discount factor", low=0.0, high=1.0, high_open=True)
+    alpha0: float = setting(1.0, "initial learning rate", low=0.0, high=1.0, low_open=True)
+    alpha_decay: float = setting(1.0001, "alpha <- alpha / alpha_decay per step", low=1.0)
+    alpha_min: float = setting(0.3, "floor of the learning rate", low=0.0, high='alpha0')
+    temperature0: float = setting(20.0, "initial softmax temperature", low=0.0, low_open=True)
+    temperature_decay: float = setting(1.0008, "T <- T / temperature_decay per step", low=1.0)
+    temperature_min: float = setting(
+        0.05, "floor of the softmax temperature", low=0.0, high='temperature0')
+    threshold: float = setting(
+        SENSOR_THRESHOLD, "proximity >= threshold is an obstacle bit", low=0.0, high=1.0,
+        low_open=True)
+    levels: tuple[float, ...] = setting((-1.0, -0.5, 0.0, 0.5, 1.0), "speed levels per wheel")
+    schedule: str = setting(
+        "step", 'alpha and T decay: "step" every step, "state" per state, "episode"')
+    q_init: float = setting(
+        0.0, "initial Q of every state and action (the paper gives none)", low=-100.0, high=100.0)
+    q_init_noise: float = setting(
+        0.0, "plus uniform noise in +-q_init_noise (0: none)", low=0.0, high=100.0)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         name = type(self).__name__
         if self.schedule not in ("step", "state", "episode"):
             raise ConfigError(f"{name}.schedule = {self.schedule!r}: expected 'step', 'state' "
                               "or 'episode'")
-        check_range(name, "q_init", self.q_init, -100.0, 100.0)
-        check_range(name, "q_init_noise", self.q_init_noise, 0.0, 100.0)
-        check_range(name, "gamma", self.gamma, 0.0, 1.0, high_open=True)
-        check_range(name, "alpha0", self.alpha0, 0.0, 1.0, low_open=True)
-        check_range(name, "alpha_decay", self.alpha_decay, 1.0)
-        check_range(name, "alpha_min", self.alpha_min, 0.0, self.alpha0)
-        check_range(name, "temperature0", self.temperature0, 0.0, low_open=True)
-        check_range(name, "temperature_decay", self.temperature_decay, 1.0)
-        check_range(name, "temperature_min", self.temperature_min, 0.0, self.temperature0)
-        check_range(name, "threshold", self.threshold, 0.0, 1.0, low_open=True)
         check_levels(name, self.levels)
 
     @property

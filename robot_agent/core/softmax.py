@@ -12,9 +12,9 @@ import numba
 import numpy as np
 
 from robot_agent.core import vexp
-from swarm_common.jitcache import depends_on
+from swarm_common import jitcache
 
-depends_on(__file__, vexp)  # the cache goes stale with the exp it inlines
+jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = ["sample_softmax", "softmax"]
 

@@ -27,6 +27,10 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from swarm_common import jitcache
+
+jitcache.install()  # its cached kernels go stale with every project file it imports
+
 __all__ = ["exp", "sigmoid"]
 
 _SHIFTER = 6755399441055744.0  # 1.5 * 2^52: x * log2(e) + this rounds to an integer n

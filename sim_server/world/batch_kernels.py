@@ -19,6 +19,10 @@ import math
 import numba
 import numpy as np
 
+from swarm_common import jitcache
+
+jitcache.install()  # its cached kernels go stale with every project file it imports
+
 __all__ = ["advance", "beam_distances", "noisy_proximity", "noisy_reading", "realised_speeds"]
 
 # Taylor coefficients in h^2 of sin(h) / h and cos(h), to h^8 and h^10: the truncation error is

@@ -1,7 +1,8 @@
 """`./swarm bag ...`: inspect, plot, export, re-score and repair a run's bag.
 
     ./swarm bag info PATH                         what the bag holds, which run, final result
-    ./swarm bag verify PATH                       every CRC and record: intact, or what is damaged
+    ./swarm bag verify PATH                       every CRC and record: intact, or what is damaged;
+                                                  warnings: steps missing, undecodable messages
     ./swarm bag curves PATH [PATH ...] -o curves.png   learning curves (several: mean +- std)
     ./swarm bag trajectories PATH -o traj.png [--start S --end S]   ground-truth paths
     ./swarm bag replay PATH -o run.mp4 [--start S --end S --speed X --fps N]   a video
@@ -9,9 +10,13 @@
     ./swarm bag rescore PATH                      recompute every fitness from scans + commands
     ./swarm bag repair PATH [--out DIR]           a valid bag from every intact chunk
 
-PATH is a bag directory, a run folder holding `bag/`, or the bag's .mcap file. Exit codes:
-0 done (verify: intact), 1 a failed check (verify, info: damaged; rescore: a fitness
-differs), 2 an error, told in one line that names the file.
+PATH is a bag directory, a run folder holding `bag/`, or the bag's .mcap file; info,
+verify, export, curves and trajectories also take bags the lab did not write, as far as
+rosbags reads them: a rosbag2 directory of sqlite3 databases (or its .db3 file), MCAP from
+any writer, a ROS 1 .bag file. Exit codes: 0 done (verify: intact, or as far as the
+format allows), 1 a failed check (verify, info: damaged; rescore: a fitness differs;
+export, curves, trajectories: nothing in the bag to work on, e.g. not a lab run), 2 an
+error, told in one line that names the file.
 """
 
 from __future__ import annotations
@@ -22,9 +27,10 @@ import json
 import os
 import sys
 import types
+from typing import Any
 
 from swarm_common.params import OneLineParser
-from swarmlab.bag.errors import BagError
+from swarmlab.bag.errors import BagError, NothingToDoError
 
 __all__ = ["add_bag_arguments", "bag_main", "main"]
 
@@ -34,11 +40,11 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = __doc__.split("\n\n")[0] if __doc__ else None
     sub = parser.add_subparsers(dest="bag_command", required=True, metavar="BAG_COMMAND")
     p = sub.add_parser("info", help="duration, topics, run, final performance")
-    p.add_argument("path", help="bag directory, run folder, or .mcap file")
+    p.add_argument("path", help="bag directory, run folder, .mcap or .db3 file, or ROS 1 .bag")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     p = sub.add_parser("verify", help="check every CRC and record; say what is damaged")
-    p.add_argument("path", help="bag directory, run folder, or .mcap file")
+    p.add_argument("path", help="bag directory, run folder, .mcap or .db3 file, or ROS 1 .bag")
 
     p = sub.add_parser("curves", help="learning curves (paper's Fig. 4/5 and 7-10) as a PNG")
     p.add_argument("paths", nargs="+", metavar="PATH", help="one or more bags")
@@ -93,23 +99,53 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
 def _info(args: argparse.Namespace) -> int:
     from swarmlab.bag.info import format_summary, summarise, summarise_scan
     from swarmlab.bag.reader import open_bag
+    from swarmlab.bag.record import check_record, kept_apart_line
     from swarmlab.bag.verify import DAMAGED, UNREADABLE, verify_bag
 
     integrity = verify_bag(args.path)
     if integrity.verdict == UNREADABLE:
         raise BagError(integrity.why)
+    record = None
     try:
-        with open_bag(args.path) as bag:
+        with open_bag(args.path, report_skipped=False) as bag:
             summary = summarise(bag)
+            record = check_record(bag)
     except BagError as exc:
         if integrity.verdict != DAMAGED:
             raise
+        if integrity.scan is None:  # a damaged sqlite3 or ROS 1 bag: no chunks to count
+            return _unread(args, integrity, str(exc))
         summary = summarise_scan(integrity, str(exc))
     summary.integrity = integrity.summary_line()
+    if record is not None:
+        summary.record = record.lines()
+        summary.paced = record.paced
+        summary.decoded = not record.undecodable and not record.undefined
+        if record.gaps:  # the file is intact, the record is not: no "verified" alone
+            summary.integrity += "; but the record is incomplete (steps missing, see record:)"
+    if integrity.bag_dir is not None:
+        summary.kept_apart = kept_apart_line(integrity.bag_dir)
     if args.json:
         print(json.dumps(dataclasses.asdict(summary), indent=2))
     else:
         print(format_summary(summary))
+    return integrity.exit_code
+
+
+def _unread(args: argparse.Namespace, integrity: Any, why: str) -> int:
+    """`bag info` of a damaged bag without chunks to count (sqlite3, ROS 1) that does not
+    open: where it is, the verdict, why it cannot be read."""
+    from swarmlab.bag.formats import STORAGE_NAMES
+
+    where, verdict = str(integrity.bag_dir), integrity.summary_line()
+    if args.json:
+        print(json.dumps({"path": where, "storage": STORAGE_NAMES[integrity.storage],
+                          "integrity": verdict, "unread": _one_line(why)}, indent=2))
+    else:
+        print(f"bag:         {where}  ({STORAGE_NAMES[integrity.storage]})\n"
+              f"integrity:   {verdict}\n"
+              f"not read:    topics, messages, the run (the bag cannot be read: "
+              f"{_one_line(why)})")
     return integrity.exit_code
 
 
@@ -120,7 +156,28 @@ def _verify(args: argparse.Namespace) -> int:
     if integrity.verdict == UNREADABLE:
         raise BagError(integrity.report())
     print(integrity.report())
+    for line in _record_lines(integrity):
+        print(f"warning: {line}")
     return integrity.exit_code
+
+
+def _record_lines(integrity: Any) -> list[str]:
+    """What the record misses (steps, undecodable messages) for a bag whose file reads."""
+    from swarmlab.bag.reader import open_bag
+    from swarmlab.bag.record import check_record, kept_apart_line
+    from swarmlab.bag.verify import DAMAGED
+
+    if integrity.bag_dir is None:
+        return []
+    lines = []
+    if integrity.verdict != DAMAGED:
+        try:
+            with open_bag(integrity.bag_dir, report_skipped=False) as bag:
+                lines += check_record(bag).lines()
+        except BagError as exc:
+            lines.append(f"the record was not checked: {_one_line(str(exc))}")
+    kept = kept_apart_line(integrity.bag_dir)
+    return lines + ([kept] if kept else [])
 
 
 def _curves(args: argparse.Namespace) -> int:
@@ -161,21 +218,27 @@ def _export(args: argparse.Namespace) -> int:
     from swarmlab.bag.export import export_csv
     from swarmlab.bag.reader import open_bag
 
+    notes: list[str] = []
     with open_bag(args.path) as bag:
-        written = export_csv(bag, args.csv)
+        written = export_csv(bag, args.csv, notes)
     for path, rows in written.items():
         print(f"{path}: {rows} rows")
+    for note in notes:
+        print(f"not exported: {note}", file=sys.stderr)
     return 0
 
 
 def _rescore(args: argparse.Namespace) -> int:
+    from swarmlab.bag.applied import compare_applied
     from swarmlab.bag.reader import open_bag
     from swarmlab.bag.rescore import format_report, rescore
 
     with open_bag(args.path) as bag:
         report = rescore(bag)
+        applied = compare_applied(bag)  # the agents' commands are what drove the robots
     print(format_report(report, args.tolerance))
-    return 0 if report.ok(args.tolerance) else 1
+    print(applied.format())
+    return 0 if report.ok(args.tolerance) and applied.ok else 1
 
 
 def _repair(args: argparse.Namespace) -> int:
@@ -208,7 +271,7 @@ def bag_main(args: argparse.Namespace) -> int:
         if not any(p and p in message for p in paths) and paths[0]:
             message = f"{', '.join(paths)}: {message}"
         print(f"./swarm bag {args.bag_command}: {message}", file=sys.stderr)
-        return 2
+        return 1 if isinstance(exc, NothingToDoError) else 2
     except Exception as exc:  # never a traceback: a damaged bag can surprise any decoder
         paths = getattr(args, "paths", None) or [getattr(args, "path", "")]
         print(f"./swarm bag {args.bag_command}: {', '.join(map(str, paths))}: "

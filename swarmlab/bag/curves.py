@@ -11,6 +11,7 @@ over bags (one bag of several Q-learning robots: the band is over robots).
 
 from __future__ import annotations
 
+import textwrap
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,7 +21,8 @@ import numpy as np
 
 from robot_agent.core.learner import learner
 from swarm_common.config import ConfigError
-from swarmlab.bag.errors import MissingDataError
+from swarm_common.series import moving_mean
+from swarmlab.bag.errors import MissingDataError, NothingToDoError
 from swarmlab.bag.reader import Bag, open_bag
 from swarmlab.bag.series import load_bests, load_evaluations
 
@@ -84,11 +86,18 @@ def _q_curve(bag: Bag, time_axis: str,
 
 def learning_curve(bag: Bag, time_axis: str = "total") -> Curve:
     """The learning curve of one bag (`time_axis`: "total" or "simulated")."""
+    if not bag.lab:
+        raise NothingToDoError(f"{bag.path}: no learning curve: not a lab run (no /run/info, "
+                               f"no Evaluation or ParticleBest messages: none of the lab's "
+                               f"swarm_msgs types)")
     info = bag.run_info
     evaluations = load_evaluations(bag) if info is None else []
     algorithm = info.algorithm if info is not None else (
         evaluations[0].algorithm if evaluations else "")
     robots = int(info.robots) if info is not None else len({e.robot for e in evaluations})
+    if not algorithm:
+        raise MissingDataError(f"{bag.path}: no /run/info and no Evaluation messages: which "
+                               f"learner ran is unknown, no curve to draw")
     try:
         spec = learner(algorithm)
     except ConfigError:
@@ -108,15 +117,6 @@ def learning_curve(bag: Bag, time_axis: str = "total") -> Curve:
     return Curve(f"{algorithm}, {robots} robot{plural}", algorithm, x, y, spread, xlabel,
                  "mean fitness per evaluation" if algorithm not in ("qlearn-table", "qlearn-nn")
                  else "mean reward per episode")
-
-
-def moving_mean(y: np.ndarray, window: int) -> np.ndarray:
-    """Moving mean over `window` points; the first points average what is there so far."""
-    if window <= 1 or len(y) < window:
-        return y
-    kernel = np.ones(window) / window
-    head = np.cumsum(y[: window - 1]) / np.arange(1, window)  # shorter windows at the start
-    return np.concatenate([head, np.convolve(y, kernel, mode="valid")])
 
 
 def _combine(curves: list[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -163,7 +163,9 @@ def plot_curves(paths: Sequence[Path | str], out: Path | str, time_axis: str = "
         ax.set_ylim(bottom=0.0)
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
-        ax.set_title(title or _TITLES.get(ylabel, ylabel))
+        # Wrapped to the panel (6.4 in holds ~60 characters at the default size): a long
+        # run id would otherwise cut the title off at the figure's edges.
+        ax.set_title(textwrap.fill(title or _TITLES.get(ylabel, ylabel), 60))
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)

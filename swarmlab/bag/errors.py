@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-__all__ = ["BagError", "BagNotClosedError", "DiskFullError", "MissingDataError"]
+__all__ = ["BagError", "BagNotClosedError", "DiskFullError", "MissingDataError",
+           "NothingToDoError"]
 
 
 class BagError(Exception):
@@ -15,6 +16,12 @@ class BagNotClosedError(BagError):
 
 class MissingDataError(BagError):
     """The bag lacks the topics a command needs (e.g. recorded with `--record learning`)."""
+
+
+class NothingToDoError(MissingDataError):
+    """The bag holds nothing the command works on: no message to export, or none of the lab's
+    topics that curves or trajectories are drawn from (a bag the lab did not record). The
+    command exits 1 (a failed check), not 2 (an error): the bag itself is fine."""
 
 
 class DiskFullError(BagError):

@@ -71,6 +71,7 @@ class FileScan:
     size: int
     unreadable: str = ""  # why nothing could be checked ("" if the file is an MCAP file)
     profile: str = ""
+    library: str = ""  # the header's library: which writer wrote the file
     chunks: list[ChunkCheck] = field(default_factory=list)
     problems: list[Problem] = field(default_factory=list)
     schemas: dict[int, Definition] = field(default_factory=dict)

@@ -1,9 +1,15 @@
-"""`./swarm bag info`: what a bag holds and what run it is."""
+"""`./swarm bag info`: what a bag holds and what run it is.
+
+Any bag rosbags reads gets the generic facts (format, topics, types, counts, duration, time
+range); the lab's own (the run, evaluations, final performance, the record's steps) only
+where the bag has them, and a bag the lab did not record is said to be none of its runs.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from typing import Any
 
 import numpy as np
@@ -11,7 +17,7 @@ import numpy as np
 from robot_agent.core.learner import learner
 from swarm_common.config import ConfigError
 from swarmlab.bag.reader import Bag
-from swarmlab.bag.series import load_evaluations
+from swarmlab.bag.series import load_evaluations, skipped_ids
 from swarmlab.bag.verify import Integrity
 
 __all__ = ["BagSummary", "final_performance", "format_summary", "summarise", "summarise_scan"]
@@ -70,6 +76,14 @@ class BagSummary:
     integrity: str = ""  # the verify verdict in one line
     unread: str = ""  # why the bag could not be read as a whole (then: the intact chunks)
     chunks: str = ""  # "K of N chunks" when only the intact chunks were counted
+    record: list[str] = field(default_factory=list)  # what the record misses (`bag.record`)
+    paced: list[str] = field(default_factory=list)  # the topics whose steps were checked
+    kept_apart: str = ""  # what the recorder did not write (recording.json)
+    # robot -> evaluation ids it never reported: interrupted (a freeze, a park) and run again
+    interrupted: dict[int, list[int]] = field(default_factory=dict)
+    storage: str = "MCAP"  # the bag's format: MCAP, sqlite3, ROS 1
+    lab: bool = True  # the lab recorded it (it defines the lab's swarm_msgs types)
+    decoded: bool = False  # every message was read and decodes as its topic's type
 
 
 def summarise(bag: Bag) -> BagSummary:
@@ -83,18 +97,29 @@ def summarise(bag: Bag) -> BagSummary:
             run["control"] = control
     evaluations = load_evaluations(bag)
     kinds: dict[str, int] = {}
+    ids: dict[int, list[int]] = {}
     for e in evaluations:
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
+        ids.setdefault(e.robot, []).append(e.evaluation)
+    interrupted = {r: skipped for r, got in sorted(ids.items()) if (skipped := skipped_ids(got))}
     algorithm = run.get("algorithm") or (evaluations[0].algorithm if evaluations else "")
     result = bag.result
     start = bag.start_ns * 1e-9 if bag.message_count else math.nan
+    lab = bag.lab
+    topics = [(t.name, t.msgtype, t.count) for t in bag.topics()]
+    if not lab:  # e.g. a ROS 1 bag: one topic may have several connections
+        merged: dict[tuple[str, str], int] = {}
+        for name, msgtype, count in topics:
+            merged[name, msgtype] = merged.get((name, msgtype), 0) + count
+        topics = [(name, msgtype, count) for (name, msgtype), count in merged.items()]
     return BagSummary(
         str(bag.path), bag.size_bytes, bag.duration_s, start, start + bag.duration_s,
-        bag.message_count, [(t.name, t.msgtype, t.count) for t in bag.topics()], run, kinds,
+        bag.message_count, topics, run, kinds,
         final_performance(bag, evaluations, algorithm, int(run.get("robots", 0)) or
                           1 + max((e.robot for e in evaluations), default=0))
         if algorithm else None,
-        result.get("final") if result else None)
+        result.get("final") if result else None, interrupted=interrupted,
+        storage=bag.storage_name, lab=lab)
 
 
 def summarise_scan(integrity: Integrity, unread: str) -> BagSummary:
@@ -118,8 +143,25 @@ def summarise_scan(integrity: Integrity, unread: str) -> BagSummary:
                       chunks=f"{len(intact)} of {len(scan.chunks)} chunks")
 
 
+def _clock(seconds: float) -> str:
+    """A log time as UTC date and time (for bags stamped with wall-clock time)."""
+    return datetime.fromtimestamp(seconds, timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+
+
+def _duration_line(s: BagSummary) -> str:
+    if not s.messages:
+        return "duration:    none: the bag holds no messages"
+    if s.lab:
+        return (f"duration:    {s.duration_s:.2f} s simulated ({s.start_s:.2f} - {s.end_s:.2f} "
+                f"s), {s.messages} messages")
+    span = f"{s.start_s:.3f} - {s.end_s:.3f} s"
+    if s.start_s > 1e8:  # stamped with wall-clock time (the lab's bags: simulated time)
+        span += f", {_clock(s.start_s)} - {_clock(s.end_s)} UTC"
+    return f"duration:    {s.duration_s:.2f} s (log time {span}), {s.messages} messages"
+
+
 def format_summary(s: BagSummary) -> str:
-    lines = [f"bag:         {s.path}  ({s.size_bytes / 1e6:.2f} MB, MCAP)"]
+    lines = [f"bag:         {s.path}  ({s.size_bytes / 1e6:.2f} MB, {s.storage})"]
     if s.integrity:
         lines.append(f"integrity:   {s.integrity}")
     if s.unread:
@@ -138,10 +180,21 @@ def format_summary(s: BagSummary) -> str:
         lines.append(f"run:         {r['run_id']}  algorithm {r['algorithm']}"
                      + (f" ({r['control']})" if "control" in r else "")
                      + f", {r['robots']} robots, seed {r['seed']}, commit {r['git_commit']}")
-    else:
+    elif s.lab:
         lines.append("run:         unknown (the bag has no /run/info)")
-    lines.append(f"duration:    {s.duration_s:.2f} s simulated ({s.start_s:.2f} - {s.end_s:.2f} s)"
-                 f", {s.messages} messages")
+    else:
+        lines.append("run:         not a lab run: no /run/info, none of the lab's swarm_msgs "
+                     "types")
+    lines.append(_duration_line(s))
+    if s.record:
+        lines += [f"record:      {line}" for line in s.record]
+    elif s.paced:
+        lines.append(f"record:      no step missing on {', '.join(s.paced)}; every message "
+                     f"decodes")
+    elif s.decoded and not s.lab and s.messages:
+        lines.append("record:      every message decodes as its topic's type")
+    if s.kept_apart:
+        lines.append(f"kept apart:  {s.kept_apart}")
     width = max((len(t[0]) for t in s.topics), default=10)
     lines.append("topics:")
     for name, msgtype, count in s.topics:
@@ -149,10 +202,17 @@ def format_summary(s: BagSummary) -> str:
     if s.evaluations:
         kinds = ", ".join(f"{k} {n}" for k, n in sorted(s.evaluations.items()))
         lines.append(f"evaluations: {sum(s.evaluations.values())} ({kinds})")
+    if s.interrupted:
+        which = "; ".join(f"robot {r}: {', '.join(map(str, ids))}"
+                          for r, ids in s.interrupted.items())
+        lines.append(f"interrupted: evaluation ids never reported ({which}): cut short by a "
+                     f"freeze or a park, not scored, run again under a later id")
     for label, final in (("final:", s.final), ("result.json:", s.result_final)):
         if final and isinstance(final.get("mean"), float) and math.isfinite(final["mean"]):
             lines.append(f"{label:<12} {final['mean']:.3f} +- {final['std']:.3f} "
                          f"(n = {final['n']}, {final['what']})")
-    if s.final is None and s.result_final is None:
+    if s.final is None and s.result_final is None and not s.lab:
+        lines.append("final:       none: not a lab run (no Evaluation messages)")
+    elif s.final is None and s.result_final is None:
         lines.append("final:       not in this bag (the run did not finish?)")
     return "\n".join(lines)

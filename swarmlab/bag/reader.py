@@ -4,15 +4,28 @@
 the .mcap file, and gives a `Bag`: its topics, decoded messages in time order, the run's
 `RunInfo` and configuration, and `result.json` when the run folder has one.
 
+Bags the lab did not write read too, as far as rosbags reads them (`swarmlab.bag.formats`):
+a rosbag2 directory of sqlite3 databases (or one of its .db3 files), MCAP files from any
+writer, a ROS 1 `.bag` file. A bag without message definitions (rosbag2 before Iron, most
+sqlite3 bags) is read with the standard types of ROS 2 Jazzy (ROS 1: Noetic); `Bag.lab`
+tells whether the lab recorded it (it defines the lab's `swarm_msgs` types).
+
 A damaged bag gives a `BagError` naming the file and the damage, never a reader's own
 exception: the summary's CRC is checked before rosbags trusts its chunk index (a damaged
 index could make it skip messages silently), and a chunk that fails its CRC while being
 read is named by `swarmlab.bag.verify`.
+
+A message whose bytes do not decode as its topic's type (a bag recorded by an older lab
+version may hold foreign bytes; the recorder now keeps those out) is skipped by `messages`
+and counted (`Bag.skipped`); `open_bag` tells the count in one line on stderr when the bag
+is closed, so every reader (curves, export, trajectories, rescore, series) goes on with the
+rest.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -21,9 +34,11 @@ from typing import Any
 
 import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.typesys import Stores, get_typestore
 
 from sim_server.world.config import WorldConfig
 from swarmlab.bag.errors import BagError, BagNotClosedError
+from swarmlab.bag.formats import MCAP, ROS1, SQLITE3, STORAGE_NAMES, locate_bag, one_line
 from swarmlab.bag.scan import summary_problem
 from swarmlab.bag.verify import DAMAGED, file_contents, metadata_problem, verify_bag
 
@@ -40,21 +55,34 @@ class TopicSummary:
 
 
 def resolve_bag(path: Path | str) -> Path:
-    """The bag directory meant by `path` (bag dir, run dir with bag/, or the .mcap file)."""
+    """The bag directory meant by `path` (bag dir, run dir with bag/, or the .mcap file; a
+    sqlite3 rosbag2's directory or .db3 file), or the ROS 1 .bag file."""
+    storage, where = locate_bag(path)
+    if storage == ROS1:
+        return where
+    if storage == SQLITE3:
+        if not (where / "metadata.yaml").exists():
+            raise BagError(f"{where} has a sqlite3 database but no metadata.yaml: rosbag2 "
+                           f"writes it when the recording is closed (killed?); `ros2 bag "
+                           f"reindex {where}` writes it anew")
+        return where
     p = Path(path)
     if p.is_file() and p.suffix == ".mcap":
         p = p.parent
     if p.is_dir() and not (p / "metadata.yaml").exists() and (p / "bag").is_dir():
         p = p / "bag"
+    if p.is_file():
+        raise BagError(f"{path}: not a bag file (expected a bag directory, a run folder with "
+                       f"bag/ in it, an .mcap or .db3 file, or a ROS 1 .bag file)")
     if not p.is_dir():
         raise BagError(f"{path}: no such bag (expected a bag directory, a run folder with bag/ "
-                       f"in it, or an .mcap file)")
+                       f"in it, an .mcap or .db3 file, or a ROS 1 .bag file)")
     if not (p / "metadata.yaml").exists():
         if any(p.glob("*.mcap")):
             raise BagNotClosedError(
                 f"{p} has an MCAP file but no metadata.yaml: its recorder did not close it "
                 f"(killed?). Recover it with: ./swarm bag repair {p}")
-        raise BagError(f"{p}: not a bag (no metadata.yaml, no .mcap file)")
+        raise BagError(f"{p}: not a bag (no metadata.yaml, no .mcap, .db3 or ROS 1 .bag file)")
     return p
 
 
@@ -70,10 +98,30 @@ class Bag:
         self.path, self.reader = path, reader
         self._info: Any = None
         self._info_read = False
+        self._skipped: dict[str, set[tuple[int, int]]] = {}  # topic -> (time, hash) skipped
 
     @property
     def files(self) -> list[Path]:
-        return sorted(self.path.glob("*.mcap"))
+        if self.path.is_file():  # a ROS 1 bag
+            return [self.path]
+        return sorted(self.path.glob("*.mcap")) or sorted(self.path.glob("*.db3"))
+
+    @property
+    def storage(self) -> str:
+        """The bag's format: mcap, sqlite3 or ros1 (`swarmlab.bag.formats`)."""
+        if not self.reader.is2:
+            return ROS1
+        return MCAP if any(self.path.glob("*.mcap")) else SQLITE3
+
+    @property
+    def storage_name(self) -> str:
+        """The format as `bag info` names it: MCAP, sqlite3, ROS 1."""
+        return STORAGE_NAMES[self.storage]
+
+    @property
+    def lab(self) -> bool:
+        """Whether the lab recorded the bag: it defines the lab's swarm_msgs types."""
+        return any(c.msgtype.startswith("swarm_msgs/") for c in self.reader.connections)
 
     @property
     def size_bytes(self) -> int:
@@ -128,6 +176,9 @@ class Bag:
         """One line on why reading failed: the first damaged chunk, as verify finds it."""
         integrity = verify_bag(self.path)
         what = " ".join(f"{type(exc).__name__}: {exc}".split())
+        if integrity.verdict == DAMAGED and integrity.lines() and integrity.storage != MCAP:
+            return (f"cannot read {self.path}: {integrity.lines()[0].rstrip('.')}. See ./swarm "
+                    f"bag verify {self.path}")
         if integrity.verdict == DAMAGED and integrity.lines():
             return (f"cannot read {self.path}: {integrity.lines()[0]} ({what}). See ./swarm "
                     f"bag verify {self.path}; ./swarm bag repair {self.path} salvages the "
@@ -138,17 +189,32 @@ class Bag:
                  start_ns: int | None = None, end_ns: int | None = None
                  ) -> Iterator[tuple[str, int, Any]]:
         """(topic, log time ns, decoded message) of the chosen topics, in time order."""
-        deserialize = self.reader.typestore.deserialize_cdr
+        store = self.reader.typestore
+        deserialize = store.deserialize_cdr if self.reader.is2 else store.deserialize_ros1
         for topic, msgtype, t, data in self.raw(msgtypes=msgtypes, topics=topics,
                                                  start_ns=start_ns, end_ns=end_ns):
             try:
                 message = deserialize(data, msgtype)
-            except Exception as exc:  # a payload that is not the CDR of its type
-                raise BagError(f"{self.path}: the {msgtype} message on {topic} at t = "
-                               f"{t * 1e-9:.3f} s does not decode ({type(exc).__name__}: "
-                               f"{exc}); the bag may be damaged: ./swarm bag verify "
-                               f"{self.path}") from None
+            except Exception:  # a payload that is not the CDR of its type: skipped, counted
+                self._skipped.setdefault(topic, set()).add((t, hash(bytes(data))))
+                continue
             yield topic, t, message
+
+    @property
+    def skipped(self) -> dict[str, int]:
+        """Messages skipped so far because they do not decode as their type, per topic."""
+        return {topic: len(seen) for topic, seen in sorted(self._skipped.items())}
+
+    def skipped_line(self) -> str:
+        """One line on the messages skipped ('' if none)."""
+        counts = self.skipped
+        total = sum(counts.values())
+        if not total:
+            return ""
+        per = ", ".join(f"{topic} {n}" for topic, n in counts.items())
+        return (f"{self.path}: skipped {total} message{'s' * (total != 1)} that do"
+                f"{'es' * (total == 1)} not decode as their topic's type ({per}); see "
+                f"./swarm bag verify {self.path}")
 
     @property
     def run_info(self) -> Any:
@@ -208,11 +274,39 @@ class Bag:
         return None
 
 
+def _default_typestore(ros1: bool) -> Any:
+    return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)
+
+
+def _open_reader(bag: Path) -> AnyReader:
+    """rosbags' AnyReader on `bag`, open: with the types the bag defines; one that defines
+    none (rosbag2 before Iron, a sqlite3 bag of rosbag2's own writer) with the standard
+    types of ROS 2 Jazzy (ROS 1: Noetic), and a bag that defines only some of its types gets
+    the standard ones of the rest."""
+    reader = AnyReader([bag])
+    try:
+        reader.open()
+    except AnyReaderError as exc:
+        if "no type definitions" not in str(exc):
+            raise
+        reader = AnyReader([bag], default_typestore=_default_typestore(bag.suffix == ".bag"))
+        reader.open()
+        return reader
+    store = reader.typestore
+    if any(c.msgtype not in store.fielddefs for c in reader.connections):
+        default = _default_typestore(not reader.is2)
+        store.register({name: definition for name, definition in default.fielddefs.items()
+                        if name not in store.fielddefs})
+    return reader
+
+
 @contextmanager
-def open_bag(path: Path | str) -> Iterator[Bag]:
-    """Open a bag for reading with rosbags' AnyReader (types from the bag's definitions)."""
+def open_bag(path: Path | str, report_skipped: bool = True) -> Iterator[Bag]:
+    """Open a bag for reading with rosbags' AnyReader (types from the bag's definitions).
+    With `report_skipped`, the messages skipped as undecodable are told in one line on
+    stderr when it closes."""
     bag_dir = resolve_bag(path)
-    for file in sorted(bag_dir.glob("*.mcap")):
+    for file in sorted(bag_dir.glob("*.mcap")) if bag_dir.is_dir() else []:
         try:
             problem, scan = summary_problem(file)
         except OSError as exc:
@@ -224,14 +318,18 @@ def open_bag(path: Path | str) -> Iterator[Bag]:
                            f"./swarm bag verify {bag_dir}; ./swarm bag repair {bag_dir} "
                            f"salvages the intact chunks")
     try:
-        reader = AnyReader([bag_dir])
-        reader.open()
+        reader = _open_reader(bag_dir)
     except Exception as exc:  # AnyReaderError, or what a damaged file makes rosbags raise
-        what = " ".join(str(exc).split()) if isinstance(exc, AnyReaderError) else \
-            f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        what = one_line(exc) if isinstance(exc, AnyReaderError) else \
+            f"{type(exc).__name__}: {one_line(exc)}"
+        what = what.rstrip(".")
         raise BagError(f"cannot open the bag {bag_dir}: {what}. Check it with ./swarm bag "
                        f"verify {bag_dir}") from None
+    bag = Bag(bag_dir, reader)
     try:
-        yield Bag(bag_dir, reader)
+        yield bag
     finally:
         reader.close()
+        line = bag.skipped_line()
+        if report_skipped and line:
+            print(line, file=sys.stderr, flush=True)

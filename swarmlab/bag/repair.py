@@ -32,6 +32,7 @@ from swarmlab.bag.chunk import chunk_messages
 from swarmlab.bag.definitions import lab_typestore
 from swarmlab.bag.errors import BagError, DiskFullError
 from swarmlab.bag.findings import ChunkCheck
+from swarmlab.bag.formats import MCAP, STORAGE_NAMES
 from swarmlab.bag.records import RecordError
 from swarmlab.bag.verify import DAMAGED, UNREADABLE, Integrity, verify_bag
 from swarmlab.bag.writer import BagWriter
@@ -205,6 +206,10 @@ def repair_bag(path: Path | str, force: bool = False, out: Path | str | None = N
         if integrity.file is not None and str(integrity.file) not in why:
             why = f"{integrity.file}: {why}"
         raise BagError(f"{why}: nothing to repair")
+    if integrity.storage != MCAP:  # a sqlite3 or ROS 1 bag: no chunks with CRCs to salvage
+        raise BagError(f"{integrity.bag_dir}: a {STORAGE_NAMES[integrity.storage]} bag: "
+                       f"./swarm bag repair rebuilds MCAP bags only (./swarm bag verify "
+                       f"{integrity.bag_dir} checks it)")
     bag_dir, file, scan = integrity.bag_dir, integrity.file, integrity.scan
     assert bag_dir is not None and file is not None and scan is not None
     report = RepairReport(Path(out) if out is not None else bag_dir, repaired=False,

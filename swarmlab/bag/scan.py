@@ -143,9 +143,10 @@ class _Scanner:
             try:
                 c = Cursor(buf, 17, end)
                 scan.profile = c.string("profile")
-                c.string("library")
+                scan.library = c.string("library")
                 if scan.profile != "ros2":
-                    scan.problem("header", f"profile {scan.profile!r}, expected 'ros2' "
+                    profile = f"profile {scan.profile!r}" if scan.profile else "no profile"
+                    scan.problem("header", f"{profile}, expected 'ros2' "
                                  f"(rosbags reads only ros2 files)", 8)
                 if self.plausible(end, limit):
                     return end

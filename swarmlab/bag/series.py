@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,6 +20,13 @@ PARTICLE_BEST = "swarm_msgs/msg/ParticleBest"
 PROXIMITY = "swarm_msgs/msg/ProximityScan"
 WHEELS = "swarm_msgs/msg/WheelSpeeds"
 POSE_ARRAY = "geometry_msgs/msg/PoseArray"
+
+
+def skipped_ids(ids: Iterable[int]) -> list[int]:
+    """The evaluation ids below the highest of `ids` that are not in it (an agent numbers
+    its evaluations 1, 2, ...; one it interrupted is not reported)."""
+    got = set(ids)
+    return sorted(set(range(1, max(got, default=0))) - got)
 
 
 @dataclass(frozen=True)

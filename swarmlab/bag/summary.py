@@ -193,7 +193,9 @@ class Summary:
             if entry.compression != check.codec:
                 wrong.append("compression")
             counts = {cid: len(e) for cid, e in check.message_index.items()}
-            if check.counts is not None and index_counts(entry) != check.counts and \
+            # (a chunk without messages has no message index to list: rosbags writes one
+            # for a bag with no messages)
+            if check.counts is not None and (index_counts(entry) or {}) != check.counts and \
                     counts == check.counts:
                 wrong.append("message index offsets")
             if wrong:

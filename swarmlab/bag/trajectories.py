@@ -7,22 +7,22 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmlab.bag.errors import MissingDataError
+from sim_server.world.khepera import KHEPERA
+from swarmlab.bag.errors import MissingDataError, NothingToDoError
 from swarmlab.bag.reader import open_bag
 from swarmlab.bag.series import load_poses
+from swarmlab.picture import repose_jumps
 
 __all__ = ["plot_trajectories"]
 
-_RADIUS = 0.064  # Khepera III body radius (m)
-_MAX_SPEED = 0.405  # m/s at the rim: a larger step between two poses is a re-pose
+_RADIUS = KHEPERA.body_radius
 
 
 def _segments(x: np.ndarray, y: np.ndarray, stamps: np.ndarray) -> list[slice]:
     """Pieces of one path between re-poses (a jump no wheel could make)."""
     if len(x) < 2:
         return [slice(0, len(x))]
-    dt = np.diff(stamps) * 1e-9
-    jump = np.hypot(np.diff(x), np.diff(y)) > 1.5 * _MAX_SPEED * dt + 0.005
+    jump = repose_jumps(x, y, stamps)[1:]
     cuts = [0, *(np.flatnonzero(jump) + 1).tolist(), len(x)]
     return [slice(a, b) for a, b in itertools.pairwise(cuts) if b > a]
 
@@ -40,13 +40,20 @@ def plot_trajectories(path: Path | str, out: Path | str, start_s: float | None =
     from matplotlib.patches import Circle, Rectangle
 
     with open_bag(path) as bag:
+        if not bag.lab:
+            raise NothingToDoError(f"{path}: no trajectories: not a lab run (no /run/info, "
+                                   f"no /world/poses of the robots' ground truth: none of "
+                                   f"the lab's swarm_msgs types)")
         poses = load_poses(bag, start_s, end_s)
         half = 0.5 * float(bag.setting("world", "arena_size", 1.0))
         run_id = bag.run_info.run_id if bag.run_info is not None else Path(path).name
     if len(poses.stamps) == 0:
+        window = "" if start_s is None and end_s is None else (
+            f" in the window {'start' if start_s is None else start_s} - "
+            f"{'end' if end_s is None else end_s} s")
         raise MissingDataError(
-            f"{path}: no /world/poses in the window {start_s}-{end_s} s (recorded with --record "
-            f"learning, or a window outside the bag?)")
+            f"{path}: no /world/poses{window} (recorded with --record learning, or a window "
+            f"outside the bag?)")
     t0, t1 = poses.stamps[0] * 1e-9, poses.stamps[-1] * 1e-9
     fig, ax = plt.subplots(figsize=(7.2, 6.0))
     ax.add_patch(Rectangle((-half, -half), 2 * half, 2 * half, fill=False, lw=2.0,

@@ -2,11 +2,17 @@
 
 A bag is *intact* when its MCAP file passes every check of `swarmlab.bag.scan` (every
 chunk's CRC, every record, the data section and summary CRCs, the indexes against the
-chunks) and its metadata.yaml agrees with the file. A file written without CRCs (older lab
-versions, rosbags' own writer) that passes the structural checks is *not verifiable*. A
-*damaged* bag is told chunk by chunk: index, byte offset, time range, and what it held
-(topics and counts, from its records, its message index or the chunk index). An
-*unreadable* one is not an MCAP file at all (or not there).
+chunks) and its metadata.yaml agrees with the file. A file written without CRCs that
+passes the structural checks is *not verifiable*: a bag of an older lab version, or one of
+another writer (rosbags' own MCAP writer leaves every CRC at 0), for which the report says
+which checks it allowed. A *damaged* bag is told chunk by chunk: index, byte offset, time
+range, and what it held (topics and counts, from its records, its message index or the
+chunk index). An *unreadable* one is not an MCAP file at all (or not there).
+
+Bags the lab did not write in other formats (`swarmlab.bag.formats`): a sqlite3 rosbag2
+gets SQLite's integrity check and metadata.yaml against its databases, a ROS 1 bag its
+index and chunks read through; neither format has CRCs, so passing is *not verifiable*
+too, with the checks done named, and failing is *damaged*.
 """
 
 from __future__ import annotations
@@ -21,6 +27,16 @@ from rosbags.rosbag2.metadata import parse_qos
 
 from swarmlab.bag.errors import BagError
 from swarmlab.bag.findings import CUT, ChunkCheck, FileScan, Problem
+from swarmlab.bag.formats import (
+    MCAP,
+    ROS1,
+    SQLITE3,
+    STORAGE_NAMES,
+    ForeignCheck,
+    check_ros1,
+    check_sqlite,
+    locate_bag,
+)
 from swarmlab.bag.scan import scan_mcap
 
 __all__ = ["DAMAGED", "INTACT", "UNREADABLE", "UNVERIFIABLE", "Contents", "Integrity",
@@ -29,6 +45,7 @@ __all__ = ["DAMAGED", "INTACT", "UNREADABLE", "UNVERIFIABLE", "Contents", "Integ
 INTACT, UNVERIFIABLE, DAMAGED, UNREADABLE = "intact", "not verifiable", "damaged", "unreadable"
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml: 20x faster
 EXIT_CODES = {INTACT: 0, UNVERIFIABLE: 0, DAMAGED: 1, UNREADABLE: 2}
+_LAB_TYPES = "swarm_msgs/"  # a bag with any of these types is one the lab recorded
 
 
 def locate_mcap(path: Path | str) -> tuple[Path, Path]:
@@ -47,10 +64,14 @@ def locate_mcap(path: Path | str) -> tuple[Path, Path]:
                        f"in it, or an .mcap file)")
     files = sorted(f for f in p.glob("*.mcap") if f.is_file())
     if not files:
-        raise BagError(f"{p}: not a bag (no .mcap file in it)")
+        raise BagError(f"{p}: not a bag (no .mcap, .db3 or ROS 1 .bag file in it)")
     if len(files) > 1:
         raise BagError(f"{p}: expected one .mcap file, found {[f.name for f in files]}")
     return p, files[0]
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
 
 
 def _seconds(ns: int | None) -> str:
@@ -67,10 +88,33 @@ class Integrity:
     scan: FileScan | None = None
     problems: list[Problem] = field(default_factory=list)
     why: str = ""  # for an unreadable bag
+    storage: str = MCAP  # mcap, sqlite3 or ros1 (swarmlab.bag.formats)
+    foreign: ForeignCheck | None = None  # what the checks of a sqlite3 or ROS 1 bag found
 
     @property
     def exit_code(self) -> int:
         return EXIT_CODES[self.verdict]
+
+    @property
+    def lab(self) -> bool:
+        """Whether the lab recorded the bag (an MCAP file that defines the lab's types)."""
+        return self.storage == MCAP and self.scan is not None and any(
+            d.name.startswith(_LAB_TYPES) for d in self.scan.schemas.values())
+
+    @property
+    def writer(self) -> str:
+        """Who wrote an MCAP file, as its header says."""
+        library = self.scan.library if self.scan else ""
+        return library or "a writer that does not name itself"
+
+    def checks(self) -> str:
+        """The checks this bag's format allows (for a bag without CRCs)."""
+        if self.storage == SQLITE3:
+            return "SQLite's integrity check and metadata.yaml against the databases"
+        if self.storage == ROS1:
+            return ("the header, connections, chunk infos and index parse, every chunk "
+                    "decompresses, every message is where the index says")
+        return "structure and index checks only"
 
     @property
     def chunks(self) -> list[ChunkCheck]:
@@ -113,6 +157,12 @@ class Integrity:
         n = len(self.chunks)
         if self.verdict == INTACT:
             return f"verified ({n} chunk{'' if n == 1 else 's'}, CRCs ok)"
+        if self.verdict == UNVERIFIABLE and self.storage != MCAP:
+            return (f"checked as far as a {STORAGE_NAMES[self.storage]} bag allows (it has "
+                    f"no CRCs): {self.checks()}: all pass")
+        if self.verdict == UNVERIFIABLE and not self.lab:
+            return (f"not verifiable by CRC: written by {self.writer} without CRCs; "
+                    f"{self.checks()}: they pass")
         if self.verdict == UNVERIFIABLE:
             return "not verifiable: written without CRCs (older lab version)"
         lines = self.lines()
@@ -151,8 +201,10 @@ class Integrity:
     def report(self) -> str:
         """The text of `./swarm bag verify`."""
         where = self.file or self.bag_dir
-        if self.verdict == UNREADABLE:
-            return f"{where}: unreadable: {self.why}"
+        if self.verdict == UNREADABLE:  # (the why names the path when there is none)
+            return f"{where}: unreadable: {self.why}" if where else f"unreadable: {self.why}"
+        if self.storage != MCAP:
+            return self._foreign_report()
         scan = self.scan
         assert scan is not None
         messages = sum(c.message_count or 0 for c in scan.chunks)
@@ -161,6 +213,13 @@ class Integrity:
             return (f"{where}: intact: {len(scan.chunks)} chunk"
                     f"{'' if len(scan.chunks) == 1 else 's'} verified (CRCs ok), "
                     f"{messages} messages; {crcs}; metadata.yaml agrees")
+        if self.verdict == UNVERIFIABLE and not self.lab:
+            return (f"{where}: not verifiable by CRC: written by {self.writer} without CRCs, "
+                    f"so the checks it allows are {self.checks()}; they pass: its "
+                    f"{len(scan.chunks)} chunk{'' if len(scan.chunks) == 1 else 's'} and "
+                    f"{messages} messages are well-formed, the indexes agree with them, "
+                    f"metadata.yaml agrees ({crcs}). ./swarm bag repair --force "
+                    f"{self.bag_dir} rewrites it with CRCs")
         if self.verdict == UNVERIFIABLE:
             return (f"{where}: not verifiable: written without CRCs (older lab version); its "
                     f"{len(scan.chunks)} chunks and {messages} messages are well-formed "
@@ -170,6 +229,38 @@ class Integrity:
                f"are numbered from 0 in file order)"]
         out += [f"  {line}" for line in lines]
         out.append(self.salvage_line())
+        return "\n".join(out)
+
+    def _foreign_report(self) -> str:
+        """`./swarm bag verify` of a sqlite3 or ROS 1 bag."""
+        found = self.foreign
+        assert found is not None
+        kind = "sqlite3 rosbag2" if self.storage == SQLITE3 else "ROS 1 bag"
+        if self.verdict == UNVERIFIABLE:
+            if self.storage == SQLITE3:
+                files = ", ".join(f.name for f in found.files)
+                done = (f"SQLite integrity check ok ({files}); metadata.yaml agrees with the "
+                        f"databases ({_count(found.topics, 'topic')}, "
+                        f"{_count(found.messages, 'message')}, their time range)")
+                if found.compressed:
+                    done = (f"not checked: {', '.join(found.compressed)} (compressed as a "
+                            f"whole: decompress to check); metadata.yaml parses")
+            else:
+                done = (f"header, connections and index parse; {_count(found.chunks, 'chunk')}"
+                        f" decompress{'es' if found.chunks == 1 else ''}; all "
+                        f"{_count(found.messages, 'message')} of "
+                        f"{_count(found.topics, 'topic')} are where the index says, as many as "
+                        f"the chunk infos count")
+            return (f"{found.path}: {kind}, a format without CRCs, checked as far as it "
+                    f"allows: {done}. (A byte changed inside a message cannot be seen.)")
+        lines = self.lines()
+        out = [f"{found.path}: damaged ({len(lines)} problem{'s' if len(lines) > 1 else ''}; "
+               f"a {kind})"]
+        out += [f"  {line}" for line in lines]
+        out.append("salvage: " + ("sqlite3's .recover may rescue rows of a damaged database; "
+                                  if self.storage == SQLITE3 else
+                                  "`rosbag reindex` rebuilds a ROS 1 bag's index; ")
+                   + "./swarm bag repair rebuilds MCAP bags only")
         return "\n".join(out)
 
 
@@ -286,6 +377,12 @@ def verify_bag(path: Path | str) -> Integrity:
     """Check the bag at `path` (bag directory, run folder or .mcap file). Never raises for a
     damaged or missing bag: that is the verdict."""
     try:
+        storage, where = locate_bag(path)
+    except BagError as exc:
+        return Integrity(None, None, UNREADABLE, why=str(exc))
+    if storage != MCAP:
+        return _verify_foreign(storage, where)
+    try:
         bag_dir, file = locate_mcap(path)
     except BagError as exc:
         return Integrity(None, None, UNREADABLE, why=str(exc))
@@ -308,3 +405,19 @@ def verify_bag(path: Path | str) -> Integrity:
     else:
         verdict = UNVERIFIABLE
     return Integrity(bag_dir, file, verdict, scan, problems)
+
+
+def _verify_foreign(storage: str, where: Path) -> Integrity:
+    """The verdict on a sqlite3 rosbag2 (`where`: its directory) or a ROS 1 bag (the file)."""
+    try:
+        found = check_sqlite(where) if storage == SQLITE3 else check_ros1(where)
+    except OSError as exc:
+        return Integrity(None, None, UNREADABLE, why=f"cannot read {where}: {exc}",
+                         storage=storage)
+    file = found.files[0] if found.files else None
+    if found.unreadable:
+        return Integrity(where, None, UNREADABLE, why=found.unreadable, storage=storage,
+                         foreign=found)
+    verdict = DAMAGED if found.problems else UNVERIFIABLE
+    return Integrity(where, file, verdict, problems=found.problems, storage=storage,
+                     foreign=found)

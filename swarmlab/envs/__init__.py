@@ -14,7 +14,8 @@ nothing else (it imports neither the engine nor ROS); the environments load on f
     env = parallel_env(robots=4)
 
 The task: `swarmlab.envs.task`; the environments: `single`, `vector`, `parallel`; the ROS
-backend of the single and parallel ones: `ros`.
+backend of the single and parallel ones: `ros`; their frames (``render_mode="rgb_array"`` or
+``"human"``, the replay's picture of the arena): `render`.
 """
 
 from __future__ import annotations

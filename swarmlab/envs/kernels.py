@@ -13,6 +13,10 @@ import math
 import numba
 import numpy as np
 
+from swarm_common import jitcache
+
+jitcache.install()  # its cached kernels go stale with every project file it imports
+
 __all__ = ["commanded_wheels", "step_rewards"]
 
 

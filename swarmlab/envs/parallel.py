@@ -20,9 +20,10 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from sim_server.world.config import WorldConfig
+from swarm_batch.pso_batch import EVALUATION_STEPS
+from swarmlab.envs import render
 from swarmlab.envs.single import make_arenas, reset_poses
 from swarmlab.envs.task import TaskConfig, action_space, observation_space, task_config
-from swarmlab.repro.pso_batch import EVALUATION_STEPS
 
 if TYPE_CHECKING:
     from swarmlab.envs.ros import RosOptions
@@ -38,11 +39,14 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
     after `episode_steps`); then `agents` is empty until the next `reset`.
     ``reset(seed=s)`` repeats the episodes of seed s; ``options={"poses": (robots, 3)}``
     places every robot exactly. ``backend="ros"`` and ``ros=``: as `ObstacleAvoidanceEnv`'s.
+    ``render_mode``: as `ObstacleAvoidanceEnv`'s (one frame of the arena, every learner in
+    the panel).
     """
 
     metadata: dict[str, Any] = {  # noqa: RUF012  (PettingZoo's own layout)
         "name": "swarmlab_obstacle_avoidance_v0",
-        "render_modes": [],
+        "render_modes": list(render.RENDER_MODES),
+        "render_fps": 1.0 / WorldConfig.control_period,  # per instance: its world's period
         "is_parallelizable": True,
     }
 
@@ -60,9 +64,7 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
         backend: str = "batch",
         ros: RosOptions | Mapping[str, Any] | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode = {render_mode!r}: this environment does not render "
-                             "(expected None)")
+        self.render_mode = render.check_render_mode(render_mode, backend)
         self.task: TaskConfig = task_config(robots, default_robots=4, learners=learners,
                                             others=others, actions=actions,
                                             observation=observation,
@@ -75,7 +77,8 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
         # its own generator.
         self.observation_spaces = {a: observation_space(self.task) for a in self.possible_agents}
         self.action_spaces = {a: action_space(self.task) for a in self.possible_agents}
-        self.render_mode = None
+        self.metadata = render.instance_metadata(type(self).metadata, self.task, backend)
+        self._view = render.view(self.arenas, self.render_mode)
 
     def observation_space(self, agent: str) -> spaces.Space[Any]:
         return self.observation_spaces[self._known(agent)]
@@ -99,6 +102,8 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
             self.arenas.seed([int(np.random.SeedSequence().entropy)])  # type: ignore[arg-type]
         self.arenas.reset(poses)
         self.agents = self.possible_agents[:]
+        if self._view is not None:
+            self._view.start()
         obs = self.arenas.observe()[0]
         return ({a: obs[i] for i, a in enumerate(self.agents)},
                 {a: {} for a in self.agents})
@@ -116,7 +121,10 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
             raise ValueError(f"actions must name every live agent once: missing {missing}, "
                              f"unknown {unknown}")
         ordered = np.stack([np.asarray(actions[a]) for a in self.agents])
-        rewards = self.arenas.step(ordered[None])[0].tolist()
+        step_rewards = self.arenas.step(ordered[None])
+        if self._view is not None:
+            self._view.record(step_rewards)
+        rewards = step_rewards[0].tolist()
         over = self.arenas.truncated
         obs = self.arenas.observe()[0]
         agents = self.agents
@@ -128,11 +136,17 @@ class ObstacleAvoidanceParallelEnv(ParallelEnv[str, Any, Any]):
                 {a: over for a in agents},
                 {a: {} for a in agents})
 
-    def render(self) -> None:
-        return None
+    def render(self) -> np.ndarray | None:
+        """The arena now, (640, 800, 3) uint8 RGB, with ``render_mode="rgb_array"``; None with
+        "human" (which shows it) and with no render mode (which warns, Gymnasium's way)."""
+        frame: np.ndarray | None = render.frame(self, self._view)
+        return frame
 
     def close(self) -> None:
-        """Release the arena (the ROS backend: stop its world, free the domain)."""
+        """Release the arena (the ROS backend: stop its world, free the domain); close the
+        "human" window."""
+        if self._view is not None:
+            self._view.close()
         self.arenas.close()
 
     def _known(self, agent: str) -> str:

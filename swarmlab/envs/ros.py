@@ -31,7 +31,7 @@ the episode starts from its step 0; so does every episode when the task's world 
 randomise poses (the same first poses each time, as on the batch engine).
 
 Failures: every wait is bounded (`RosOptions.timeout`, `startup_timeout`), and a world that
-exits (or, attached, whose /clock publisher is no longer alive) ends the wait within 0.1 s
+exits (or, attached, whose /world/alive writer is no longer alive) ends the wait within 0.1 s
 with a one-line `WorldServerError` naming it; the next `reset` starts a new world (attached:
 waits for one on the domain).
 """
@@ -58,7 +58,6 @@ import yaml
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
 from robot_agent.core import qtable
@@ -66,8 +65,8 @@ from robot_agent.core.controller import PROXIMITY_SENSORS, warm_up
 from sim_server.settings import NODE_NAME as WORLD_NODE
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError, check_range, from_mapping
-from swarm_ros.liveliness import LivelinessWatch
-from swarm_ros.topics import QOS_ALIVE, QOS_LIVE, proximity_topic, wheels_topic
+from swarm_ros.liveliness import LivelinessWatch, announce
+from swarm_ros.topics import QOS, QOS_LIVE, WORLD_ALIVE, alive_topic, proximity_topic, wheels_topic
 from swarm_ros.waiter import Waiter
 from swarmlab.envs import kernels
 from swarmlab.envs.task import TaskConfig, check_poses, fill_commands
@@ -313,8 +312,9 @@ class RosArena:
         node = rclpy.create_node("swarmlab_env", context=res.context,
                                  start_parameter_services=False, enable_rosout=False)
         res.node = node
-        self._pubs = [node.create_publisher(WheelSpeeds, wheels_topic(i), QOS_ALIVE)
-                      for i in range(n)]
+        # It drives every robot, as their agents would: the world watches its liveliness.
+        self._alive = [announce(node, alive_topic(i)) for i in range(n)]
+        self._pubs = [node.create_publisher(WheelSpeeds, wheels_topic(i), QOS) for i in range(n)]
         self._commands = [WheelSpeeds(robot=i) for i in range(n)]
         for i, cmd in enumerate(self._commands):
             cmd.header.frame_id = f"robot_{i}"
@@ -324,7 +324,7 @@ class RosArena:
                 for i in range(n)]
         res.waiter = Waiter(node, subs, services=[])
         # After the waiter, so that its reader stays out of the lean wait set.
-        self._watch = (LivelinessWatch(node, {"world": (Clock, "/clock")})
+        self._watch = (LivelinessWatch(node, {"world": WORLD_ALIVE})
                        if self._attached else None)
 
     @property

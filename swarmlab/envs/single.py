@@ -16,8 +16,9 @@ import gymnasium
 import numpy as np
 
 from sim_server.world.config import WorldConfig
+from swarm_batch.pso_batch import EVALUATION_STEPS
+from swarmlab.envs import render
 from swarmlab.envs.task import Arenas, TaskConfig, action_space, observation_space, task_config
-from swarmlab.repro.pso_batch import EVALUATION_STEPS
 
 if TYPE_CHECKING:
     from swarmlab.envs.ros import RosArena, RosOptions
@@ -103,9 +104,16 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
     PyBullet) in lockstep, driven over its topics as the agents drive it; ``ros``: its
     `swarmlab.envs.ros.RosOptions` (e.g. ``{"domain": 42}`` to attach to a running world).
     `close()` stops the world. See docs/envs.md, "The ROS backend".
+
+    ``render_mode="rgb_array"``: `render()` returns the arena as the lab's replay draws it,
+    (640, 800, 3) uint8; ``"human"``: a matplotlib window, redrawn at every step (nothing
+    without a display: a warning). `swarmlab.envs.render`; the ROS backend does not render.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012  (gymnasium's own layout)
+    metadata: dict[str, Any] = {  # noqa: RUF012  (gymnasium's own layout)
+        "render_modes": list(render.RENDER_MODES),
+        "render_fps": 1.0 / WorldConfig.control_period,  # per instance: its world's period
+    }
 
     def __init__(
         self,
@@ -120,9 +128,7 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
         backend: str = "batch",
         ros: RosOptions | Mapping[str, Any] | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode = {render_mode!r}: this environment does not render "
-                             "(expected None)")
+        self.render_mode = render.check_render_mode(render_mode, backend)
         self.task: TaskConfig = task_config(robots, learners=1, others=others, actions=actions,
                                             observation=observation,
                                             episode_steps=episode_steps, world=world)
@@ -130,7 +136,8 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
         self.arenas = make_arenas(self.task, backend, ros)
         self.observation_space = observation_space(self.task)
         self.action_space = action_space(self.task)
-        self.render_mode = None
+        self.metadata = render.instance_metadata(type(self).metadata, self.task, backend)
+        self._view = render.view(self.arenas, self.render_mode)
         self._over = True
 
     def reset(
@@ -144,6 +151,8 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
             self.arenas.seed([int(self.np_random.integers(2**63))])
         self.arenas.reset(poses)
         self._over = False
+        if self._view is not None:
+            self._view.start()
         return self.arenas.observe()[0, 0], {}
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
@@ -152,12 +161,19 @@ class ObstacleAvoidanceEnv(gymnasium.Env[Any, Any]):
         reward = self.arenas.step(batch_actions(action, self.task, None))
         truncated = self.arenas.truncated
         self._over = truncated
+        if self._view is not None:
+            self._view.record(reward)
         return self.arenas.observe()[0, 0], float(reward[0, 0]), False, truncated, {}
 
-    def render(self) -> None:
-        return None
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """The arena now, (640, 800, 3) uint8 RGB, with ``render_mode="rgb_array"``; None with
+        "human" (which shows it) and with no render mode (which warns, Gymnasium's way)."""
+        frame: np.ndarray | None = render.frame(self, self._view)
+        return frame
 
     def close(self) -> None:
         """Release the arena: with the ROS backend, stop its world (by pid) and free the
-        domain. Idempotent."""
+        domain; close the "human" window. Idempotent."""
+        if self._view is not None:
+            self._view.close()
         self.arenas.close()

@@ -37,10 +37,10 @@ from robot_agent.core.controller import PROXIMITY_SENSORS, braitenberg
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
+from swarm_batch.pso_batch import AVOIDER, EVALUATION_STEPS
 from swarm_common.config import ConfigError, check_range, from_mapping
 from swarmlab.envs import kernels
 from swarmlab.envs.poses import PoseStreams
-from swarmlab.repro.pso_batch import AVOIDER, EVALUATION_STEPS
 
 __all__ = [
     "ACTION_SETS",
@@ -258,6 +258,11 @@ class Arenas:
     def scan(self) -> np.ndarray:
         """The learners' current scans, float64 (arenas, learners, 9): a new array."""
         return self._scan[:, : self.config.learners].copy()
+
+    def all_scans(self) -> np.ndarray:
+        """Every robot's current scan, learners and others, float64 (arenas, robots, 9): a
+        new array (what the rendering draws as rays)."""
+        return self._scan.copy()
 
     def commanded(self) -> np.ndarray:
         """The learners' wheel speeds of the last step (arenas, learners, 2): a new array."""

@@ -31,9 +31,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from sim_server.world.config import WorldConfig
+from swarm_batch.pso_batch import EVALUATION_STEPS
+from swarmlab.envs import render
 from swarmlab.envs.single import batch_actions, reset_poses
 from swarmlab.envs.task import Arenas, TaskConfig, action_space, observation_space, task_config
-from swarmlab.repro.pso_batch import EVALUATION_STEPS
 
 __all__ = ["ObstacleAvoidanceVectorEnv"]
 
@@ -46,10 +47,15 @@ class ObstacleAvoidanceVectorEnv(VectorEnv[Any, Any, np.ndarray]):
     default: the step after a truncation resets, ignores its actions and returns reward 0) or
     SAME_STEP (the truncating step returns the new episode's observations, the last ones in
     ``infos["final_obs"]``).
+
+    ``render_mode="rgb_array"``: `render()` returns a tuple of every arena's frame (each
+    `ObstacleAvoidanceEnv`'s, labelled "arena i (N arenas)"; 5-15 ms and 1.5 MB an arena);
+    ``"human"``: one window showing the first `render.HUMAN_ARENAS` arenas side by side.
     """
 
     metadata: dict[str, Any] = {  # noqa: RUF012  (gymnasium's own layout)
-        "render_modes": [],
+        "render_modes": list(render.RENDER_MODES),
+        "render_fps": 1.0 / WorldConfig.control_period,  # per instance: its world's period
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
 
@@ -68,9 +74,6 @@ class ObstacleAvoidanceVectorEnv(VectorEnv[Any, Any, np.ndarray]):
         backend: str = "batch",
         ros: Any = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode = {render_mode!r}: this environment does not render "
-                             "(expected None)")
         if backend != "batch" or ros is not None:
             raise ValueError(f"backend = {backend!r}: the vector environment runs on the batch "
                              "engine only; for N ROS worlds use gymnasium.make_vec(..., "
@@ -84,13 +87,15 @@ class ObstacleAvoidanceVectorEnv(VectorEnv[Any, Any, np.ndarray]):
                                             episode_steps=episode_steps, world=world)
         self.arenas = Arenas(self.task, num_envs)
         self.num_envs = self.arenas.arenas
-        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.render_mode = render.check_render_mode(render_mode)
+        self.metadata = {**render.instance_metadata(type(self).metadata, self.task),
+                         "autoreset_mode": mode}
         self.autoreset_mode = mode
         self.single_observation_space = observation_space(self.task)
         self.single_action_space = action_space(self.task)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.render_mode = None
+        self._view = render.view(self.arenas, self.render_mode, vector=True)
         self._autoreset = False  # NEXT_STEP: the last step truncated every arena
         self._started = False
 
@@ -119,6 +124,8 @@ class ObstacleAvoidanceVectorEnv(VectorEnv[Any, Any, np.ndarray]):
         self.arenas.reset(poses)
         self._autoreset = False
         self._started = True
+        if self._view is not None:
+            self._view.start()
         return self._observations(), {}
 
     def step(
@@ -131,8 +138,13 @@ class ObstacleAvoidanceVectorEnv(VectorEnv[Any, Any, np.ndarray]):
         if self._autoreset:  # NEXT_STEP: this step starts the next episode everywhere
             self.arenas.reset()
             self._autoreset = False
+            if self._view is not None:
+                self._view.start()
             return self._observations(), np.zeros(n), terminated, np.zeros(n, dtype=bool), {}
-        rewards = self.arenas.step(batch_actions(actions, self.task, n))[:, 0]
+        step_rewards = self.arenas.step(batch_actions(actions, self.task, n))
+        if self._view is not None:
+            self._view.record(step_rewards)
+        rewards = step_rewards[:, 0]
         over = self.arenas.truncated
         truncated = np.full(n, over)
         obs = self._observations()
@@ -145,9 +157,23 @@ class ObstacleAvoidanceVectorEnv(VectorEnv[Any, Any, np.ndarray]):
                      "final_info": {}, "_final_info": np.ones(n, dtype=bool)}
             self.arenas.reset()
             obs = self._observations()
+            if self._view is not None:
+                self._view.start()
         elif over:
             self._autoreset = True
         return obs, rewards, terminated, truncated, infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Every arena now, a tuple of num_envs (640, 800, 3) uint8 RGB frames, with
+        ``render_mode="rgb_array"``; None with "human" (which shows the first arenas) and with
+        no render mode (which warns, Gymnasium's way)."""
+        frames: tuple[np.ndarray, ...] | None = render.frame(self, self._view)
+        return frames
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the "human" window (the arenas hold nothing else)."""
+        if self._view is not None:
+            self._view.close()
 
     def _observations(self) -> np.ndarray:
         obs = self.arenas.observe()

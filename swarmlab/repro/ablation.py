@@ -6,7 +6,7 @@
 A *reading* is one way of filling a gap of the paper (`READINGS`: learner settings, or a
 world setting); a *cell* is the baseline (today's defaults) or one reading, or a
 combination ``a+b`` of readings applied together. Every cell runs the selected Table IV
-rows through `table4`'s own machinery (`table4.run_task` on `table4.Settings` carrying the
+rows through Table IV's own machinery (`tasks.run_task` on `rows.Settings` carrying the
 reading's options), so a cell's numbers depend on the seed, its settings and its runs, not
 on ``--jobs`` or on which other cells run; every cell uses the same seed, so cells differ
 by their reading only (common random numbers: paired comparisons).
@@ -43,10 +43,23 @@ from typing import Any
 import numpy as np
 
 from robot_agent.core import qnet, qtable
-from swarmlab.repro import figures, table4
-from swarmlab.repro.pso_batch import EVALUATION_STEPS, FINAL_EVALUATIONS
+from swarm_batch.pso_batch import EVALUATION_STEPS, FINAL_EVALUATIONS
+from swarm_batch.rows import (
+    EPISODES,
+    ROW_BY_KEY,
+    ROWS,
+    Row,
+    RowResult,
+    Settings,
+    Task,
+    load_row,
+    merge_tasks,
+    save_row,
+)
+from swarm_batch.tasks import SATURATED, run_task
+from swarmlab.repro import figures
+from swarmlab.repro.plan import plan_tasks, row_cost, task_share
 from swarmlab.repro.stats import summarise
-from swarmlab.repro.table4 import ROW_BY_KEY, ROWS, Row, RowResult, Settings, Task
 
 __all__ = ["READINGS", "Cell", "Reading", "ablation_main", "add_ablation_arguments",
            "cell_settings", "convergence_episode", "parse_cell", "run_cells", "summary_rows"]
@@ -67,7 +80,7 @@ class Reading:
     summary: str  # one line, for --help and the report
     qtable: tuple[tuple[str, Any], ...] = ()
     qnet: tuple[tuple[str, Any], ...] = ()
-    # table4.Settings fields (wheel_acceleration, evaluation_steps) or WorldConfig settings
+    # rows.Settings fields (wheel_acceleration, evaluation_steps) or WorldConfig settings
     world: tuple[tuple[str, Any], ...] = ()
 
 
@@ -213,11 +226,12 @@ def _matches(res: RowResult | None, settings: Settings) -> bool:
 
 def run_cells(cells: list[Cell], rows: list[Row], base: Settings, jobs: int = 1,
               out: Path | None = None, resume: bool = False,
-              log: Any = sys.stderr) -> dict[str, dict[str, RowResult]]:
+              log: Any = None) -> dict[str, dict[str, RowResult]]:
     """Every cell's rows (``{cell: {row key: result}}``): all (cell, task) pairs in one pool
     of ``jobs`` processes, longest first; the numbers do not depend on ``jobs``. A row whose
     settings (`Settings.row_meta`) are another cell's runs once for both (e.g. the PSO rows
     of ``delay1`` and ``delay1+raw``)."""
+    log = sys.stderr if log is None else log  # the stream of the call, not of the import
     results: dict[str, dict[str, RowResult]] = {c.name: {} for c in cells}
     work: list[tuple[Cell, Settings, Task, float]] = []
     expected: dict[tuple[str, str], int] = {}
@@ -233,15 +247,15 @@ def run_cells(cells: list[Cell], rows: list[Row], base: Settings, jobs: int = 1,
                 continue
             first[same] = (cell.name, row.key)
             if resume and out is not None:
-                res = table4.load_row(_folder(out, cell) / f"{row.key}.npz")
+                res = load_row(_folder(out, cell) / f"{row.key}.npz")
                 if res is not None and _matches(res, settings):
                     results[cell.name][row.key] = res
                     continue
             todo.append(row)
         if not todo:
             continue
-        for task in table4.plan_tasks(todo, settings, jobs):
-            cost = table4.row_cost(ROW_BY_KEY[task.key], settings) * table4.task_share(
+        for task in plan_tasks(todo, settings, jobs):
+            cost = row_cost(ROW_BY_KEY[task.key], settings) * task_share(
                 task, settings)
             work.append((cell, settings, task, cost))
             expected[cell.name, task.key] = expected.get((cell.name, task.key), 0) + 1
@@ -256,23 +270,23 @@ def run_cells(cells: list[Cell], rows: list[Row], base: Settings, jobs: int = 1,
         parts[key].append((task, res))
         if len(parts[key]) < expected[key]:
             return
-        merged = table4.merge_tasks(parts[key])
+        merged = merge_tasks(parts[key])
         for owner in (cell, *copies.get(key, [])):
             results[owner.name][task.key] = merged
             if out is not None:
-                table4.save_row(merged, _folder(out, owner))
+                save_row(merged, _folder(out, owner))
         print(f"[ablation] {time.perf_counter() - start:6.0f} s  {cell.name:<22} "
               f"{task.key:<9} mean {float(np.mean(merged.arrays['final'])):.3f}",
               file=log, flush=True)
 
     if jobs <= 1 or len(work) <= 1:
         for cell, settings, task, _ in work:
-            add(cell, task, table4.run_task(task, settings))
+            add(cell, task, run_task(task, settings))
     else:
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
             futures: dict[Future[RowResult], tuple[Cell, Task]] = {
-                pool.submit(table4.run_task, task, settings): (cell, task)
+                pool.submit(run_task, task, settings): (cell, task)
                 for cell, settings, task, _ in work}
             pending = set(futures)
             while pending:
@@ -376,7 +390,7 @@ def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: s
         f"Command: `{command}`  ",
         f"Seed {base.seed} (the same in every cell); runs per row {base.runs}; scale "
         f"{base.scale:g} (PSO iterations {base.pso_params().iterations}, episodes "
-        f"{table4.EPISODES['qlearn-table']}/{table4.EPISODES['qlearn-nn']} x scale, network "
+        f"{EPISODES['qlearn-table']}/{EPISODES['qlearn-nn']} x scale, network "
         f"learning episodes {base.qnet_params().learning_episodes}).  ",
         f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}"
         + (f"; wall time {wall_s:.0f} s" if wall_s is not None else "") + ".", "",
@@ -399,7 +413,7 @@ def write_report(results: dict[str, dict[str, RowResult]], out: Path, command: s
     net_keys = [k for k in ("qnet-1", "qnet-4") if k in q_keys]
     if net_keys:
         lines += ["", "## Network rows: saturated hidden / output units, diverged runs", "",
-                  f"Fractions of pre-activations beyond +-{table4.SATURATED:g} (a sigmoid "
+                  f"Fractions of pre-activations beyond +-{SATURATED:g} (a sigmoid "
                   "slope below 0.0066) on a fixed probe set of scans, mean over runs; runs "
                   "with non-finite weights. `—`: not recorded (rows made before session 6).",
                   "", "| cell | " + " | ".join(net_keys) + " |",

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from swarmlab.repro.table4 import RowResult
+    from swarm_batch.rows import RowResult
 
 __all__ = ["PAPER_CONVERGENCE", "q_comparison", "write_figures"]
 

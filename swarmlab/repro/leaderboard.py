@@ -7,7 +7,7 @@ For each learner and robot count, `runs` independent runs on the batch engine, e
 learning with the learner's own schedule, then its final performance as the learner defines
 it (`LearnerSpec.final`), one value per run. A learner runs through the batched form its spec
 declares (`LearnerSpec.batched`) where it has one that covers the job, and otherwise through
-the generic driver (`swarmlab.repro.generic`), one instance per robot. The paper's three
+the generic driver (`swarm_batch.generic`), one instance per robot. The paper's three
 declare theirs here: their Table IV rows, run exactly as `repro table4` runs them (same seeds
 policy, same numbers: pso is the CC row, qlearn-table and qlearn-nn the Q rows), at their
 default settings (with `--set`, or a robot count without a row, the generic driver runs
@@ -41,15 +41,13 @@ import numpy as np
 
 from robot_agent.core.learner import learner, learners
 from sim_server.world.config import WorldConfig
+from swarm_batch.generic import BatchedRuns, BatchJob, run_generic
 from swarm_common.config import ConfigError
+from swarm_common.paper import EVALUATION_STEPS
 from swarm_common.params import parse_overrides
-from swarmlab.bag.curves import moving_mean
-from swarmlab.repro.generic import BatchedRuns, BatchJob, run_generic
 from swarmlab.repro.stats import mann_whitney, summarise
-from swarmlab.repro.table4 import ROW_BY_KEY, Settings, run_row
 
-__all__ = ["Entry", "add_leaderboard_arguments", "job_of", "leaderboard_main", "run_entry",
-           "table4_pso", "table4_qnet", "table4_qtable"]
+__all__ = ["Entry", "add_leaderboard_arguments", "job_of", "leaderboard_main", "run_entry"]
 
 _PERIOD = WorldConfig().control_period  # s: the batch engine's worlds use the default
 
@@ -77,51 +75,9 @@ class Entry:
         return float(self.curve_t[hit[0]]) if len(hit) else math.nan
 
 
-# --- the paper's learners' batched form: their Table IV rows ----------------------------------
-def _table4_row(pattern: str, job: BatchJob) -> BatchedRuns | None:
-    """The Table IV row `pattern` (e.g. "pso-cc-{n}") for the job's robot count, run as `repro
-    table4` runs it; None (the generic driver then) for settings other than the learner's
-    defaults, or a robot count without a row."""
-    row = ROW_BY_KEY.get(pattern.format(n=job.robots))
-    if row is None or not job.defaults:
-        return None
-    settings = Settings(seed=job.seed, runs=job.runs, scale=job.scale,
-                        evaluation_steps=job.evaluation_steps)
-    a = run_row(row, settings).arrays
-    t_e = settings.evaluation_steps * _PERIOD
-    if row.algorithm == "pso":
-        # history (iterations, runs): the swarm best after each iteration (the shared-best
-        # curve), at the evaluation time per robot `wall_clock_time` (Eq. 8).
-        y = np.nanmean(a["history"], axis=1)
-        t = np.asarray(a["wall_clock_time"], dtype=np.float64)
-        budget = float(t[-1]) + settings.final_evaluations * t_e
-    else:
-        reward = a["reward"]  # (runs, robots, episodes): the mean curve
-        y = moving_mean(reward.mean(axis=(0, 1)), 20)
-        t = np.arange(1, reward.shape[2] + 1) * t_e
-        budget = float(t[-1])
-    return BatchedRuns(np.asarray(a["final"], dtype=np.float64), t, y, budget,
-                       f"batched (table4 row {row.key})")
-
-
-def table4_pso(job: BatchJob) -> BatchedRuns | None:
-    """pso's batched form (`LearnerSpec.batched`): Table IV's PSO CC row."""
-    return _table4_row("pso-cc-{n}", job)
-
-
-def table4_qtable(job: BatchJob) -> BatchedRuns | None:
-    """qlearn-table's batched form: Table IV's table Q-learning row."""
-    return _table4_row("qtable-{n}", job)
-
-
-def table4_qnet(job: BatchJob) -> BatchedRuns | None:
-    """qlearn-nn's batched form: Table IV's network Q-learning row."""
-    return _table4_row("qnet-{n}", job)
-
-
 # --- one entry ----------------------------------------------------------------------------------
 def job_of(name: str, robots: int, runs: int | None, seed: int, scale: float,
-           overrides: dict[str, Any], evaluation_steps: int = 625) -> BatchJob:
+           overrides: dict[str, Any], evaluation_steps: int = EVALUATION_STEPS) -> BatchJob:
     """The `BatchJob` of one entry (ConfigError for a bad learner or setting)."""
     spec = learner(name)
     return BatchJob(spec, spec.settings_from(overrides), not overrides, robots, runs, seed,
@@ -129,7 +85,7 @@ def job_of(name: str, robots: int, runs: int | None, seed: int, scale: float,
 
 
 def run_entry(name: str, robots: int, runs: int | None, seed: int, scale: float,
-              overrides: dict[str, Any], evaluation_steps: int = 625) -> Entry:
+              overrides: dict[str, Any], evaluation_steps: int = EVALUATION_STEPS) -> Entry:
     """One learner at one robot count: through its batched form where it declares one that
     covers the job, else through the generic driver (ConfigError for a bad learner, setting
     or batched form)."""
@@ -249,7 +205,8 @@ def _overrides(items: list[str], names: list[str]) -> dict[str, dict[str, Any]]:
             raise ConfigError(f"--set {item}: expected NAME:KEY=VALUE with NAME one of "
                               f"{', '.join(names)}")
         per.setdefault(name, []).append(rest)
-    out = {n: parse_overrides(v, f"--set {n}:") for n, v in per.items()}
+    out: dict[str, dict[str, Any]] = {n: parse_overrides(v, f"--set {n}:")
+                                      for n, v in per.items()}
     for n, values in out.items():
         learner(n).settings_from(values)  # checked before anything runs
     return out

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import mannwhitneyu
 
-__all__ = ["COMPARISONS", "Comparison", "Summary", "compare", "mann_whitney", "summarise"]
+__all__ = ["ALPHA", "COMPARISONS", "Comparison", "Summary", "compare", "finding", "mann_whitney",
+           "summarise"]
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,7 @@ class Comparison:
     paper_says: str
 
 
-# Section IV: the tests the paper reports (keys of table4.ROWS).
+# Section IV: the tests the paper reports (keys of rows.ROWS).
 COMPARISONS: tuple[Comparison, ...] = (
     Comparison("CC vs CD, 1 robot", "pso-cc-1", "pso-cd-1", 0.32, "not significant"),
     Comparison("CC vs DD, 1 robot", "pso-cc-1", "pso-dd-1", 2.7e-34, "significant"),
@@ -59,6 +60,20 @@ COMPARISONS: tuple[Comparison, ...] = (
     Comparison("table-Q vs network-Q, 4 robots", "qtable-4", "qnet-4", None,
                "network significantly higher"),
 )
+
+
+ALPHA = 0.05  # the significance level the paper's verdicts use
+
+
+def finding(c: Comparison, p: float, median_a: float, median_b: float) -> str:
+    """What this run found for comparison `c`, in the paper's words: "significant: <row>
+    higher" or "not significant" at `ALPHA`."""
+    if not math.isfinite(p):
+        return "not computed"
+    if p >= ALPHA:
+        return "not significant"
+    higher = c.a if median_a > median_b else c.b
+    return f"significant, {higher} higher"
 
 
 def compare(samples: dict[str, np.ndarray]) -> list[tuple[Comparison, float]]:

@@ -14,10 +14,17 @@ from the snapshot.
 It serves, with the Foxglove SDK (a well-kept implementation of the protocol Foxglove
 speaks; nothing of ours on the wire):
   /arena               foxglove.SceneUpdate: walls, robots, headings, IR rays by proximity
-  /swarm/state         JSON: the frame of `scene.ViewState.frame` (poses, rays, evaluation)
-  /swarm/evaluations   JSON: one message per finished evaluation / episode (for Plot)
+  /swarm/state         JSON: the frame of `scene.ViewState.frame` (poses, rays, evaluation),
+                       schema `scene.FRAME_SCHEMA` (jsonschema, "swarmlab.ViewFrame")
+  /swarm/evaluations   JSON: one message per finished evaluation / episode (for Plot),
+                       schema `scene.EVALUATION_SCHEMA` ("swarmlab.EvaluationPoint")
 and, on --http-port, a page of our own (swarmlab/view/page/index.html) that speaks the same
 protocol: the arena from above and a live learning curve, for people without Foxglove.
+
+The SDK's server listens on a loopback port of its own; --port is `front.Front`'s, which
+relays to it and lets clients in under either name of the protocol: `foxglove.sdk.v1` (the
+SDK's: Foxglove) or `foxglove.websocket.v1` (the published spec's: Lichtblick, older
+Foxglove Studio, scripts). The SDK itself takes only the first; front.py says why a relay.
 """
 
 from __future__ import annotations
@@ -36,7 +43,14 @@ from typing import Any
 
 import numpy as np
 
-from swarmlab.view.scene import EvaluationPoint, ViewState, scene_update
+from swarmlab.view.front import Front
+from swarmlab.view.scene import (
+    EVALUATION_SCHEMA,
+    FRAME_SCHEMA,
+    EvaluationPoint,
+    ViewState,
+    scene_update,
+)
 
 __all__ = ["add_view_arguments", "view_main"]
 
@@ -208,17 +222,24 @@ def view_main(args: argparse.Namespace) -> int:
     def _stop(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
+    try:  # on loopback only: clients come in through the front
+        server = foxglove.start_server(name="swarm lab", host="127.0.0.1", port=0)
+    except Exception as exc:  # the SDK raises its own error types
+        print(f"swarm view: cannot start the Foxglove server: {exc}", file=sys.stderr)
+        return 2
     try:
-        server = foxglove.start_server(name="swarm lab", host=args.host, port=args.port)
-    except Exception as exc:  # the SDK raises its own error types for a busy port
-        print(f"swarm view: cannot serve on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        front = Front(args.host, args.port, server.port)
+    except OSError as exc:
+        server.stop()
+        print(f"swarm view: cannot serve on {args.host}:{args.port}: {exc.strerror}",
+              file=sys.stderr)
         return 2
     page = None
     state = ViewState(arena_size=args.arena_size or 1.0)
     try:
         if not args.no_page:
             try:
-                page = _serve_page(args.host, args.http_port, server.port, state)
+                page = _serve_page(args.host, args.http_port, front.port, state)
             except OSError as exc:
                 print(f"swarm view: cannot serve the page on {args.host}:{args.http_port}: "
                       f"{exc.strerror}", file=sys.stderr)
@@ -230,11 +251,11 @@ def view_main(args: argparse.Namespace) -> int:
         viewer = Viewer(node, state)
         viewer.add_robots(args.robots)
         arena = SceneUpdateChannel("/arena")
-        frames = foxglove.Channel("/swarm/state", message_encoding="json")
-        points = foxglove.Channel("/swarm/evaluations", message_encoding="json")
+        frames = foxglove.Channel("/swarm/state", schema=FRAME_SCHEMA)
+        points = foxglove.Channel("/swarm/evaluations", schema=EVALUATION_SCHEMA)
         where = f"http://{args.host}:{page.server_address[1]}/" if page else "(no page)"
         print(f"[view] live view: {where}  Foxglove: open connection "
-              f"ws://{args.host}:{server.port}", flush=True)
+              f"ws://{args.host}:{front.port}", flush=True)
         known_size = args.arena_size is not None
         params = AsyncParameterClient(node, NODE_NAME)
         next_ask = 0.0
@@ -266,5 +287,6 @@ def view_main(args: argparse.Namespace) -> int:
         if page is not None:
             page.shutdown()
             page.server_close()
-        server.stop()
+        server.stop()  # first: its goodbyes to the clients go out through the front
+        front.stop()
     return 0

@@ -7,6 +7,13 @@ the reading says an obstacle is, coloured by proximity), for our page and for Fo
 Messages and Plot panels. `scene_update` turns the same frame into a Foxglove `SceneUpdate`
 for its 3D panel. The ray geometry is the world's own (`sim_server.world.sensor.ray_segments`,
 shared with `bag replay`), so what is drawn is what the robot senses.
+
+`FRAME_SCHEMA` and `EVALUATION_SCHEMA` are the JSON schemas of a frame and of
+`EvaluationPoint.as_dict()`, which the view advertises with its JSON channels. They keep to
+what Foxglove's and Lichtblick's JSON-schema reader takes (it throws on anything else and
+the channel is then unusable): one type name per field, arrays of numbers, strings or
+objects but not of arrays. That is why a ray is an object {x0, y0, x1, y1} and why a value
+not known yet (a fitness before the first evaluation) is left out rather than null.
 """
 
 from __future__ import annotations
@@ -21,9 +28,74 @@ import numpy as np
 from sim_server.world.khepera import KHEPERA
 from sim_server.world.sensor import ray_segments
 
-__all__ = ["EvaluationPoint", "ViewState", "ray_segments", "scene_update"]
+__all__ = ["EVALUATION_SCHEMA", "FRAME_SCHEMA", "EvaluationPoint", "ViewState",
+           "ray_segments", "scene_update"]
 
 _ANGLES = KHEPERA.sensor_angles
+_SENSORS = len(_ANGLES)
+
+
+def _number(description: str, **bounds: float) -> dict[str, Any]:
+    return {"type": "number", "description": description, **bounds}
+
+
+def _integer(description: str) -> dict[str, Any]:
+    return {"type": "integer", "description": description}
+
+
+def _object(title: str, description: str, properties: dict[str, Any],
+            optional: tuple[str, ...] = ()) -> dict[str, Any]:
+    return {"title": title, "description": description, "type": "object",
+            "properties": properties,
+            "required": [k for k in properties if k not in optional],
+            "additionalProperties": False}
+
+
+EVALUATION_SCHEMA: dict[str, Any] = _object(
+    "swarmlab.EvaluationPoint", "One finished evaluation (PSO) or episode (Q-learning)", {
+        "robot": _integer("robot index, 0-based"),
+        "evaluation": _integer("the agent's evaluation / episode id (1, 2, ...)"),
+        "kind": {"type": "string", "description": "what was evaluated, as the agent says: "
+                 "candidate, reevaluation, final (PSO) or episode (Q-learning)"},
+        "iteration": _integer("PSO iteration (0-based); for Q-learning the episode index"),
+        "fitness": _number("fitness of the evaluation; for Q-learning the mean reward"),
+        "end": _number("simulated time at the end of the evaluation, s"),
+    })
+
+_RAY = _object("swarmlab.ViewFrame.Ray", "An IR ray: from the sensor along its beam to "
+               "what it senses (m, world frame)", {
+                   "x0": _number("start x, m"), "y0": _number("start y, m"),
+                   "x1": _number("end x, m"), "y1": _number("end y, m")})
+
+_ROBOT = _object("swarmlab.ViewFrame.Robot", "One robot", {
+    "robot": _integer("robot index, 0-based"),
+    "x": _number("x, m"), "y": _number("y, m"),
+    "theta": _number("heading, rad (counter-clockwise from +x)"),
+    "proximity": {"type": "array", "minItems": _SENSORS, "maxItems": _SENSORS,
+                  "items": _number("0 (nothing sensed) to 1 (touching)", minimum=0.0,
+                                   maximum=1.0),
+                  "description": "the IR sensors' normalised readings"},
+    "rays": {"type": "array", "minItems": _SENSORS, "maxItems": _SENSORS, "items": _RAY,
+             "description": "one ray per IR sensor"},
+    "evaluation": _integer("the evaluation / episode under way"),
+    "last_fitness": _number("fitness of the robot's last finished evaluation (left out "
+                            "before its first)"),
+}, optional=("last_fitness",))
+
+FRAME_SCHEMA: dict[str, Any] = _object(
+    "swarmlab.ViewFrame", "The live view's frame: every robot's pose, IR rays and "
+    "evaluation", {
+        "time": _number("simulated time of the poses, s"),
+        "step": _integer("the world's step of the latest scan (-1 before the first)"),
+        "arena_size": _number("side of the square arena, m"),
+        "algorithm": {"type": "string", "description": "the agents' algorithm (pso, "
+                      "qlearn-table, qlearn-nn; empty before the first evaluation)"},
+        "evaluations": _integer("finished evaluations / episodes kept for the curve"),
+        "mean_fitness": _number("mean fitness of the last 20 evaluations (left out before "
+                                "the first)"),
+        "radius": _number("a robot's body radius, m"),
+        "robots": {"type": "array", "items": _ROBOT, "description": "every robot"},
+    }, optional=("mean_fitness",))
 
 
 @dataclass(frozen=True)
@@ -104,18 +176,25 @@ class ViewState:
         prox_out = np.round(np.clip(np.nan_to_num(prox, nan=0.0), 0.0, 1.0), 3).tolist()
         robots = []
         for i in range(n):
-            last = self.last.get(i)
-            robots.append({
+            robot: dict[str, Any] = {
                 "robot": i, "x": xyt[i][0], "y": xyt[i][1], "theta": xyt[i][2],
-                "proximity": prox_out[i], "rays": rays_out[i],
+                "proximity": prox_out[i],
+                "rays": [{"x0": x0, "y0": y0, "x1": x1, "y1": y1}
+                         for x0, y0, x1, y1 in rays_out[i]],
                 "evaluation": self.under_way(i),
-                "last_fitness": None if last is None else round(last.fitness, 4),
-            })
+            }
+            last = self.last.get(i)
+            if last is not None:
+                robot["last_fitness"] = round(last.fitness, 4)
+            robots.append(robot)
+        frame: dict[str, Any] = {
+            "time": round(self.time, 3), "step": self.step, "arena_size": self.arena_size,
+            "algorithm": self.algorithm, "evaluations": len(self.evaluations),
+            "radius": KHEPERA.body_radius, "robots": robots}
         mean = self.mean_fitness()
-        return {"time": round(self.time, 3), "step": self.step, "arena_size": self.arena_size,
-                "algorithm": self.algorithm, "evaluations": len(self.evaluations),
-                "mean_fitness": None if mean is None else round(mean, 4),
-                "radius": KHEPERA.body_radius, "robots": robots}
+        if mean is not None:
+            frame["mean_fitness"] = round(mean, 4)
+        return frame
 
 
 def _color(p: float) -> Any:
@@ -158,13 +237,14 @@ def scene_update(frame: dict[str, Any]) -> Any:
         heading = Quaternion(x=0.0, y=0.0, z=math.sin(r["theta"] / 2), w=math.cos(r["theta"] / 2))
         pose = Pose(position=Vector3(x=r["x"], y=r["y"], z=0.031), orientation=heading)
         points, colors = [], []
-        for (x0, y0, x1, y1), p in zip(r["rays"], r["proximity"], strict=True):
-            points += [Point3(x=x0, y=y0, z=0.027), Point3(x=x1, y=y1, z=0.027)]
+        for ray, p in zip(r["rays"], r["proximity"], strict=True):
+            points += [Point3(x=ray["x0"], y=ray["y0"], z=0.027),
+                       Point3(x=ray["x1"], y=ray["y1"], z=0.027)]
             colors += [_color(p), _color(p)]
         label = f"robot {r['robot']}"
         if r["evaluation"] is not None:
             label += f" · #{r['evaluation']}"
-        if r["last_fitness"] is not None:
+        if r.get("last_fitness") is not None:
             label += f" · f {r['last_fitness']:.2f}"
         entities.append(SceneEntity(
             timestamp=stamp, frame_id="world", id=f"robot_{r['robot']}",

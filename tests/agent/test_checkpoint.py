@@ -10,6 +10,7 @@ import os
 import shutil
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,12 @@ def _same_agent(a: Any, b: Any) -> None:
         assert _same(getattr(a, name), getattr(b, name)), name
 
 
+def _moved(agent: Any) -> Any:
+    """`agent` with its generator moved on (a restore must replace its state, not keep it)."""
+    agent.rng.random(7)
+    return agent
+
+
 def _scans(steps: int, robots: int, seed: int) -> np.ndarray:
     """Seeded random proximities (steps, robots, 9), near obstacles now and then."""
     return generator(seed, "test.scans").random((steps, robots, 9)) ** 2
@@ -115,8 +122,8 @@ def test_pso_restored_agent_continues_bit_identically(tmp_path: Path, robots: in
     assert len(saved) == robots * (iterations + 1)  # each iteration's start and the finals'
     for robot, k0, path in saved:
         checkpoint = load_checkpoint(path)
-        fresh = _pso_agents(robots, particles, control, seed=99)[robot]  # another generator
-        assert not _same(fresh.state.positions, agents[robot].state.positions)
+        fresh = _moved(_pso_agents(robots, particles, control)[robot])
+        assert not _same(fresh.rng.bit_generator.state, checkpoint.rng)
         restore(fresh, checkpoint)
         assert fresh.at_safe_point() and fresh.safe_point_label() == checkpoint.label
         for k in range(k0, total):
@@ -149,7 +156,7 @@ def test_pso_round_trip_of_every_field(tmp_path: Path) -> None:
     assert checkpoint.algorithm == "pso" and checkpoint.label == {"iteration": 2}
     assert checkpoint.settings["robot"] == 1 and checkpoint.settings["params"]["particles"] == 7
     assert checkpoint.rng == original.rng.bit_generator.state
-    fresh = _pso_agents(3, 7, "cc", seed=42)[1]
+    fresh = _moved(_pso_agents(3, 7, "cc")[1])
     restore(fresh, checkpoint)
     _same_agent(fresh, original)
     assert fresh.rng is not original.rng  # the agent's own generator, its state replaced
@@ -165,7 +172,7 @@ def test_pso_given_up_missing_bests_survive_a_restore() -> None:
     waiting = decode(encode(capture(lone)))
     lone.proceed_without_missing()
     given_up = decode(encode(capture(lone)))
-    fresh = _pso_agents(2, 4, "dd", seed=3)[0]
+    fresh = _moved(_pso_agents(2, 4, "dd")[0])
     restore(fresh, waiting)
     assert fresh.missing_bests() == [2, 3]
     restore(fresh, given_up)
@@ -223,7 +230,7 @@ def test_q_restored_agent_continues_bit_identically(tmp_path: Path, algorithm: s
     assert [load_checkpoint(p).label for _, p in saved] == [{"episode": e} for e in range(4)]
     assert len([r for o in outs for r in o.finished]) == 4
     for k0, path in saved:
-        fresh = _q_agent(algorithm, params, seed=77)
+        fresh = _moved(_q_agent(algorithm, params))
         restore(fresh, load_checkpoint(path))
         for k in range(k0, total):
             assert _same(fresh.on_scan(k, scans[k]), outs[k]), (k0, k)
@@ -243,7 +250,7 @@ def test_q_round_trip_of_every_field(tmp_path: Path, algorithm: str, params: Any
     checkpoint = load_checkpoint(tmp_path / "q.npz")
     assert checkpoint.algorithm == algorithm and checkpoint.label == {"episode": 2}
     assert checkpoint.rng == agent.rng.bit_generator.state
-    fresh = _q_agent(algorithm, params, seed=5, episodes=3, steps=9)
+    fresh = _moved(_q_agent(algorithm, params, episodes=3, steps=9))
     restore(fresh, checkpoint)
     _same_agent(fresh, agent)
 
@@ -276,7 +283,7 @@ def test_pso_restore_refuses_other_settings(changes: dict[str, Any], named: str)
     settings = {"robot": 1, "robots": 2, "particles": 4, "control": "cc", **changes}
     robot = settings.pop("robot")
     target = _pso_agents(settings.pop("robots"), settings.pop("particles"),
-                         settings.pop("control"), seed=3, **settings)[robot]
+                         settings.pop("control"), **settings)[robot]
     before = capture(target)
     with pytest.raises(CheckpointError) as error:
         restore(target, checkpoint)
@@ -302,6 +309,29 @@ def test_restore_refuses_another_algorithm_and_schedule() -> None:
                 capture(_pso_agents(1, 2, "cc")[0]))
 
 
+def test_restore_refuses_a_checkpoint_of_another_seed_or_robot() -> None:
+    """The generator's origin is part of how an agent was built: a checkpoint of seed 1 is
+    not resumed by an agent of seed 5 (the README's promise), nor robot 1's by robot 0."""
+    pso_checkpoint = decode(encode(capture(_pso_agents(2, 4, "cc", seed=1)[1])))
+    assert pso_checkpoint.origin == {"seed": 1, "stream": [zlib.crc32(b"agent.pso"), 1]}
+    target = _pso_agents(2, 4, "cc", seed=5)[1]
+    before = capture(target)
+    with pytest.raises(CheckpointError) as error:
+        restore(target, pso_checkpoint)
+    message = str(error.value)
+    assert "saved with seed = 1; this agent has seed = 5" in message and "\n" not in message
+    assert _same(capture(target), before)  # nothing changed
+    table = capture(_stepped_q("qlearn-table"))  # robot 0 of seed 2
+    with pytest.raises(CheckpointError, match="seed = 2; this agent has seed = 3"):
+        restore(_q_agent("qlearn-table", qtable.QTableParams(), seed=3), table)
+    other_robot = q_agent("qlearn-table", qtable.QTableParams(),
+                          generator(2, "agent.q", 1), 4, 12)
+    with pytest.raises(CheckpointError, match="another robot or learner"):
+        restore(other_robot, table)
+    # the same seed and stream: restored
+    restore(_q_agent("qlearn-table", qtable.QTableParams()), table)
+
+
 def _stepped_q(algorithm: str) -> QAgent:
     params = qtable.QTableParams() if algorithm == "qlearn-table" else qnet.QNetParams()
     agent = _q_agent(algorithm, params)
@@ -312,7 +342,7 @@ def _stepped_q(algorithm: str) -> QAgent:
 def test_restore_refuses_an_inconsistent_label_without_changing_the_agent() -> None:
     checkpoint = capture(_stepped_q("qlearn-table"))
     bad = dataclasses.replace(checkpoint, label={"episode": 3})
-    target = _q_agent("qlearn-table", qtable.QTableParams(), seed=4)
+    target = _moved(_q_agent("qlearn-table", qtable.QTableParams()))
     before = target.table.q.copy(), target.rng.bit_generator.state
     with pytest.raises(CheckpointError, match="label"):
         restore(target, bad)
@@ -410,6 +440,11 @@ def test_inconsistent_entries_are_refused(saved_file: Path) -> None:
     meta["arrays"]["missing"] = {"dtype": "<f8", "shape": [1]}
     _rewrite(saved_file, meta=_meta_entry(meta))
     _expect_error(saved_file, "array missing is missing")
+    saved_file.write_bytes(original)
+    meta = _meta(saved_file)
+    meta["origin"] = {"seed": 2}
+    _rewrite(saved_file, meta=_meta_entry(meta))
+    _expect_error(saved_file, "meta.origin")
 
 
 def test_missing_file_is_an_os_error(tmp_path: Path) -> None:

@@ -47,11 +47,11 @@ def test_a_form_that_does_not_load_is_one_line_naming_it(path: str, says: str) -
 
 
 def test_the_papers_learners_declare_their_table4_rows() -> None:
-    from swarmlab.repro import leaderboard
+    from swarm_batch import forms as batch_forms
 
     forms = {name: learner(name).batched_form() for name in ("pso", "qlearn-table", "qlearn-nn")}
-    assert forms == {"pso": leaderboard.table4_pso, "qlearn-table": leaderboard.table4_qtable,
-                     "qlearn-nn": leaderboard.table4_qnet}
+    assert forms == {"pso": batch_forms.table4_pso, "qlearn-table": batch_forms.table4_qtable,
+                     "qlearn-nn": batch_forms.table4_qnet}
 
 
 def test_loading_the_specs_does_not_load_the_forms() -> None:
@@ -71,4 +71,4 @@ def test_learners_lists_how_each_runs_on_the_batch_engine() -> None:
     out = subprocess.run([sys.executable, "-m", "swarmlab", "learners", "pso"],
                          cwd=toolchain.ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "batched form swarmlab.repro.leaderboard:table4_pso" in out.stdout
+    assert "batched form swarm_batch.forms:table4_pso" in out.stdout

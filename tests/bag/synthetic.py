@@ -97,12 +97,16 @@ def make_learners(algorithm: str, robots: int, seed: int = 3) -> list[Any]:
 def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3,
               flush_every: int = 0, on_flush: Callable[[Any, int], None] | None = None,
               tamper: float = 0.0, poses: bool = False, legacy: bool = False,
-              compress: bool = True) -> dict[str, Any]:
+              compress: bool = True, foreign: dict[str, bytes] | None = None,
+              drop: range = range(0)) -> dict[str, Any]:
     """Write the bag; returns what went in (steps, evaluations per robot, the learners).
 
     `flush_every` steps the bag is flushed and `on_flush(bag, step)` called (e.g. to copy
     the file as a SIGKILL would leave it); `tamper` is added to the first Evaluation's fitness;
-    `legacy` writes it as older lab versions did (no CRCs).
+    `legacy` writes it as older lab versions did (no CRCs); `foreign` bytes are written at
+    step 5 on the topics it names by key ("best0", "scan1", ...: bytes that need not decode,
+    as an older recorder wrote them); the scans and commands of the steps in `drop` are left
+    out (a recorder that lost them).
     """
     store = lab_typestore()
     t = store.types
@@ -138,13 +142,17 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
         step = 0
         while not all(learner.done for learner in learners):
             ns = step * PERIOD_NS
+            if step == 5:
+                for key, data in (foreign or {}).items():
+                    bag.write(conns[key], ns, data)
             for i, learner in enumerate(learners):
                 scan = world.random(9).astype(np.float32) ** 3  # mostly far, sometimes near
                 msg = t["swarm_msgs/msg/ProximityScan"](
                     header=_header(store, ns, f"robot_{i}"), robot=i, step=step,
                     proximity=scan)
-                bag.write(conns[f"scan{i}"], ns,
-                          store.serialize_cdr(msg, "swarm_msgs/msg/ProximityScan"))
+                if step not in drop:
+                    bag.write(conns[f"scan{i}"], ns,
+                              store.serialize_cdr(msg, "swarm_msgs/msg/ProximityScan"))
                 out = learner.on_scan(step, scan.astype(np.float64))
                 for r in out.finished:
                     fitness = r.fitness + (tamper if sum(evaluations) == 0 else 0.0)
@@ -169,8 +177,9 @@ def write_bag(path: Path, algorithm: str = "pso", robots: int = 2, seed: int = 3
                 cmd = t["swarm_msgs/msg/WheelSpeeds"](
                     header=_header(store, ns, f"robot_{i}"), robot=i, step=step,
                     left=out.left, right=out.right, evaluation=out.evaluation)
-                bag.write(conns[f"wheels{i}"], ns,
-                          store.serialize_cdr(cmd, "swarm_msgs/msg/WheelSpeeds"))
+                if step not in drop:
+                    bag.write(conns[f"wheels{i}"], ns,
+                              store.serialize_cdr(cmd, "swarm_msgs/msg/WheelSpeeds"))
             if poses:
                 bag.write(conns["poses"], ns, store.serialize_cdr(
                     _poses(store, ns, step, robots), "geometry_msgs/msg/PoseArray"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import struct
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -13,6 +14,7 @@ from rosbags.highlevel import AnyReader
 
 from swarmlab.bag.errors import BagNotClosedError
 from swarmlab.bag.reader import open_bag, resolve_bag
+from swarmlab.bag.record import check_record, recording_report
 from swarmlab.bag.repair import repair_bag
 from swarmlab.bag.rescore import rescore
 from swarmlab.bag.verify import DAMAGED, INTACT, verify_bag
@@ -21,9 +23,9 @@ from tests.bag.conftest import RecordedRun
 
 pytestmark = pytest.mark.ros
 
-LEARNING = {"/run/info", "/world/status", "/robot_0/evaluation", "/robot_1/evaluation",
-            *(f"/pso/particle_{j}/best" for j in range(4))}
-ALL = LEARNING | {"/clock", "/world/poses", *(f"/robot_{i}/{t}" for i in range(2)
+LEARNING = {"/run/info", "/world/status", "/world/incidents", "/robot_0/evaluation",
+            "/robot_1/evaluation", *(f"/pso/particle_{j}/best" for j in range(4))}
+ALL = LEARNING | {"/clock", "/world/poses", "/world/applied", *(f"/robot_{i}/{t}" for i in range(2)
                                               for t in ("proximity", "wheels"))}
 
 
@@ -109,6 +111,19 @@ def test_counts_match_the_run(recorded_run: RecordedRun) -> None:
     assert steps // 2 <= len(stamps) == counts["/clock"]
     assert len(later) == len(set(later)) <= steps
     assert counts["/pso/particle_0/best"] == recorded_run.iterations
+
+
+def test_a_healthy_run_misses_nothing(recorded_run: RecordedRun) -> None:
+    report = recording_report(recorded_run.bag)  # the recorder's own account, at its close
+    assert report["complete"] is True and report["missing_steps"] == 0, report
+    assert report["gaps"] == [] and report["undecodable"] == {}
+    paced = json.loads((recorded_run.bag / "recording.json").read_text())["paced"]
+    assert paced["/robot_0/proximity"]["last_step"] == recorded_run.steps - 1
+    with open_bag(recorded_run.bag) as bag:  # and the bag's
+        found = check_record(bag)
+    assert found.complete and found.paced == ["/clock", "/robot_0/proximity",
+                                              "/robot_1/proximity"]
+    assert not (recorded_run.bag / "undecodable.jsonl").exists()
 
 
 def test_time_axis_is_simulated_time(recorded_run: RecordedRun) -> None:

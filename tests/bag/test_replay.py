@@ -10,16 +10,10 @@ import numpy as np
 import pytest
 
 from swarmlab.bag.reader import open_bag
-from swarmlab.bag.replay import (
-    HEIGHT,
-    WIDTH,
-    Renderer,
-    ReplayData,
-    frame_times,
-    load_replay,
-)
+from swarmlab.bag.replay import frame_times, load_replay
 from swarmlab.bag.series import EvaluationRecord
 from swarmlab.cli import main as swarm
+from swarmlab.picture import HEIGHT, WIDTH, Renderer, ReplayData
 from tests.bag.conftest import RecordedRun
 from tests.bag.synthetic import write_bag
 

@@ -169,3 +169,18 @@ def test_q_learning_curves_info_and_export(synthetic, tmp_path: Path) -> None:
     png = tmp_path / "curves.png"
     curves = plot_curves([q1, q2, p], png, smooth=2)
     assert len(curves) == 3 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_info_names_the_evaluations_interrupted_and_run_again(synthetic) -> None:
+    """An agent reports its evaluations as 1, 2, ...: one it interrupted (a freeze, a park)
+    is skipped and run again under a later id, and `bag info` names the ids missing."""
+    from swarmlab.bag.info import BagSummary, format_summary, summarise
+    from swarmlab.bag.series import skipped_ids
+
+    assert skipped_ids([1, 2, 4, 5, 7]) == [3, 6] and skipped_ids([]) == []
+    assert skipped_ids([2, 1, 3]) == []
+    with open_bag(synthetic("pso-cd")[0]) as bag:
+        whole = summarise(bag)
+    assert whole.interrupted == {} and "interrupted:" not in format_summary(whole)
+    text = format_summary(BagSummary("b", 1, 1.0, 0.0, 1.0, 1, [], interrupted={1: [3]}))
+    assert "interrupted: evaluation ids never reported (robot 1: 3)" in text, text

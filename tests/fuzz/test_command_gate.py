@@ -155,7 +155,9 @@ def _stand_in(robots: int, expected_step: int | None) -> Any:
         gate=CommandGate(robots), expected_step=expected_step,
         wheels=np.zeros((robots, 2)), received=np.zeros(robots, dtype=bool),
         lost=np.zeros(robots, dtype=bool), pending_eval=[None] * robots,
-        last_command_time=np.full(robots, -math.inf), warnings=[], taken_back=[])
+        last_command_time=np.full(robots, -math.inf), warnings=[], taken_back=[],
+        accepted_at=[None] * robots, silent=np.zeros(robots, dtype=int), conflicts=[])
+    node._check_conflict = lambda *args: node.conflicts.append(args)
     node._warn = lambda robot, reason, detail, topic="wheels": node.warnings.append(
         (robot, reason, detail))
 

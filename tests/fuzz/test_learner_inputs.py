@@ -369,6 +369,17 @@ def _agent_stand_in(learner: Any) -> Any:
                            command_writer=WheelSpeedsWriter(0, "robot_0"), _joined_late=None,
                            get_logger=lambda: SimpleNamespace(warning=lambda *a, **k: None))
     node.last_command = node.command
+    # What the output check and the interruption path read (a learner of one robot).
+    interrupt = getattr(learner, "interrupt", None)
+    owned = getattr(learner, "owned_channels", None)  # the bests it may publish (PSO's)
+    node.owned = set(owned()) if callable(owned) else set()
+    node.best_limits, node.learner_name = {}, type(learner).__name__
+    node.config = SimpleNamespace(robot=0)
+    node.MISSED_TOLERATED, node.STRICT_AFTER = AgentNode.MISSED_TOLERATED, AgentNode.STRICT_AFTER
+    node._strict_until, node.interruptions = -1, 0
+    node._interrupt = interrupt if callable(interrupt) else None
+    node._interrupted = lambda *args: AgentNode._interrupted(node, *args)
+    node._learner_raised = lambda *args: AgentNode._learner_raised(node, *args)
 
     def publish(cmd: Any) -> None:  # bytes (the plain case) or the message
         msg = deserialize_message(cmd, WheelSpeeds) if isinstance(cmd, bytes) else cmd

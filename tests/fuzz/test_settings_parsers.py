@@ -4,8 +4,8 @@ The parsers: YAML from outside (`swarm_common.params_file.load_yaml`, the `--set
 `-p` values), ROS parameters files (`read_params_file`, any bytes), `KEY=VALUE` overrides
 (`swarm_common.params.parse_overrides`), the configuration dataclasses (`from_mapping` of
 `WorldConfig`, `ServerConfig`, `AgentConfig` and every installed learner's settings, any
-YAML values), the nodes' command lines (`sim_server.main.parse_settings`,
-`robot_agent.main.parse_settings`, with `--params-file` files of any bytes) and `./swarm
+YAML values), the nodes' command lines (`sim_server.configure.parse_settings`,
+`robot_agent.configure.parse_settings`, with `--params-file` files of any bytes) and `./swarm
 run`'s inputs (`swarmlab.spec`: `--world-set` / `--agent-set` and the flags, as
 `run_from_args` checks them). The property, for each: the result is a valid configuration,
 or a `ConfigError` (argparse: exit 2) whose message is one line and names what it refuses;
@@ -391,9 +391,9 @@ AGENT_FLAGS = ["--robot", "--robots", "--algorithm", "--control", "--seed", "--i
 @given(st.booleans(), st.data())
 def test_node_command_lines(folder: Path, world: bool, data: st.DataObject) -> None:
     if world:
-        from sim_server.main import parse_settings
+        from sim_server.configure import parse_settings
     else:
-        from robot_agent.main import parse_settings  # type: ignore[assignment]
+        from robot_agent.configure import parse_settings  # type: ignore[assignment]
     argv = data.draw(node_argv(folder, WORLD_FLAGS if world else AGENT_FLAGS))
     result, line = _parse(parse_settings, argv)
     assert result is not None or _names_given(line, argv), (argv, line)
@@ -427,8 +427,7 @@ def run_argv(draw: st.DrawFn) -> list[str]:
 @settings(max_examples=examples(60))
 @given(run_argv())
 def test_run_inputs(argv: list[str]) -> None:
-    from swarmlab.parts import part_from_args
-    from swarmlab.spec import add_run_arguments, check, spec_from_args
+    from swarmlab.spec import add_run_arguments, check, part_from_args, spec_from_args
 
     parser = argparse.ArgumentParser(prog="./swarm run")
     add_run_arguments(parser)
@@ -456,7 +455,7 @@ def test_run_inputs(argv: list[str]) -> None:
 
 # --- what the fuzzing found, kept as plain cases -----------------------------------------------
 def test_found_by_fuzzing(folder: Path) -> None:
-    from sim_server.main import parse_settings
+    from sim_server.configure import parse_settings
     from swarmlab.spec import add_run_arguments, check, spec_from_args
 
     # an integer beyond every double for a float: OverflowError

@@ -12,6 +12,8 @@ import pytest
 
 from robot_agent.core import qnet, qtable
 from sim_server.world.config import WorldConfig
+from swarm_batch.q_batch import run_q_batch
+from swarm_batch.rows import ROW_BY_KEY, Settings
 from swarm_common.rng import generator
 from swarmlab.repro import add_repro_arguments, repro_main
 from swarmlab.repro.ablation import (
@@ -22,8 +24,6 @@ from swarmlab.repro.ablation import (
     parse_cell,
     run_cells,
 )
-from swarmlab.repro.q_batch import run_q_batch
-from swarmlab.repro.table4 import ROW_BY_KEY, Settings
 from tests.repro.test_q_batch import _agent_rewards
 
 OPTIONS = [

@@ -70,7 +70,8 @@ def test_two_worker_cluster_makes_the_table_of_one_process(tmp_path: Path) -> No
         # A worker whose code differs from the client's refuses (its numbers would differ).
         from distributed import Client
 
-        from swarmlab.repro.table4 import Settings, Task, _cluster_task
+        from swarm_batch.rows import Settings, Task
+        from swarmlab.repro.runner import _cluster_task
 
         with Client(address, timeout="60s") as client:
             future = client.submit(_cluster_task, Task("qtable-4", 0, 1), Settings(), "other")

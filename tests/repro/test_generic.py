@@ -6,9 +6,9 @@ import numpy as np
 
 from robot_agent.core.learner import learner
 from sim_server.world.config import WorldConfig
+from swarm_batch.generic import run_learner
+from swarm_batch.q_batch import run_q_batch
 from swarm_common.rng import generator
-from swarmlab.repro.generic import run_learner
-from swarmlab.repro.q_batch import run_q_batch
 
 
 def test_one_table_learner_makes_the_batched_runners_numbers() -> None:

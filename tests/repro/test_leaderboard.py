@@ -14,11 +14,13 @@ import pytest
 
 from robot_agent.core.learner import learner
 from sim_server.world.config import WorldConfig
+from swarm_batch import forms
+from swarm_batch.generic import BatchedRuns, BatchJob, run_learner
+from swarm_batch.rows import ROW_BY_KEY, Settings
+from swarm_batch.tasks import run_row
 from swarmlab import toolchain
 from swarmlab.repro import leaderboard
-from swarmlab.repro.generic import BatchedRuns, BatchJob, run_learner
 from swarmlab.repro.leaderboard import Entry, run_entry, write_report
-from swarmlab.repro.table4 import ROW_BY_KEY, Settings, run_row
 
 TINY = {"iterations": 1, "particles": 2, "final_evaluations": 1}
 
@@ -71,11 +73,11 @@ def test_a_declared_batched_form_is_used_and_declining_falls_back(monkeypatch) -
 
 def test_the_papers_forms_cover_their_rows_at_default_settings_only() -> None:
     spec = learner("qlearn-table")
-    assert leaderboard.table4_qtable(BatchJob(spec, spec.settings(), True, 2, 2, 1)) is None
-    assert leaderboard.table4_qtable(BatchJob(spec, spec.settings(episodes=3), False, 1, 2,
+    assert forms.table4_qtable(BatchJob(spec, spec.settings(), True, 2, 2, 1)) is None
+    assert forms.table4_qtable(BatchJob(spec, spec.settings(episodes=3), False, 1, 2,
                                               1)) is None
     pso = learner("pso")
-    assert leaderboard.table4_pso(BatchJob(pso, pso.settings(), True, 3, 2, 1)) is None
+    assert forms.table4_pso(BatchJob(pso, pso.settings(), True, 3, 2, 1)) is None
 
 
 def test_time_to_90_uses_each_learners_own_curve() -> None:

@@ -10,10 +10,10 @@ import pytest
 from robot_agent.core import pso
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
+from swarm_batch import pso_batch
+from swarm_batch.pso_batch import AVOIDER, evaluate_arenas, round_layout, run_pso_batch
+from swarm_batch.stacked import StackedWorlds
 from swarm_common.rng import generator
-from swarmlab.repro import pso_batch
-from swarmlab.repro.pso_batch import AVOIDER, evaluate_arenas, round_layout, run_pso_batch
-from swarmlab.repro.stacked import StackedWorlds
 
 TARGET = np.linspace(-5.0, 5.0, 20)
 

@@ -9,8 +9,8 @@ from robot_agent.core import qnet, qtable
 from robot_agent.core.q_agent import q_agent
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
+from swarm_batch.q_batch import Block, q_steps, run_q_batch, run_q_blocks
 from swarm_common.rng import generator
-from swarmlab.repro.q_batch import Block, q_steps, run_q_batch, run_q_blocks
 
 
 def _agent_rewards(algorithm: str, params: object, episodes: int, steps: int,
@@ -157,7 +157,7 @@ def test_encoder_speeds_are_what_the_robots_achieved() -> None:
 
 def test_network_saturation_of_final_weights() -> None:
     # Zero weights: nothing saturated; huge ones: nearly everything; a NaN: diverged.
-    from swarmlab.repro.table4 import network_saturation
+    from swarm_batch.tasks import network_saturation
 
     config = WorldConfig(robots=4)
     shape = (3, 4)

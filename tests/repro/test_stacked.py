@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
+import types
 from dataclasses import dataclass
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -10,8 +16,8 @@ import pytest
 
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
-from swarmlab.repro import stacked
-from swarmlab.repro.stacked import StackedWorlds
+from swarm_batch import stacked
+from swarm_batch.stacked import StackedWorlds
 
 
 @numba.njit  # not cached: it calls another file's kernels
@@ -78,20 +84,34 @@ def test_world_options_it_does_not_know_are_refused() -> None:
 
 
 def test_compiled_code_goes_stale_with_the_kernels_it_calls(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    # numba keys its cache on a function's own file; jitcache adds the files it depends on.
-    import types
-
+    # numba keys its cache on a function's own file; jitcache adds every project file that
+    # file imports, directly or not, read from its import statements: none can be forgotten.
+    from swarm_batch import pso_batch, q_batch
     from swarm_common import jitcache
-    from swarmlab.repro import q_batch
 
-    for kernel_ in (stacked.step, q_batch._net_episode):
+    for kernel_ in (stacked.step, q_batch._net_episode, pso_batch._evaluate_steps):
         locator_ = getattr(kernel_, "_cache")._impl.locator  # noqa: B009 (numba internal)
         assert isinstance(locator_, jitcache._WithDependencies)
-    kernel = tmp_path / "kernel.py"
+    hand_listed = {  # what the modules once listed by hand: all found from their imports
+        pso_batch.__file__: ("swarm_batch/stacked.py", "sim_server/world/batch_kernels.py",
+                             "robot_agent/core/controller.py"),
+        q_batch.__file__: ("robot_agent/core/qnet_kernel.py", "robot_agent/core/vexp.py",
+                           "swarm_batch/stacked.py", "sim_server/world/batch_kernels.py")}
+    for module, files in hand_listed.items():
+        found = jitcache.project_imports(module)
+        assert {str(jitcache.ROOT / f) for f in files} <= set(found), module
+    # A package of its own: `user` imports `lib.kernel` through `lib`; `other` is not imported.
+    (tmp_path / "lib").mkdir()
+    (tmp_path / "lib" / "__init__.py").write_text("from .kernel import x\n")
+    kernel = tmp_path / "lib" / "kernel.py"
     kernel.write_text("x = 1\n")
+    (tmp_path / "lib" / "other.py").write_text("y = 1\n")
     user = tmp_path / "user.py"
-    user.write_text("def f():\n    pass\n")
-    jitcache.depends_on(str(user), types.SimpleNamespace(__file__=str(kernel)))  # type: ignore[arg-type]
+    user.write_text("import numpy\n\n\ndef f():\n    from lib import x\n    return x\n")
+    found = jitcache.project_imports(str(user), tmp_path, ("lib",))
+    assert found == tuple(sorted(os.path.realpath(p) for p in (
+        tmp_path / "lib" / "__init__.py", kernel)))
+    jitcache.depends_on(str(user), *[types.SimpleNamespace(__file__=p) for p in found])  # type: ignore[misc]
     namespace: dict[str, object] = {}
     exec(compile(user.read_text(), str(user), "exec"), namespace)
     locator = jitcache._WithDependencies.from_function(namespace["f"], str(user))
@@ -100,3 +120,63 @@ def test_compiled_code_goes_stale_with_the_kernels_it_calls(tmp_path) -> None:  
     assert locator.get_source_stamp() == before
     kernel.write_text("x = 2\n")
     assert locator.get_source_stamp() != before
+
+
+def test_every_cached_kernel_of_the_project_follows_its_imports() -> None:
+    """A file with `@njit(cache=True)` kernels installs jitcache's locator before them."""
+    from swarm_common import jitcache
+
+    files = [p for package in jitcache.PACKAGES for p in (jitcache.ROOT / package).rglob("*.py")
+             if "cache=True" in p.read_text()]
+    assert len(files) >= 9
+    for path in files:
+        text = path.read_text()
+        assert "jitcache.install()" in text, path
+        assert text.index("jitcache.install()") < text.index("cache=True"), path
+
+
+KERNEL = """
+from numba import njit
+
+from swarm_common import jitcache
+
+jitcache.install()
+
+
+@njit(cache=True)
+def twice(x):
+    return {body}
+
+
+twice(1.0)
+print(twice.stats.cache_hits[twice.signatures[0]], twice.stats.cache_misses[twice.signatures[0]])
+"""
+
+
+def _checkout(root: Path, body: str = "2.0 * x") -> Path:
+    """A checkout of jitcache's package and one cached kernel, at `root`."""
+    from swarm_common import jitcache
+
+    shutil.copytree(jitcache.ROOT / "swarm_common", root / "swarm_common",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    (root / "kernels.py").write_text(KERNEL.format(body=body))
+    return root
+
+
+def _hits_misses(checkout: Path, cache: Path) -> tuple[int, int]:
+    env = {**os.environ, "SWARM_JIT_CACHE": str(cache), "PYTHONPATH": str(checkout)}
+    out = subprocess.run([sys.executable, str(checkout / "kernels.py")], cwd=checkout, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    hits, misses = (int(v) for v in out.stdout.split())
+    return hits, misses
+
+
+def test_a_fresh_checkout_of_the_same_sources_loads_the_shared_cache(tmp_path: Path) -> None:
+    # What `./swarm` sets (SWARM_JIT_CACHE): another checkout at another path, its files with
+    # other modification times, loads what the first compiled; changed sources compile anew.
+    cache = tmp_path / "cache"
+    assert _hits_misses(_checkout(tmp_path / "a"), cache) == (0, 1)
+    assert _hits_misses(_checkout(tmp_path / "b"), cache) == (1, 0)
+    assert any(cache.glob("kernels.twice-*.nbi"))  # in the shared folder, not __pycache__
+    assert _hits_misses(_checkout(tmp_path / "c", body="3.0 * x"), cache) == (0, 1)

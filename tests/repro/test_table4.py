@@ -10,20 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm_batch.rows import ROW_BY_KEY, ROWS, Settings, Task, blocks_of, load_row, tasks_of
 from swarmlab.repro import add_repro_arguments, repro_main
-from swarmlab.repro.stats import COMPARISONS, compare, mann_whitney, summarise
-from swarmlab.repro.table4 import (
-    ROW_BY_KEY,
-    ROWS,
-    Settings,
-    Task,
-    blocks_of,
-    load_row,
-    makespan,
-    plan_tasks,
-    task_cost,
-    tasks_of,
-)
+from swarmlab.repro.plan import makespan, plan_tasks, task_cost
+from swarmlab.repro.stats import COMPARISONS, compare, finding, mann_whitney, summarise
 
 TINY = ["--runs", "2", "qtable-1=3", "--scale", "0.005", "--evaluation-steps", "8",
         "--final-evaluations", "2", "--seed", "3", "--no-figures"]
@@ -55,6 +45,15 @@ def test_stats_helper() -> None:
     assert [c.b for c, _ in got] == ["pso-cd-1", "pso-dd-1"]
     assert all(c.a in {r.key for r in ROWS} and c.b in {r.key for r in ROWS}
                for c in COMPARISONS)
+
+
+def test_a_verdict_says_what_this_run_found_not_what_the_paper_said() -> None:
+    q = next(c for c in COMPARISONS if c.a == "qtable-4")
+    assert q.paper_says == "network significantly higher"
+    assert finding(q, 1e-9, 0.80, 0.70) == "significant, qtable-4 higher"  # table-Q's is
+    assert finding(q, 1e-9, 0.70, 0.80) == "significant, qnet-4 higher"
+    assert finding(q, 0.2, 0.70, 0.80) == "not significant"
+    assert finding(q, float("nan"), 0.7, 0.8) == "not computed"
 
 
 def test_settings_scale_and_runs() -> None:
@@ -138,7 +137,7 @@ def test_no_ros_needed() -> None:
             "for name in ('rclpy', 'swarm_msgs', 'swarm_ros', 'std_msgs'):\n"
             "    sys.modules[name] = None\n"
             "import swarmlab.repro.table4, swarmlab.repro.figures, benchmarks.repro_rows\n"
-            "from swarmlab.repro.q_batch import run_q_batch\n"
+            "from swarm_batch.q_batch import run_q_batch\n"
             "from sim_server.world.config import WorldConfig\n"
             "from swarm_common.rng import generator\n"
             "run_q_batch('qlearn-nn', WorldConfig(robots=1), 1, 1, generator(0, 't'), 0,"

@@ -60,5 +60,5 @@ def test_a_second_world_on_the_domain_is_refused(processes, probe) -> None:
     assert second.popen.returncode == 2
     lines = [x for x in err.decode().strip().splitlines() if not x.startswith("pybullet build")]
     assert len(lines) == 1 and "another world already serves ROS domain" in lines[0], lines
-    assert "/world_server publishes /clock" in lines[0]
+    assert "/world_server is alive on /world/alive" in lines[0]
     assert first.popen.poll() is None

@@ -163,3 +163,27 @@ def test_they_run_in_the_leaderboard(plugin_env, tmp_path) -> None:
     xnes = next(r for r in rows if r.startswith("gym-xnes,"))
     assert ",1,3," in xnes and xnes.endswith("batched (vector env: 3 arenas x 1 robot)")
     assert any(r.startswith("pso,") and "table4 row pso-cc-1" in r for r in rows)
+
+
+def test_the_documented_install_keeps_the_source_clean_and_the_suite_its_own(
+        tmp_path) -> None:
+    """`./swarm learners --install` (the README's way): the plug-in is seen by every command,
+    its source folder is left as it was, the suite does not see it, `--remove` undoes it."""
+    source = tmp_path / "cma_es"  # a user's checkout of a plug-in
+    shutil.copytree(EXAMPLES[0], source,
+                    ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    before = sorted(p.relative_to(source) for p in source.rglob("*"))
+    env = toolchain.environment({**os.environ, "SWARM_LEARNERS_DIR": str(tmp_path / "mine")})
+    out = _swarm(env, "learners", "--install", str(source))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("installed swarmlab-cma-es 0.1.0 into ") and "cma-es" in out.stdout
+    assert sorted(p.relative_to(source) for p in source.rglob("*")) == before  # no build/
+    listed = _swarm(env, "learners", "--brief")
+    assert listed.returncode == 0 and "cma-es  (swarmlab_cma_es)" in listed.stdout, listed
+    suite = _swarm(env, "test", "-q", "-p", "no:cacheprovider",
+                   "tests/ros/test_plugins.py::test_not_installed_it_is_unknown")
+    assert suite.returncode == 0, suite.stdout[-2000:]
+    gone = _swarm(env, "learners", "--remove", "swarmlab-cma-es")
+    assert gone.returncode == 0 and "removed swarmlab-cma-es 0.1.0" in gone.stdout, gone
+    assert _swarm(env, "learners", "cma-es").returncode == 2
+    assert not any((tmp_path / "mine").iterdir())

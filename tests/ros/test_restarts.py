@@ -116,7 +116,8 @@ def test_a_killed_agent_resumes_from_its_checkpoint_and_the_run_completes(
     assert runner.returncode == 0, said
     result = json.loads((out / "result.json").read_text())
     assert result["status"] == "completed"
-    assert result["evaluations_received"] == result["evaluations_expected"]  # each once
+    assert result["evaluations_received"] == result["evaluations_expected"], (  # each once
+        result["evaluations_interrupted"], result["evaluations_redone"], result["restarts"])
     assert result["final"]["n"] == result["final"]["expected_n"]
     [restart] = result["restarts"]
     checkpoint = out / "checkpoints" / "robot_1.npz"
@@ -176,13 +177,28 @@ def _offline_monitor(robots: int, expected: int) -> Monitor:
     m.algorithm, m.robots, m.robot_ids = "qlearn-table", robots, list(range(robots))
     m.expected = [expected] * robots
     m.evaluations = [[] for _ in range(robots)]
-    m._places = [{} for _ in range(robots)]
+    m.restart_floor = {}
     m.redone = [0] * robots
     return m
 
 
 def _episode(robot: int, evaluation: int, fitness: float) -> Any:
     return Evaluation(robot=robot, kind="episode", evaluation=evaluation, fitness=fitness)
+
+
+def test_a_restart_whose_evaluation_was_interrupted_supersedes_what_came_after_it() -> None:
+    # Robot 0 reported 1-5 and died after its checkpoint at 2; restarted, it found 3
+    # interrupted (not reported) and ran it again as 4: the dead one's 3-5 are superseded.
+    m = _offline_monitor(robots=1, expected=5)
+    for k in range(1, 6):
+        m._on_evaluation(0, _episode(0, k, 0.1))
+    assert m.restarting(0, 2) == 3  # what the supervisor says when it restarts the agent
+    m._on_evaluation(0, _episode(0, 6, 0.1))  # the dead one's last, taken late: still counted
+    for k in (4, 5, 6):
+        m._on_evaluation(0, _episode(0, k, 0.3))
+    assert [e.evaluation for e in m.evaluations[0]] == [1, 2, 4, 5, 6]
+    assert [e.fitness for e in m.evaluations[0]] == pytest.approx([0.1, 0.1, 0.3, 0.3, 0.3])
+    assert m.redone == [4] and m.received() == 5 and m.robot_complete(0)
 
 
 def test_evaluations_run_again_are_kept_once_the_latest() -> None:

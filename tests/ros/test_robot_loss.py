@@ -1,6 +1,6 @@
 """Robots whose agent is gone, and agents that come back: real processes, killed for real.
 
-The world notices a killed agent through the liveliness of its command publisher (lease
+The world notices a killed agent through the liveliness of its /robot_<i>/alive writer (lease
 0.5 s), applies `on_robot_lost` (park, remove, stop) and takes the robot back on its first
 command; agents restarted from a checkpoint finish their share; a swarm that is done ends
 on its own. Every wait is bounded and waits for something observable (a message, a log
@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
+from std_msgs.msg import Empty
 from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
 
 from swarm_ros.topics import (
@@ -29,6 +30,7 @@ from swarm_ros.topics import (
     QOS_ALIVE,
     QOS_LIVE,
     STATUS,
+    alive_topic,
     evaluation_topic,
     particle_topic,
     proximity_topic,
@@ -228,10 +230,12 @@ def test_a_killed_agent_is_lost_though_its_successor_is_already_there(processes,
     # must come from liveliness (within a few seconds, however loaded the machine), not from
     # the world giving up on the command (which would count a miss).
     w = ScriptedWorld(processes, probe, 3, ["--set", "command_timeout=20"])
-    successor = probe.publisher(WheelSpeeds, wheels_topic(1), QOS_ALIVE)
+    alive = probe.publisher(Empty, alive_topic(1), QOS_ALIVE)
+    successor = probe.publisher(WheelSpeeds, wheels_topic(1), QOS)
     scans = probe.collect(ProximityScan, proximity_topic(1), QOS_LIVE)
     w.wait_stepping()
-    probe.spin_until(lambda: successor.get_subscription_count() >= 2, 10, "the world's readers")
+    probe.spin_until(lambda: successor.get_subscription_count() >= 1
+                     and alive.get_subscription_count() >= 1, 10, "the world's readers")
     killed = _kill(w.agents[1])
     w.wait_lost(1, 15)
     assert time.monotonic() - killed < 15.0  # liveliness, well before the command timeout
@@ -472,9 +476,17 @@ def test_a_killed_agent_rejoins_from_its_checkpoint(processes, probe, tmp_path,
     ids = sorted(e.evaluation for e in evaluations[0])
     assert ids == list(range(1, total + 1))
     assert _misses_until(status, 0, _end_step(evaluations[0][-1])) == 0
-    # The restarted one: every id it had to run; those after the checkpoint maybe twice.
+    # The restarted one: every id it had to run; those after the checkpoint maybe twice. An
+    # evaluation it found interrupted (it missed scans on a loaded machine: "steps missed")
+    # is not reported and is run again under the next id, so each interruption may add an id
+    # at the end (measured on CI: one in the restarted process, ids 1-243 for 242), but no
+    # id below the last is missing unless an interruption skipped it.
     counts = Counter(e.evaluation for e in mine)
-    assert sorted(counts) == list(range(1, total + 1))
+    interrupted = sum(_log(a).count("steps missed") for a in (agents[victim], again))
+    last = max(counts)
+    missing = set(range(1, last + 1)) - set(counts)
+    assert total <= last <= total + interrupted, (last, total, interrupted)
+    assert len(missing) <= interrupted and last - len(missing) >= total, (missing, interrupted)
     assert all(counts[i] == 1 for i in range(1, reported + 1))
     assert max(counts.values()) <= 2
 

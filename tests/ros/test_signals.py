@@ -269,6 +269,7 @@ class _OfflineMonitor(Monitor):
         self.evaluations = [[] for _ in range(robots)]
         self.bests = {}
         self.status = {}
+        self.rejected_bests = 0
 
 
 def _evaluation(robot: int, kind: str, fitness: float, t: int) -> Evaluation:

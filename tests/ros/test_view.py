@@ -18,6 +18,7 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -90,21 +91,61 @@ def test_the_world_publishes_snapshots_at_most_at_their_rate(processes, probe,
     assert snap.poses[4] == pytest.approx(match.poses[1].position.y, abs=1e-12)
 
 
+def _channels(ws: Any) -> dict[str, dict]:
+    """The channels the server advertises to a new client (after its serverInfo)."""
+    info = json.loads(ws.recv(timeout=30))
+    assert info["op"] == "serverInfo" and info["name"] == "swarm lab", info
+    channels: dict[str, dict] = {}
+    deadline = time.monotonic() + 30
+    while len(channels) < 3:
+        assert time.monotonic() < deadline, f"advertised only {sorted(channels)}"
+        msg = ws.recv(timeout=30)
+        if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
+            channels.update({c["topic"]: c for c in json.loads(msg)["channels"]})
+    return channels
+
+
+@pytest.mark.parametrize("subprotocol", [
+    "foxglove.sdk.v1",  # the Foxglove SDK's name: Foxglove
+    "foxglove.websocket.v1",  # the published spec's: Lichtblick, older Foxglove Studio
+])
+def test_foxglove_and_lichtblick_clients_get_the_channels_and_their_schemas(
+        processes, subprotocol: str) -> None:
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    from swarmlab.view.scene import EVALUATION_SCHEMA, FRAME_SCHEMA
+
+    _, _, port = _viewer(processes)  # no world needed: the channels are there from the start
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=[subprotocol], open_timeout=10) as ws:
+        assert ws.subprotocol == subprotocol
+        assert ws.response.headers["Sec-WebSocket-Protocol"] == subprotocol
+        channels = _channels(ws)
+    assert channels["/arena"]["schemaName"] == "foxglove.SceneUpdate"
+    for topic, schema in (("/swarm/state", FRAME_SCHEMA),
+                          ("/swarm/evaluations", EVALUATION_SCHEMA)):
+        c = channels[topic]
+        assert (c["encoding"], c["schemaEncoding"]) == ("json", "jsonschema"), c
+        assert c["schemaName"] == schema["title"] and c["schema"], c
+        assert json.loads(c["schema"]) == schema  # the text itself, as the spec has it
+    # and not any name at all: the SDK still decides (HTTP 400, its answer, relayed)
+    with pytest.raises(InvalidStatus) as refused:
+        connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.websocket.v2"],
+                open_timeout=10)
+    assert refused.value.response.status_code == 400
+
+
 def test_a_protocol_client_gets_the_scene_the_frames_and_the_evaluations(processes) -> None:
+    # Under the published spec's name, as Lichtblick asks; the SDK's own name carries the
+    # same bytes through the same relay (the page, below, speaks it).
     from websockets.sync.client import connect
 
     _swarm(processes)
     _, _, port = _viewer(processes)
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.websocket.v1"],
                  open_timeout=10) as ws:
-        assert ws.subprotocol == "foxglove.sdk.v1"
-        channels: dict[str, dict] = {}
-        deadline = time.monotonic() + 30
-        while len(channels) < 3:
-            assert time.monotonic() < deadline, f"advertised only {sorted(channels)}"
-            msg = ws.recv(timeout=30)
-            if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
-                channels.update({c["topic"]: c for c in json.loads(msg)["channels"]})
+        assert ws.subprotocol == "foxglove.websocket.v1"
+        channels = _channels(ws)
         assert channels["/arena"]["schemaName"] == "foxglove.SceneUpdate"
         assert channels["/swarm/state"]["encoding"] == "json"
         assert channels["/swarm/evaluations"]["encoding"] == "json"
@@ -138,6 +179,7 @@ def test_a_protocol_client_gets_the_scene_the_frames_and_the_evaluations(process
     assert any(moved), (first["robots"], last["robots"])
     for r in last["robots"]:
         assert len(r["rays"]) == 9 and all(0.0 <= p <= 1.0 for p in r["proximity"])
+        assert all(set(ray) == {"x0", "y0", "x1", "y1"} for ray in r["rays"])
         assert max(abs(r["x"]), abs(r["y"])) < 0.5
     assert {e["robot"] for e in evaluations} <= set(range(ROBOTS))
     assert all(0.0 <= e["fitness"] <= 1.0 and e["kind"] in ("candidate", "reevaluation")

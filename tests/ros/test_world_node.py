@@ -132,4 +132,6 @@ def test_bad_settings_are_refused_before_anything_starts(processes) -> None:
     world = processes.spawn("world", ["sim_server", "--set", "wheel_slip=2"], capture=True)
     _, err = world.popen.communicate(timeout=60)
     assert world.popen.returncode == 2
-    assert b"wheel_slip = 2.0: expected a value in [0.0, 1.0)" in err
+    # One line naming what the user typed and what was expected.
+    assert err.strip().splitlines() == [b"sim_server: --set wheel_slip=2: expected a value in "
+                                        b"[0.0, 1.0)"], err

@@ -10,7 +10,14 @@ import pytest
 
 from sim_server.world.khepera import KHEPERA
 from sim_server.world.sensor import PROXIMITY_RANGE
-from swarmlab.view.scene import EvaluationPoint, ViewState, ray_segments, scene_update
+from swarmlab.view.scene import (
+    EVALUATION_SCHEMA,
+    FRAME_SCHEMA,
+    EvaluationPoint,
+    ViewState,
+    ray_segments,
+    scene_update,
+)
 
 
 def test_rays_start_on_the_body_and_end_at_the_sensed_obstacle() -> None:
@@ -52,10 +59,15 @@ def test_a_frame_holds_every_robot_its_rays_and_the_evaluation_under_way() -> No
     r0, r1 = frame["robots"]
     assert (r1["x"], r1["y"], r1["theta"]) == (0.3, 0.2, round(math.pi / 2, 4))
     assert r1["proximity"] == [0.5] * 9 and r0["proximity"] == [0.0] * 9
-    assert len(r1["rays"]) == 9 and all(len(ray) == 4 for ray in r1["rays"])
-    # Robot 0 finished evaluations 1-4: the 5th is under way; robot 1 is on its first.
+    assert len(r1["rays"]) == 9 and all(set(ray) == {"x0", "y0", "x1", "y1"}
+                                        for ray in r1["rays"])
+    expected = np.round(ray_segments(np.array([0.3, 0.2, math.pi / 2]), np.full(9, 0.5)), 4)
+    assert [[ray[k] for k in ("x0", "y0", "x1", "y1")] for ray in r1["rays"]] == \
+        expected.tolist()
+    # Robot 0 finished evaluations 1-4: the 5th is under way; robot 1 is on its first (and
+    # has no last fitness yet: left out, not null).
     assert (r0["evaluation"], r0["last_fitness"]) == (5, 0.4)
-    assert (r1["evaluation"], r1["last_fitness"]) == (1, None)
+    assert r1["evaluation"] == 1 and "last_fitness" not in r1
 
 
 def test_the_curve_keeps_a_bounded_history() -> None:
@@ -77,3 +89,69 @@ def test_the_scene_has_the_arena_and_one_entity_per_robot() -> None:
     two = ViewState()
     two.on_poses(0.0, np.zeros((1, 3)))
     assert len(scene_update(two.frame()).encode()) < len(data)  # one robot fewer
+
+
+# The part of JSON Schema that Foxglove's and Lichtblick's reader of "jsonschema" channels
+# takes (packages/mcap-support/src/parseJsonSchema.ts): anything else makes it throw, and
+# the channel cannot be shown.
+_READABLE = {"boolean", "string", "number", "integer", "object", "array"}
+
+
+def _readable(schema: dict, where: str = "") -> None:
+    assert schema["type"] == "object", where
+    for name, field in schema["properties"].items():
+        at = f"{where}.{name}"
+        assert isinstance(field.get("type"), str) and field["type"] in _READABLE, at
+        if field["type"] == "object":
+            _readable(field, at)
+        elif field["type"] == "array":
+            item = field["items"]
+            assert item.get("type") in _READABLE - {"array"}, at
+            if item["type"] == "object":
+                _readable(item, at + "[]")
+
+
+def _valid(value: object, schema: dict, where: str = "$") -> None:
+    """`value` against the keywords our schemas use (a strict JSON Schema subset)."""
+    kind = schema["type"]
+    if kind == "object":
+        assert isinstance(value, dict), where
+        assert set(schema["required"]) <= set(value), (where, set(schema["required"]) - set(value))
+        if schema.get("additionalProperties") is False:
+            assert set(value) <= set(schema["properties"]), (where, set(value))
+        for key, v in value.items():
+            _valid(v, schema["properties"][key], f"{where}.{key}")
+    elif kind == "array":
+        assert isinstance(value, list), where
+        assert schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", len(value))
+        for k, v in enumerate(value):
+            _valid(v, schema["items"], f"{where}[{k}]")
+    elif kind == "integer":
+        assert isinstance(value, int) and not isinstance(value, bool), where
+    elif kind == "number":
+        assert isinstance(value, (int, float)) and not isinstance(value, bool), where
+        assert schema.get("minimum", -math.inf) <= value <= schema.get("maximum", math.inf)
+    elif kind == "string":
+        assert isinstance(value, str), where
+    else:
+        raise AssertionError(f"{where}: type {kind}")
+
+
+def test_the_json_channels_schemas_describe_what_is_sent_and_foxglove_reads_them() -> None:
+    for schema in (FRAME_SCHEMA, EVALUATION_SCHEMA):
+        _readable(schema)
+        assert json.loads(json.dumps(schema)) == schema and schema["title"].startswith("swarmlab.")
+    early = ViewState()  # nothing yet: no robots, no fitness
+    frames = [early.frame(), _state().frame()]
+    early.on_poses(0.1, np.zeros((3, 3)))
+    frames.append(early.frame())
+    for frame in frames:
+        _valid(json.loads(json.dumps(frame)), FRAME_SCHEMA)
+    assert "mean_fitness" not in frames[0] and "mean_fitness" in frames[1]
+    for point in _state().evaluations:
+        _valid(json.loads(json.dumps(point.as_dict())), EVALUATION_SCHEMA)
+    # and the check can fail: a field the schema does not know, or one of the wrong type
+    with pytest.raises(AssertionError):
+        _valid({**frames[1], "extra": 1}, FRAME_SCHEMA)
+    with pytest.raises(AssertionError):
+        _valid({**_state().evaluations[0].as_dict(), "fitness": None}, EVALUATION_SCHEMA)

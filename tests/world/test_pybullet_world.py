@@ -85,9 +85,15 @@ def test_proximity_is_one_reading_per_state(make_world: MakeWorld) -> None:
 
 
 def test_context_manager_and_idempotent_close() -> None:
+    import pybullet as pb
+
     with PyBulletWorld(WorldConfig(robots=1), 0) as world:
+        client = world._client
         world.step(np.zeros((1, 2)))
-    world.close()  # a second close is harmless
+        assert pb.isConnected(physicsClientId=client)
+    assert not pb.isConnected(physicsClientId=client)  # the exit disconnected it
+    world.close()  # a second close is harmless: nothing raised, still disconnected
+    assert not pb.isConnected(physicsClientId=client)
 
 
 def test_bad_ray_test_name() -> None:

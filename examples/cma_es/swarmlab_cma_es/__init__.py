@@ -36,7 +36,7 @@ from robot_agent.core.learner import (
     StepOutput,
     final_tests,
 )
-from swarm_common.config import ConfigError, check_range
+from swarm_common.config import ConfigError, check_ranges, setting
 
 __all__ = ["SPEC", "CmaEsLearner", "CmaEsSettings"]
 
@@ -47,20 +47,19 @@ WEIGHTS = 20
 class CmaEsSettings:
     """CMA-ES's settings; the defaults give the paper's PSO budget per robot (4 robots)."""
 
-    generations: int = 23  # CMA-ES iterations
-    population: int = 12  # candidates per generation (lambda; cma's default for 20 weights)
-    sigma0: float = 5.0  # initial step size, in weight units
-    init_range: float = 20.0  # the initial mean is uniform in [-r, r] (as PSO's positions)
-    control: Literal["cc", "cd", "dd"] = "cc"  # the Braitenberg discretisation
-    final_evaluations: int = 40  # tests of the incumbent at the end
+    generations: int = setting(23, "CMA-ES iterations", low=1, high=100_000)
+    population: int = setting(
+        12, "candidates per generation (lambda; cma's default for 20 weights)", low=2, high=10_000)
+    sigma0: float = setting(
+        5.0, "initial step size, in weight units", low=0.0, high=1e6, low_open=True)
+    init_range: float = setting(
+        20.0, "the initial mean is uniform in [-r, r] (as PSO's positions)", low=0.0, high=1e6)
+    control: Literal["cc", "cd", "dd"] = setting("cc", "the Braitenberg discretisation")
+    final_evaluations: int = setting(40, "tests of the incumbent at the end", low=0, high=10**6)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         name = type(self).__name__
-        check_range(name, "generations", self.generations, 1, 100_000)
-        check_range(name, "population", self.population, 2, 10_000)
-        check_range(name, "sigma0", self.sigma0, 0.0, 1e6, low_open=True)
-        check_range(name, "init_range", self.init_range, 0.0, 1e6)
-        check_range(name, "final_evaluations", self.final_evaluations, 0, 10**6)
         if self.control not in CONTROLS:
             raise ConfigError(f"{name}.control = {self.control!r}: expected one of "
                               f"{', '.join(CONTROLS)}")

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from swarmlab_cma_es import SPEC, CmaEsLearner, CmaEsSettings
 
+from robot_agent.core.check import check_learner
 from robot_agent.core.learner import AgentContext, Learner
 from swarm_common.config import ConfigError
 
@@ -70,3 +71,13 @@ def test_bad_settings_are_refused_in_one_line(key: str, value: object) -> None:
     with pytest.raises(ConfigError) as exc:
         CmaEsSettings(**{key: value})  # type: ignore[arg-type]
     assert key in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_the_labs_learner_check_passes() -> None:
+    # What `./swarm learners --check cma-es` runs: a short run with random scans, every
+    # protocol rule, determinism, its settings as ROS parameters; no checkpoints (a note).
+    report = check_learner(SPEC)
+    assert report.ok, "\n".join(report.lines())
+    assert report.lines()[0].startswith("cma-es: ok (")
+    assert report.settings == {"generations": 3, "population": 4, "final_evaluations": 2}
+    assert report.evaluations == 3 * (4 + 1) + 2

@@ -10,7 +10,7 @@ Gymnasium vector environment of `runs` arenas, stepped in one batch-engine call 
   of arena a being sub-environment ``a * robots + i`` (the lab's vector environment lets robot
   0 alone learn, the others being avoiders; its PettingZoo environment is one arena).
 
-Seeds as the generic driver's (`swarmlab.repro.generic.BatchJob`): robot i of run r draws from
+Seeds as the generic driver's (`robot_agent.core.batched.BatchJob`): robot i of run r draws from
 its agent's stream of a ROS run with seed ``seed + r``, and arena r of the engine from
 ``world_seed + r``. The episodes are those of the environment (no settling step: robots placed
 at rest that are told to stand still do not move), so the numbers are not those of the generic
@@ -28,10 +28,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 import swarmlab.envs
+from robot_agent.core.batched import BatchedRuns, BatchJob
 from robot_agent.core.learner import EvaluationResult
 from sim_server.world.config import WorldConfig
+from swarm_batch.generic import GenericResult, summarise
+from swarm_common.paper import EVALUATION_STEPS
 from swarmlab.envs.task import Arenas, action_space, observation_space, task_config
-from swarmlab.repro.generic import BatchedRuns, BatchJob, GenericResult, summarise
 from swarmlab_gym_xnes.onboard import task_spaces
 from swarmlab_gym_xnes.search import Episode, PolicySearch, train_vector
 
@@ -50,7 +52,8 @@ class RobotsVectorEnv(VectorEnv[Any, Any, np.ndarray]):
     metadata: dict[str, Any] = {  # noqa: RUF012  (gymnasium's own layout)
         "render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, arenas: int, world: WorldConfig, episode_steps: int = 625) -> None:
+    def __init__(self, arenas: int, world: WorldConfig,
+                 episode_steps: int = EVALUATION_STEPS) -> None:
         self.task = task_config(world=world, learners=None, episode_steps=episode_steps)
         self.arenas = Arenas(self.task, arenas)
         self.robots = self.task.robots

@@ -36,7 +36,7 @@ from cmaes import XNES
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from swarm_common.config import check_range
+from swarm_common.config import check_ranges, setting
 from swarmlab_gym_xnes.policy import LinearPolicy
 
 __all__ = ["Episode", "PolicySearch", "XnesSettings", "train", "train_vector"]
@@ -48,19 +48,17 @@ Kind = Literal["candidate", "final"]
 class XnesSettings:
     """The search's settings; the defaults give the paper's PSO budget per robot (4 robots)."""
 
-    generations: int = 25  # xNES generations
-    population: int = 12  # candidates per generation (cmaes' default for 20 parameters)
-    sigma0: float = 3.0  # initial step size, in parameter units
-    init_range: float = 0.5  # the initial mean is uniform in [-r, r]
-    final_evaluations: int = 40  # episodes of the search's mean at the end
+    generations: int = setting(25, "xNES generations", low=1, high=100_000)
+    population: int = setting(
+        12, "candidates per generation (cmaes' default for 20 parameters)", low=2, high=10_000)
+    sigma0: float = setting(
+        3.0, "initial step size, in parameter units", low=0.0, high=1e6, low_open=True)
+    init_range: float = setting(0.5, "the initial mean is uniform in [-r, r]", low=0.0, high=1e6)
+    final_evaluations: int = setting(
+        40, "episodes of the search's mean at the end", low=0, high=10**6)
 
     def __post_init__(self) -> None:
-        name = type(self).__name__
-        check_range(name, "generations", self.generations, 1, 100_000)
-        check_range(name, "population", self.population, 2, 10_000)
-        check_range(name, "sigma0", self.sigma0, 0.0, 1e6, low_open=True)
-        check_range(name, "init_range", self.init_range, 0.0, 1e6)
-        check_range(name, "final_evaluations", self.final_evaluations, 0, 10**6)
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

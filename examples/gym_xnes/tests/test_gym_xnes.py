@@ -20,12 +20,13 @@ from swarmlab_gym_xnes import (
 from swarmlab_gym_xnes.batched import RobotsVectorEnv, run_batched, vector_env
 
 import swarmlab.envs
+from robot_agent.core.batched import BatchJob
+from robot_agent.core.check import check_learner
 from robot_agent.core.learner import AgentContext, Learner
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError
 from swarmlab.envs import parallel_env
 from swarmlab.envs.task import action_space, observation_space, task_config
-from swarmlab.repro.generic import BatchJob
 
 SMALL = XnesSettings(generations=3, population=4, final_evaluations=2)
 QUIET = {"sensor_noise": False, "wheel_slip": 0}  # the world without noise: runs repeat exactly
@@ -236,3 +237,12 @@ def test_bad_settings_are_refused_in_one_line(key: str, value: object) -> None:
     with pytest.raises(ConfigError) as exc:
         XnesSettings(**{key: value})  # type: ignore[arg-type]
     assert key in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_the_labs_learner_check_passes() -> None:
+    # What `./swarm learners --check gym-xnes` runs: a short run with random scans, every
+    # protocol rule, determinism, its settings as ROS parameters, its batched form loads.
+    report = check_learner(SPEC)
+    assert report.ok, "\n".join(report.lines())
+    assert report.lines()[0].startswith("gym-xnes: ok (") and "batched form" in report.checks
+    assert report.evaluations == 3 * 4 + 2

@@ -37,7 +37,7 @@ import numba
 import numpy as np
 
 from sim_server.world import batch as engine
-from sim_server.world import batch_kernels, sensor
+from sim_server.world import sensor
 from sim_server.world.batch import BatchWorld
 from sim_server.world.batch_kernels import (
     advance,
@@ -47,10 +47,10 @@ from sim_server.world.batch_kernels import (
 )
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
-from swarm_common.jitcache import depends_on
+from swarm_common import jitcache
 from swarm_common.rng import generator
 
-depends_on(__file__, batch_kernels)  # the cache goes stale with the engine's kernels
+jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = ["Arrays", "Constants", "StackedWorlds", "check_config", "read", "step"]
 
@@ -66,7 +66,7 @@ def check_config(config: WorldConfig) -> None:
     unknown = {f.name for f in dataclasses.fields(config)} - _KNOWN
     if unknown:
         raise NotImplementedError(
-            f"swarmlab.repro.stacked does not reproduce WorldConfig.{', '.join(sorted(unknown))}"
+            f"swarm_batch.stacked does not reproduce WorldConfig.{', '.join(sorted(unknown))}"
             " yet: update it together with BatchWorld")
 
 

@@ -18,7 +18,7 @@ lockstep), so every step serves every learner at once.
 
 How it runs: a whole episode (the settling step, the episode's steps and the next settling
 scan) is one compiled call (`_table_episode`, `_net_episode`): the engine's step and read
-(`swarmlab.repro.stacked`, the engine's own kernels) and the learner's arithmetic (the
+(`swarm_batch.stacked`, the engine's own kernels) and the learner's arithmetic (the
 table's Eq. 9 and softmax draw written out as `qtable` and `softmax` compute them; the
 network's `qnet_kernel` routines) without returning to Python, which is left with the
 random poses and the random numbers, drawn per episode from the same generators in the
@@ -29,7 +29,7 @@ Python per control step to none.
 Blocks (`Block`, `run_q_blocks`): several independent batches of runs, each with its own
 learner generator and engine seed, stacked in one compiled run; each block's numbers are
 those of `run_q_batch` on that block alone. Table IV splits its long rows into fixed blocks
-of runs (`table4.Row.block`), so that a row's numbers do not depend on how its blocks are
+of runs (`rows.Row.block`), so that a row's numbers do not depend on how its blocks are
 spread over processes or cluster workers.
 """
 
@@ -44,21 +44,19 @@ import numpy as np
 
 from robot_agent.core import qnet, qnet_kernel, qtable, vexp
 from robot_agent.core.qnet_kernel import LANES
-from sim_server.world import batch_kernels
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
-from swarm_common.jitcache import depends_on
-from swarmlab.repro import stacked
-from swarmlab.repro.pso_batch import (
+from swarm_batch import stacked
+from swarm_batch.pso_batch import (
     EVALUATION_STEPS,
     Progress,
     RewardSpeeds,
     check_reward_speeds,
 )
-from swarmlab.repro.stacked import StackedWorlds
+from swarm_batch.stacked import StackedWorlds
+from swarm_common import jitcache
 
-# The compiled episodes inline the network's routines and call the engine's mirror.
-depends_on(__file__, qnet_kernel, vexp, stacked, batch_kernels)
+jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = ["Block", "Learner", "QBatchResult", "q_steps", "run_q_batch", "run_q_blocks"]
 

@@ -51,7 +51,7 @@ from typing import Literal
 import numba
 import numpy as np
 
-from robot_agent.core import controller, pso
+from robot_agent.core import pso
 from robot_agent.core.controller import (
     WEIGHTS,
     Control,
@@ -60,15 +60,14 @@ from robot_agent.core.controller import (
     wheel_speed,
 )
 from robot_agent.core.fitness import FitnessAccumulator
-from sim_server.world import batch_kernels
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
-from swarm_common.jitcache import depends_on
-from swarmlab.repro import stacked
-from swarmlab.repro.stacked import StackedWorlds
+from swarm_batch import stacked
+from swarm_batch.stacked import StackedWorlds
+from swarm_common import jitcache
+from swarm_common.paper import EVALUATION_STEPS
 
-# The compiled evaluation goes stale with the engine's mirror and the controller.
-depends_on(__file__, stacked, batch_kernels, controller)
+jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = [
     "AVOIDER",
@@ -95,7 +94,6 @@ def check_reward_speeds(value: object) -> None:
     if value not in ("command", "encoder"):
         raise ValueError(f"reward_speeds = {value!r}: expected 'command' or 'encoder'")
 
-EVALUATION_STEPS = 625  # 20 s of 32 ms control periods
 _CHUNK = 25  # control steps per compiled call of an evaluation (and per progress report)
 FINAL_EVALUATIONS = 40
 
