@@ -59,7 +59,7 @@ from robot_agent.core.controller import (
     kernel_control,
     wheel_speed,
 )
-from robot_agent.core.fitness import FitnessAccumulator
+from robot_agent.core.fitness import FitnessAccumulator, proximity_term, speed_term
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_batch import stacked
@@ -149,12 +149,9 @@ def _evaluate_steps(a: stacked.Arrays, k: stacked.Constants, weights: np.ndarray
             else:
                 cmd[i, 0] = wheel_speed(w, i, 0, p, i, levels, binary)
                 cmd[i, 1] = wheel_speed(w, i, 1, p, i, levels, binary)
-            top = p[i, 0]
-            for j in range(1, p.shape[1]):
-                top = max(top, p[i, j])
             if not k.odometry:
-                sums[0, i] += abs(cmd[i, 0] + cmd[i, 1]) * 0.5
-            sums[1, i] += top
+                sums[0, i] += speed_term(cmd[i, 0], cmd[i, 1])
+            sums[1, i] += proximity_term(p[i])
         stacked.step(a, k, t, wheels)
         if k.odometry:
             for i in range(p.shape[0]):
@@ -184,7 +181,7 @@ class _Chunked:
 def _evaluate_stacked(world: StackedWorlds, weights: np.ndarray, control: Control,
                       idle: np.ndarray | None, steps: int,
                       progress: Progress | None) -> np.ndarray:
-    """`evaluate_arenas` on the compiled mirror of the engine (the same numbers): chunks of
+    """`evaluate_arenas` on the engine's stacked face (the same numbers): chunks of
     `_CHUNK` steps, each one compiled call, the random numbers drawn before each chunk (in
     the engine's order: one draw of many or many of few give the same stream)."""
     shape = (world.worlds, world.robots)

@@ -43,6 +43,7 @@ import numba
 import numpy as np
 
 from robot_agent.core import qnet, qnet_kernel, qtable, vexp
+from robot_agent.core.fitness import proximity_term, speed_term, step_reward
 from robot_agent.core.qnet_kernel import LANES
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
@@ -202,10 +203,8 @@ def _rewards(loop: _Loop, out: np.ndarray) -> None:
     |v_l + v_r| / 2 of the action times 1 - i_max of the scan; added to the episode's sums."""
     flat = loop.scan.reshape(-1, loop.scan.shape[2])
     for i in range(flat.shape[0]):
-        top = flat[i, 0]
-        for j in range(1, flat.shape[1]):
-            top = max(top, flat[i, j])
-        r = (1.0 - top) * loop.speed[i]
+        top = proximity_term(flat[i])
+        r = step_reward(loop.speed[i], top)
         out[i] = r
         loop.sums[0, i] += r
         loop.sums[1, i] += loop.speed[i]
@@ -222,7 +221,7 @@ def _drive(loop: _Loop, action: np.ndarray) -> None:
         right = loop.levels[action[i] % n]
         cmd[i, 0] = left
         cmd[i, 1] = right
-        loop.speed[i] = abs(left + right) * 0.5
+        loop.speed[i] = speed_term(left, right)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)

@@ -27,6 +27,10 @@ lost" (`WatchBroken`).
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
@@ -165,7 +169,15 @@ def live_writers(domain: int, topics: Sequence[str],
                  window: float = 3.5) -> dict[str, list[str]]:
     """The live writers of each of `topics` on `domain` (graph names; only topics that have
     some), as a fresh participant sees them within `window` wall seconds (see `others_alive`
-    for why 3.5 s). For refusing to start agents for robots that live agents already drive."""
+    for why 3.5 s). For refusing to start agents for robots that live agents already drive.
+    Asked in a child process (`_in_child`)."""
+    found = _in_child("live_writers", {"domain": domain, "topics": list(topics),
+                                       "window": window}, window)
+    return {str(k): [str(n) for n in v] for k, v in found.items()}
+
+
+def _live_writers_here(domain: int, topics: Sequence[str],
+                       window: float) -> dict[str, list[str]]:
     import rclpy
     from rclpy.context import Context
 
@@ -185,10 +197,10 @@ def live_writers(domain: int, topics: Sequence[str],
                 infos = probe.get_publishers_info_by_topic(topic)
                 found[topic] = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
                                 ] or ["a node"]
-        probe.destroy_node()
-    finally:
+    except BaseException:
         rclpy.try_shutdown(context=context)
-    return found
+        raise
+    return found  # the child exits without tearing the probe down (`_in_child`)
 
 
 def others_alive(node: Node, topic: str, window: float = 3.5) -> list[str]:
@@ -200,17 +212,30 @@ def others_alive(node: Node, topic: str, window: float = 3.5) -> list[str]:
     probe started, so a 2 s window missed it about one time in two).
 
     For refusing a second world on a domain, or a second agent for a robot. The watch runs
-    in a throwaway context of its own (a second participant): DDS does not report a
+    in a child process of its own (a second participant, `_in_child`): DDS does not report a
     participant's own writers' liveliness to its readers, so from outside this node's
     writer counts one and more alive means someone else publishes there. Writers of killed
     processes linger in the ROS graph but not in liveliness, so a node restarted after a
     crash is not refused. Returns the graph's names of the other publishers (empty: none).
     """
+    me = node.get_fully_qualified_name()
+    most, names = _in_child("others_alive", {
+        "domain": node.context.get_domain_id(), "topic": topic, "window": window},
+        _CAP)
+    if most <= 1:
+        return []
+    names = [str(n) for n in names]
+    if me in names:
+        names.remove(me)  # one of them is this node (the other may have the same name)
+    return names or [f"{most - 1} other node(s)"]
+
+
+def _others_alive_here(domain: int, topic: str, window: float) -> tuple[int, list[str]]:
     import rclpy
     from rclpy.context import Context
 
     context = Context()
-    rclpy.init(context=context, domain_id=node.context.get_domain_id())
+    rclpy.init(context=context, domain_id=domain)
     try:
         probe = rclpy.create_node("liveliness_probe", context=context,
                                   start_parameter_services=False,
@@ -237,7 +262,6 @@ def others_alive(node: Node, topic: str, window: float = 3.5) -> list[str]:
             if most and _watchable(probe, topic) > most:
                 deadline = cap  # a writer discovered whose liveliness is on its way
             time.sleep(0.02)
-        me = node.get_fully_qualified_name()
         names: list[str] = []
         named_by = time.monotonic() + 1.0  # node names arrive a little after the endpoints
         while most > 1:
@@ -247,11 +271,58 @@ def others_alive(node: Node, topic: str, window: float = 3.5) -> list[str]:
             if len(names) == len(infos) or time.monotonic() > named_by:
                 break
             time.sleep(0.05)
-        probe.destroy_node()
-    finally:
+    except BaseException:
         rclpy.try_shutdown(context=context)
-    if most <= 1:
-        return []
-    if me in names:
-        names.remove(me)  # one of them is this node (the other may have the same name)
-    return names or [f"{most - 1} other node(s)"]
+        raise
+    return most, names  # the child exits without tearing the probe down (`_in_child`)
+
+
+# Wall seconds a probe's child may take beyond its window: starting Python, importing rclpy,
+# joining the domain (~1 s on a quiet machine, several under load).
+_CHILD_START = 30.0
+
+
+def _in_child(kind: str, args: dict[str, Any], window: float) -> Any:
+    """`_others_alive_here` or `_live_writers_here` of ``args`` in a child process, its
+    answer read from its stdout.
+
+    A probe is a second DDS participant, and tearing one down (`destroy_node`, the context's
+    shutdown) has been seen to spin forever inside Fast DDS (`DomainParticipant::
+    set_listener`, 100 % CPU, holding the GIL), at times in one start of two on this
+    machine when several processes join a domain at once. In a child that writes its answer
+    and ends with `os._exit`, nothing is torn down (the operating system reclaims the
+    participant; the others drop it from the graph when its lease runs out), and a child that
+    does not answer within ``window`` + `_CHILD_START` s is killed: the caller gets a
+    `RuntimeError` naming the wait, never a hang."""
+    cmd = [sys.executable, "-m", "swarm_ros.liveliness", kind, json.dumps(args)]
+    timeout = window + _CHILD_START
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                              check=False)
+    except subprocess.TimeoutExpired:
+        on = args.get("topic") or ", ".join(args.get("topics", []))
+        raise RuntimeError(f"the liveliness probe ({kind} on {on}) did not answer within "
+                           f"{timeout:g} s") from None
+    lines = done.stdout.strip().splitlines()
+    if done.returncode != 0 or not lines:
+        tail = done.stderr.strip().splitlines()[-1:] or [f"exit code {done.returncode}"]
+        raise RuntimeError(f"the liveliness probe ({kind}) failed: {tail[0]}")
+    return json.loads(lines[-1])
+
+
+def _child(argv: list[str]) -> None:
+    """The child of `_in_child`: one probe, its answer as a JSON line, then `os._exit`."""
+    kind, args = argv[0], json.loads(argv[1])
+    if kind == "others_alive":
+        answer: Any = _others_alive_here(int(args["domain"]), str(args["topic"]),
+                                         float(args["window"]))
+    else:
+        answer = _live_writers_here(int(args["domain"]), list(args["topics"]),
+                                    float(args["window"]))
+    sys.stdout.write(json.dumps(answer) + "\n")
+    sys.stdout.flush()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    _child(sys.argv[1:])

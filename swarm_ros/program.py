@@ -159,7 +159,11 @@ def _start(program: NodeProgram, ros_args: list[str]) -> Any:
         if problem is None:
             from swarm_ros import liveliness
 
-            holders = liveliness.others_alive(node, program.alive_topic(node))
+            try:
+                holders = liveliness.others_alive(node, program.alive_topic(node))
+            except RuntimeError as exc:  # the probe could not look: start, and say so
+                print(f"{program.prog}: no check for a rival: {exc}", file=sys.stderr)
+                holders = []
             problem = program.rival(node, holders) if holders else None
     except ConfigError as exc:
         problem = str(exc)

@@ -206,6 +206,13 @@ class LocalAgents:
         return True
 
 
+# Wall seconds from an agent's spawn to its watchdog's start-up stage, at most: the
+# interpreter, the imports (rclpy, numpy, numba, the learner), its settings and the compiled
+# controller loaded from the cache. Measured up to 9 s on a CI machine under load (2 cores,
+# the suite's workers beside it); a quiet machine needs 1-2 s.
+START_ALLOWANCE = 20.0
+
+
 class LostWatch:
     """Robots the world reports lost (its status' `lost`) for `timeout` wall seconds while
     their evaluations are not all in: an agent of this part that is still alive is frozen
@@ -215,9 +222,11 @@ class LostWatch:
     def __init__(self, monitor: Monitor, crew: LocalAgents, timeout: float,
                  say: Callable[[str], None], startup: float = 60.0) -> None:
         self.monitor, self.crew, self.timeout, self.say = monitor, crew, timeout, say
-        # An agent of this part just (re)started is not judged before its start-up deadline
-        # (its own watchdog_timeout) has passed: until its first command its robot is lost.
-        self.startup = startup
+        # An agent of this part just (re)started is not judged before it could have started:
+        # until its first command its robot is lost. Its own watchdog bounds its start-up
+        # stage (`startup` = its watchdog_timeout), which begins once the interpreter is up,
+        # its modules are imported and its settings are read: START_ALLOWANCE more.
+        self.startup = startup + START_ALLOWANCE
         self.since: dict[int, float] = {}  # robot -> when it was first seen lost, while it is
 
     def lost(self) -> set[int]:
@@ -298,7 +307,12 @@ def _check_agents_part(monitor: Monitor, part: RunPart, robots: list[int],
     line = wait_for_world(monitor.node, monitor.spin, fp, timeout, stop_asked)
     if line:
         raise PartRefused(line, refused="differ" in line)
-    driven = live_writers(monitor.node.context.get_domain_id(), [alive_topic(i) for i in robots])
+    try:
+        driven = live_writers(monitor.node.context.get_domain_id(),
+                              [alive_topic(i) for i in robots])
+    except RuntimeError as exc:  # the probe could not look: the world refuses duplicates too
+        say(f"no check for agents already driving these robots: {exc}")
+        driven = {}
     if driven:
         taken = "; ".join(f"robot {t.split('/')[1].split('_')[1]} by {', '.join(names)}"
                           for t, names in driven.items())

@@ -8,15 +8,57 @@ Computed on board from the agent's own data: ``proximity`` is the scan the agent
 (continuous, normalised, even for a DD controller: the fitness judges the world, not the
 controller's view of it), ``wheels`` the normalised (left, right) command it answered with.
 The Q-learners' per-step reward is `step_fitness`.
+
+The one definition of a step's terms and reward is the three compiled scalar functions
+`speed_term`, `proximity_term` and `step_reward`: `step_fitness`, `FitnessAccumulator` and
+every batched form (`swarm_batch`, the environments' kernels) compute with them, inlined into
+their compiled loops, so a change of the fitness is one change here.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from robot_agent.core.softmax import float_max
+from swarm_common import jitcache
 
-__all__ = ["FitnessAccumulator", "step_fitness"]
+jitcache.install()  # its cached kernels go stale with every project file it imports
+
+__all__ = ["FitnessAccumulator", "proximity_term", "speed_term", "step_fitness", "step_reward"]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def speed_term(left: float, right: float) -> float:
+    """A step's speed term of Eq. 2, |v_l + v_r| / 2, of normalised wheel speeds."""
+    return abs(left + right) * 0.5
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def proximity_term(scan: np.ndarray) -> float:
+    """A step's proximity term of Eq. 3, i_max: the largest of a scan's (9,) proximities."""
+    top = scan[0]
+    for j in range(1, scan.shape[0]):
+        top = max(top, scan[j])
+    return top  # type: ignore[no-any-return]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def step_reward(speed: float, i_max: float) -> float:
+    """A step's fitness (the Q-learners' reward): speed term times 1 - i_max."""
+    return speed * (1.0 - i_max)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _step_rewards(scans: np.ndarray, wheels: np.ndarray, out: np.ndarray) -> None:
+    for i in range(out.shape[0]):
+        out[i] = step_reward(speed_term(wheels[i, 0], wheels[i, 1]), proximity_term(scans[i]))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _terms(scans: np.ndarray, wheels: np.ndarray, speed: np.ndarray, i_max: np.ndarray) -> None:
+    for i in range(speed.shape[0]):
+        speed[i] = speed_term(wheels[i, 0], wheels[i, 1])
+        i_max[i] = proximity_term(scans[i])
 
 
 def step_fitness(proximity: np.ndarray, wheels: np.ndarray) -> np.ndarray:
@@ -26,7 +68,12 @@ def step_fitness(proximity: np.ndarray, wheels: np.ndarray) -> np.ndarray:
     """
     p = np.asarray(proximity, dtype=np.float64)
     w = np.asarray(wheels, dtype=np.float64)
-    return np.abs(w[..., 0] + w[..., 1]) * 0.5 * (1.0 - p.max(axis=-1))
+    shape = np.broadcast_shapes(p.shape[:-1], w.shape[:-1])
+    p = np.ascontiguousarray(np.broadcast_to(p, (*shape, p.shape[-1]))).reshape(-1, p.shape[-1])
+    w = np.ascontiguousarray(np.broadcast_to(w, (*shape, 2))).reshape(-1, 2)
+    out = np.empty(p.shape[0])
+    _step_rewards(p, w, out)
+    return out.reshape(shape)
 
 
 class FitnessAccumulator:
@@ -45,7 +92,7 @@ class FitnessAccumulator:
         self.speed_sum = np.zeros(self.batch_shape)  # sum_k |v_l + v_r| / 2
         self.proximity_sum = np.zeros(self.batch_shape)  # sum_k i_max
         self.steps = np.zeros(self.batch_shape, dtype=np.int64)
-        self._scratch = np.zeros(self.batch_shape)
+        self._scratch = np.zeros((2, *self.batch_shape))  # the step's terms
 
     def add(
         self, proximity: np.ndarray, wheels: np.ndarray, mask: np.ndarray | None = None
@@ -66,18 +113,16 @@ class FitnessAccumulator:
             # One agent: the same sums in float arithmetic (bit-identical to the ufuncs
             # below), stored back into the 0-d arrays.
             left, right = w.tolist()
-            self.speed_sum[()] = float(self.speed_sum) + abs(left + right) * 0.5
-            self.proximity_sum[()] = float(self.proximity_sum) + float_max(p)
+            self.speed_sum[()] = float(self.speed_sum) + speed_term(left, right)
+            self.proximity_sum[()] = float(self.proximity_sum) + proximity_term(p)
             self.steps[()] = int(self.steps) + 1
             return
-        s = self._scratch
+        speed, i_max = self._scratch
         where = True if mask is None else mask
-        np.add(w[..., 0], w[..., 1], out=s)
-        np.abs(s, out=s)
-        s *= 0.5
-        np.add(self.speed_sum, s, out=self.speed_sum, where=where)
-        np.max(p, axis=-1, out=s)
-        np.add(self.proximity_sum, s, out=self.proximity_sum, where=where)
+        _terms(np.ascontiguousarray(p).reshape(-1, 9), np.ascontiguousarray(w).reshape(-1, 2),
+               speed.reshape(-1), i_max.reshape(-1))
+        np.add(self.speed_sum, speed, out=self.speed_sum, where=where)
+        np.add(self.proximity_sum, i_max, out=self.proximity_sum, where=where)
         np.add(self.steps, 1, out=self.steps, where=where)
 
     def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -41,7 +41,8 @@ import math
 import numpy as np
 
 from sim_server.world import batch_kernels as kernels
-from sim_server.world import sensor
+from sim_server.world import batch_step, sensor
+from sim_server.world.batch_step import NOISE_CUTOFF, READ_REACH
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
 from swarm_common.rng import generator
@@ -49,51 +50,6 @@ from swarm_common.rng import generator
 __all__ = ["NOISE_CUTOFF", "BatchWorld", "noisy_proximity"]
 
 _MAX_POSE_ROUNDS = 100_000
-# Beams ending at or beyond this distance (m) read 0 with sensor noise on, without a draw. The
-# noise-free reading there is 0 and the table's noise makes it non-zero only when the raw value
-# exceeds 67 (the 10 cm point), which takes z > 6.08 standard deviations at 0.252 m and more
-# beyond: probability < 6e-10 per reading. Skipping those draws saves more than half of the
-# sensor model's cost (normal draws are ~20 ns each here).
-NOISE_CUTOFF = 0.252
-# Projection passes per substep; after the first, only worlds that still overlap take part.
-_CONTACT_ITERATIONS = 4
-# Overlap (m) that counts as contact. Resting contacts (exactly touching, up to rounding) are
-# not worth a pass; a pass resolves a lone pair exactly, while chains of three robots converge
-# geometrically (about halving per pass), and what is left over carries to the next substep.
-_CONTACT_TOLERANCE = 1e-6
-
-# ----------------------------------------------------------------------------- sensor tables
-# The lookup table's distances are all multiples of 4.5 mm and its raw values are integers, so
-# both directions of the response are linear inside every cell of a uniform grid: a table
-# lookup plus one multiply-add reproduces `np.interp` over the table exactly (to rounding),
-# at a fraction of the cost of its binary search.
-_CELL = 0.0045  # m
-# Distances beyond both the noise cutoff and the noise-free range read 0: beams need not be
-# cast farther (`batch_kernels.beam_distances`' reach).
-READ_REACH = max(NOISE_CUTOFF, sensor.PROXIMITY_RANGE)
-_D_TAB = sensor.LOOKUP_TABLE[:, 0]
-_N_CELLS = round(float(_D_TAB[-1]) / _CELL)
-if not np.allclose(_D_TAB / _CELL, np.round(_D_TAB / _CELL), rtol=0.0, atol=1e-9):
-    raise AssertionError("sensor.LOOKUP_TABLE distances are no longer on the 4.5 mm grid")
-_GRID = np.arange(_N_CELLS + 1) * _CELL
-_RAW_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 1])
-_STD_AT = np.interp(_GRID, _D_TAB, sensor.LOOKUP_TABLE[:, 2])
-# Per 4.5 mm cell: raw value and relative std at the cell's start, and their rises over it.
-_RAW_STD = np.ascontiguousarray(
-    np.stack([_RAW_AT[:-1], np.diff(_RAW_AT), _STD_AT[:-1], np.diff(_STD_AT)], axis=1)
-)
-_RAW_TOP = int(sensor.LOOKUP_TABLE[0, 1])  # raw value when touching; the inverse saturates
-if not np.array_equal(sensor.LOOKUP_TABLE[:, 1], np.round(sensor.LOOKUP_TABLE[:, 1])):
-    raise AssertionError("sensor.LOOKUP_TABLE raw values are no longer integers")
-# Proximity as a function of an integer raw value k = 0 .. _RAW_TOP, then per unit cell:
-# value at k and rise to k + 1.
-_PROX_AT = np.clip(
-    1.0 - sensor.distance_from_raw(np.arange(_RAW_TOP + 1, dtype=np.float64))
-    / sensor.PROXIMITY_RANGE,
-    0.0,
-    1.0,
-)
-_PROX = np.ascontiguousarray(np.stack([_PROX_AT, np.append(np.diff(_PROX_AT), 0.0)], axis=1))
 
 
 def noisy_proximity(
@@ -111,8 +67,8 @@ def noisy_proximity(
         raise ValueError(f"distance {d.shape} and z {noise.shape}: expected equal 1-d shapes")
     if out is None:
         out = np.empty(d.shape[0])
-    kernels.noisy_proximity(d, noise, _RAW_STD, _PROX, sensor.MAX_RANGE, _CELL,
-                            float(_RAW_TOP), out)
+    kernels.noisy_proximity(d, noise, sensor.RAW_STD, sensor.PROX, sensor.MAX_RANGE,
+                            sensor.CELL, float(sensor.RAW_TOP), out)
     return out
 
 
@@ -141,39 +97,24 @@ class BatchWorld:
 
         w, n = self.worlds, self.robots
         self._radius = KHEPERA.body_radius
-        self._limit = config.half_size - self._radius  # wall clamp of a centre
-        self._dt = config.control_period / config.physics_substeps
-        angles = KHEPERA.sensor_angles
-        self._cos_a = np.cos(angles)
-        self._sin_a = np.sin(angles)
-        m = self._cos_a.size
-
         # State, each (worlds, robots) and contiguous: x, y, heading, and the heading's cos
         # and sin, kept up to date by rotation (float64 sin/cos cost ~20 ns each here, more
-        # than all the rest of a robot's substep).
+        # than all the rest of a robot's substep). They are the rows of `_pose` and `_cs`,
+        # and the state of `batch_step`'s Arrays, which `step` and `proximity` run on, with
+        # the random numbers of each call drawn into its buffers.
         self._pose = np.zeros((3, w, n))
         self._x, self._y, self._th = self._pose
         self._cs = np.zeros((2, w, n))
         self._c, self._s = self._cs
-        self._reading = np.empty((w, n, m))  # cached proximity of the current state
+        self._k = batch_step.constants(config)
+        self._a = batch_step.arrays(config, [w], self._pose, self._cs)._replace(
+            slip=np.empty(w * n * 2 if config.wheel_slip > 0.0 else 0),
+            normals=np.empty(w * n * batch_step.BEAMS if config.sensor_noise else 0))
+        self._reading = np.empty((w, n, batch_step.BEAMS))  # cached proximity of the state
         self._reading_valid = False
-
-        # Realised wheel speeds of the last step (the state of `config.wheel_acceleration`),
-        # and scratch for step().
-        self._speed = np.zeros((w, n, 2))
-        self._wheels = np.empty((w, n, 2))
-        self._slip = np.empty((w, n, 2))
-        # Commands not yet applied (`config.actuation_delay`): a ring, the oldest at _due.
-        self._pending = np.zeros((config.actuation_delay, w, n, 2))
-        self._due = 0
         # The state before the last step (x, y, cos, sin), for `realised_speed` (with the
-        # step's realised speeds, which stay in self._wheels); NaN before the first step.
+        # step's realised speeds, `_a.wheels`); NaN before the first step.
         self._before = np.full((4, w, n), np.nan)
-
-        # Scratch for proximity(): beam distances, and the noise model's buffers.
-        size = w * n * m
-        self._dist = np.empty((w, n, m))
-        self._buf = np.empty((3, size))
 
         self._sample_poses(np.ones((w, n), dtype=bool))
 
@@ -208,8 +149,8 @@ class BatchWorld:
         self._x[...] = p[..., 0]
         self._y[...] = p[..., 1]
         self._th[...] = p[..., 2]
-        self._speed.fill(0.0)  # placed at rest
-        self._pending.fill(0.0)
+        self._a.speed.fill(0.0)  # placed at rest
+        self._a.pending.fill(0.0)
         _wrap(self._th)
         np.cos(self._th, out=self._c)
         np.sin(self._th, out=self._s)
@@ -250,7 +191,7 @@ class BatchWorld:
         float64 (worlds, robots, 9); inf when nothing is within `sensor.MAX_RANGE`, 0 when an
         obstacle already covers the mounting point (touching or penetrating)."""
         self._beams()
-        out = self._dist.copy()
+        out = self._a.dist.copy()
         out[out > sensor.MAX_RANGE] = np.inf
         return out
 
@@ -281,41 +222,17 @@ class BatchWorld:
         `config.actuation_delay = d` the step drives the commands given d steps earlier
         (zeros for a robot placed since) and keeps these for later.
         """
-        cmd = np.asarray(wheels, dtype=np.float64)
+        cmd = np.ascontiguousarray(wheels, dtype=np.float64)
         if cmd.shape != (self.worlds, self.robots, 2):
             raise ValueError(
                 f"wheels have shape {cmd.shape}; expected ({self.worlds}, {self.robots}, 2)"
             )
-        wh = self._wheels
-        if self._pending.shape[0]:
-            np.copyto(wh, self._pending[self._due])
-            np.copyto(self._pending[self._due], cmd)
-            self._due = (self._due + 1) % self._pending.shape[0]
-        else:
-            np.copyto(wh, cmd)
-        if not np.isfinite(wh).all():
-            wh[~np.isfinite(wh)] = 0.0
-        np.clip(wh, -1.0, 1.0, out=wh)
-        slip = self.config.wheel_slip
-        if slip > 0.0:
-            f = self._slip
-            self._slip_rng.random(out=f)
-            f *= 2.0 * slip
-            f += 1.0 - slip
-            wh *= f
-        limit = self.config.speed_change_limit
-        if limit < math.inf:  # torque-limited motors: the speed moves towards the command
-            change = self._slip
-            np.subtract(wh, self._speed, out=change)
-            np.clip(change, -limit, limit, out=change)
-            np.add(self._speed, change, out=wh)
-            np.copyto(self._speed, wh)
+        a = self._a
+        if a.slip.size:
+            self._slip_rng.random(out=a.slip)
         self._before[:2] = self._pose[:2]  # x, y
         self._before[2:] = self._cs
-        kernels.advance(self._x, self._y, self._th, self._c, self._s, wh, KHEPERA.max_speed,
-                KHEPERA.wheel_separation, self._dt, self.config.physics_substeps, self._radius,
-                self._limit, _CONTACT_TOLERANCE, _CONTACT_ITERATIONS,
-                self.config.contact_friction)
+        batch_step.step(a, self._k, 0, cmd)
         self._step_count += 1
         self._reading_valid = False
 
@@ -325,7 +242,8 @@ class BatchWorld:
         as it moved (encoders of wheels that do not slip on the floor). A free robot's is
         its realised command's (v_l + v_r) / 2 (slip, torque limit and delay included); one
         blocked by an obstacle reads only what it achieved. NaN before the first step."""
-        turn = self._wheels[..., 1] - self._wheels[..., 0]
+        wheels = self._a.wheels
+        turn = wheels[..., 1] - wheels[..., 0]
         turn *= KHEPERA.max_speed / KHEPERA.wheel_separation * self.config.control_period
         out = np.empty((self.worlds, self.robots))
         kernels.realised_speeds(self._x, self._y, self._before, turn,
@@ -338,35 +256,25 @@ class BatchWorld:
     # ----------------------------------------------------------------------------- sensing
 
     def _beams(self, reach: float = np.inf) -> None:
-        """Beam distances of the current state into self._dist (`batch_kernels`), exact up
-        to ``reach``."""
-        kernels.beam_distances(self._x, self._y, self._c, self._s, self._cos_a, self._sin_a,
-                               self.config.half_size, self._radius, KHEPERA.sensor_radius,
-                               self._dist, reach)
+        """Beam distances of the current state into the state's scratch (`batch_kernels`),
+        exact up to ``reach``."""
+        a, k = self._a, self._k
+        kernels.beam_distances(a.x, a.y, a.c, a.s, a.cos_a, a.sin_a, k.half_size, k.radius,
+                               k.sensor_radius, a.dist, reach)
 
     def _read(self) -> None:
-        """Fill the cached reading for the current state."""
+        """Fill the cached reading for the current state (`batch_step.read_beams`): with
+        sensor noise, one standard normal drawn for each beam that ends within NOISE_CUTOFF
+        (about 40% of beams with 4 robots), in (world, robot, beam) order; the others read
+        0."""
+        a = self._a
         self._beams(READ_REACH)  # no beam reads anything beyond it
-        t, o = self._dist, self._reading
-        if self.config.sensor_noise:
-            # Only beams that end within NOISE_CUTOFF can read non-zero: draw noise for those
-            # alone (about 40% of beams with 4 robots), in (world, robot, beam) order, and
-            # read 0 elsewhere.
-            flat = t.reshape(-1)
-            near = np.flatnonzero(flat < NOISE_CUTOFF)
-            m = near.size
-            o.fill(0.0)
-            if m:
-                d, z, val = (buf[:m] for buf in self._buf)
-                np.take(flat, near, out=d)
-                self._sensor_rng.standard_normal(out=z)
-                noisy_proximity(d, z, val)
-                np.put(o.reshape(-1), near, val)
-        else:
-            # sensor.proximity_from_distance without noise: clip(1 - d / 0.1, 0, 1).
-            np.divide(t, sensor.PROXIMITY_RANGE, out=o)
-            np.subtract(1.0, o, out=o)
-            np.clip(o, 0.0, 1.0, out=o)
+        if self._k.noise:
+            near = np.count_nonzero(a.dist < NOISE_CUTOFF)
+            if near:
+                self._sensor_rng.standard_normal(out=a.normals[:near])
+            a.normal_pos[0] = 0
+        batch_step.read_beams(a, self._k, self._reading)
         self._reading_valid = True
 
     # ----------------------------------------------------------------------------- poses
@@ -380,8 +288,8 @@ class BatchWorld:
         min_sq = (2.0 * self._radius + clearance) ** 2
         rng = self._pose_rng
         x, y = self._x, self._y
-        self._speed[mask] = 0.0  # placed at rest
-        self._pending[:, mask] = 0.0
+        self._a.speed[mask] = 0.0  # placed at rest
+        self._a.pending[:, mask] = 0.0
         placed = ~mask  # the obstacles a new robot must clear
         for i in range(self.robots):
             todo = np.flatnonzero(mask[:, i])

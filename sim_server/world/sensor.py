@@ -12,8 +12,12 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "CELL",
     "LOOKUP_TABLE",
+    "PROX",
     "PROXIMITY_RANGE",
+    "RAW_STD",
+    "RAW_TOP",
     "distance_from_raw",
     "proximity_from_distance",
     "raw_from_distance",
@@ -96,3 +100,33 @@ def ray_segments(pose: np.ndarray, proximity: np.ndarray, min_length: float = 0.
     x, y = pose[..., 0:1], pose[..., 1:2]
     return np.stack([x + r0 * c, y + r0 * s, x + (r0 + reach) * c, y + (r0 + reach) * s],
                     axis=-1)
+
+
+# ------------------------------------------------------------- the response on a uniform grid
+# For the batch engine's compiled read (`batch_kernels.noisy_reading`). The lookup table's
+# distances are all multiples of 4.5 mm and its raw values are integers, so both directions of
+# the response are linear inside every cell of a uniform grid: a table lookup plus one
+# multiply-add reproduces `np.interp` over the table exactly (to rounding), at a fraction of
+# the cost of its binary search.
+CELL = 0.0045  # m
+_N_CELLS = round(float(_D[-1]) / CELL)
+if not np.allclose(_D / CELL, np.round(_D / CELL), rtol=0.0, atol=1e-9):
+    raise AssertionError("LOOKUP_TABLE distances are no longer on the 4.5 mm grid")
+_GRID = np.arange(_N_CELLS + 1) * CELL
+_RAW_AT = np.interp(_GRID, _D, _RAW)
+_STD_AT = np.interp(_GRID, _D, _STD)
+# Per 4.5 mm cell: raw value and relative std at the cell's start, and their rises over it.
+RAW_STD = np.ascontiguousarray(
+    np.stack([_RAW_AT[:-1], np.diff(_RAW_AT), _STD_AT[:-1], np.diff(_STD_AT)], axis=1)
+)
+RAW_TOP = int(LOOKUP_TABLE[0, 1])  # raw value when touching; the inverse saturates
+if not np.array_equal(_RAW, np.round(_RAW)):
+    raise AssertionError("LOOKUP_TABLE raw values are no longer integers")
+# Proximity as a function of an integer raw value k = 0 .. RAW_TOP, then per unit cell: value
+# at k and rise to k + 1.
+_PROX_AT = np.clip(
+    1.0 - distance_from_raw(np.arange(RAW_TOP + 1, dtype=np.float64)) / PROXIMITY_RANGE,
+    0.0,
+    1.0,
+)
+PROX = np.ascontiguousarray(np.stack([_PROX_AT, np.append(np.diff(_PROX_AT), 0.0)], axis=1))

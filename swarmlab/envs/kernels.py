@@ -2,8 +2,8 @@
 
 On (arenas, learners) arrays of a few thousand elements, NumPy's per-call cost and its slow
 reductions over a length-9 axis were a third of a step's time at 1024 arenas; these loops
-do the same arithmetic in the same order, so the results are bit for bit those of
-`fitness.step_fitness` and of the engine's command rule (tests/envs check both).
+run the fitness's own compiled terms (`fitness.speed_term`, `proximity_term`,
+`step_reward`) and the engine's command rule (tests/envs check both).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import math
 import numba
 import numpy as np
 
+from robot_agent.core.fitness import proximity_term, speed_term, step_reward
 from swarm_common import jitcache
 
 jitcache.install()  # its cached kernels go stale with every project file it imports
@@ -43,12 +44,7 @@ def step_rewards(scan: np.ndarray, wheels: np.ndarray, out: np.ndarray) -> None:
     """out (arenas, learners) = |v_l + v_r| / 2 * (1 - i_max) of wheels (arenas, robots, 2)
     and scan (arenas, robots, 9), for robots 0 .. learners - 1 (`fitness.step_fitness`)."""
     arenas, learners = out.shape
-    sensors = scan.shape[2]
     for a in range(arenas):
         for r in range(learners):
-            i_max = scan[a, r, 0]
-            for k in range(1, sensors):
-                v = scan[a, r, k]
-                if v > i_max:
-                    i_max = v
-            out[a, r] = abs(wheels[a, r, 0] + wheels[a, r, 1]) * 0.5 * (1.0 - i_max)
+            out[a, r] = step_reward(speed_term(wheels[a, r, 0], wheels[a, r, 1]),
+                                    proximity_term(scan[a, r]))

@@ -151,26 +151,26 @@ def test_evaluate_arenas_scores_eq_1_to_3() -> None:
 ], ids=["defaults", "torque-delay", "no-noise"])
 def test_the_compiled_evaluation_is_the_engines(control: str, config: WorldConfig) -> None:
     # The whole evaluation in compiled chunks (the controller, the fitness sums, the engine's
-    # mirror) scores what the NumPy engine with `braitenberg` scores, bit for bit: idle
+    # stacked face) scores what the NumPy engine with `braitenberg` scores, bit for bit: idle
     # robots, a step count that is not a whole number of chunks, two evaluations in a row
     # (the random streams carry over).
     rng = np.random.default_rng(5)
     n = config.robots
     active = rng.random((7, n)) < 0.8
-    engine, mirror = BatchWorld(config, 7, 11), StackedWorlds(config, [7], [11])
+    engine, stack = BatchWorld(config, 7, 11), StackedWorlds(config, [7], [11])
     steps = pso_batch._CHUNK * 2 + 13
     for _ in range(2):
         weights = rng.normal(0.0, 20.0, (7, n, 20))
         a = evaluate_arenas(engine, weights, control, active, steps)  # type: ignore[arg-type]
-        b = evaluate_arenas(mirror, weights, control, active, steps)  # type: ignore[arg-type]
+        b = evaluate_arenas(stack, weights, control, active, steps)  # type: ignore[arg-type]
         np.testing.assert_array_equal(a, b)
         assert np.all(a[~active] == 0.0) and np.any(a[active] > 0.0)
     np.testing.assert_array_equal(engine.poses(), np.stack(
-        [mirror.arrays.x, mirror.arrays.y, mirror.arrays.th], axis=-1))
+        [stack.arrays.x, stack.arrays.y, stack.arrays.th], axis=-1))
 
 
-def test_encoder_fitness_is_the_same_on_the_engine_and_its_mirror() -> None:
-    # evaluate_arenas with the speed term from the realised motion: the compiled mirror
+def test_encoder_fitness_is_the_same_on_both_faces_of_the_engine() -> None:
+    # evaluate_arenas with the speed term from the realised motion: the stacked face
     # scores what the engine scores, bit for bit.
     config = WorldConfig(robots=2, contact_friction=1.0, actuation_delay=1)
     rng = np.random.default_rng(3)
@@ -178,9 +178,9 @@ def test_encoder_fitness_is_the_same_on_the_engine_and_its_mirror() -> None:
     active = np.array([[True, False]] + [[True, True]] * 5)
     engine = evaluate_arenas(BatchWorld(config, 6, 5), weights, "cc", active, 50,
                              reward_speeds="encoder")
-    mirror = evaluate_arenas(StackedWorlds(config, [6], [5], odometry=True), weights, "cc",
+    stack = evaluate_arenas(StackedWorlds(config, [6], [5], odometry=True), weights, "cc",
                              active, 50, reward_speeds="encoder")
-    np.testing.assert_array_equal(engine, mirror)
+    np.testing.assert_array_equal(engine, stack)
     assert engine[0, 1] == 0.0  # idle
     with pytest.raises(ValueError, match="odometry"):
         evaluate_arenas(StackedWorlds(config, [6], [5]), weights, "cc", active, 50,

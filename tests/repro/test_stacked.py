@@ -1,4 +1,5 @@
-"""The compiled mirror of the batch engine: every block is its BatchWorld, bit for bit."""
+"""The batch engine's stacked face: every block is its BatchWorld, bit for bit (the same
+`batch_step` kernels, the random numbers drawn in advance)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numba
 import numpy as np
 import pytest
 
+from sim_server.world import batch_step
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_batch import stacked
@@ -40,24 +42,24 @@ def _episode(a: stacked.Arrays, k: stacked.Constants, commands: np.ndarray,
 def test_blocks_are_their_batch_worlds(config: WorldConfig) -> None:
     runs, seeds, steps = [3, 1, 5], [11, 12, 13], 40
     odometry = config.actuation_delay > 0
-    mirror = StackedWorlds(config, runs, seeds, odometry=odometry)
+    stack = StackedWorlds(config, runs, seeds, odometry=odometry)
     engines = [BatchWorld(config, r, s) for r, s in zip(runs, seeds, strict=True)]
     rng = np.random.default_rng(0)
     n = config.robots
-    scan = np.empty((mirror.worlds, n, 9))
-    mirror.prepare(0, 1)
-    stacked.read(mirror.arrays, mirror.constants, scan)
+    scan = np.empty((stack.worlds, n, 9))
+    stack.prepare(0, 1)
+    stacked.read(stack.arrays, stack.constants, scan)
     expected = np.concatenate([e.proximity() for e in engines])
     np.testing.assert_array_equal(scan, expected)
     for _ in range(3):  # episodes: new poses, then steps with commands incl. full speed
-        mirror.randomise()
+        stack.randomise()
         for e in engines:
             e.randomise_poses()
-        commands = rng.choice([-1.0, -0.3, 0.0, 1.0, 1.7], (steps, mirror.worlds, n, 2))
+        commands = rng.choice([-1.0, -0.3, 0.0, 1.0, 1.7], (steps, stack.worlds, n, 2))
         commands[0, 0, 0, 0] = np.nan  # non-finite: 0, as the engine
-        scans = np.empty((steps, mirror.worlds, n, 9))
-        mirror.prepare(steps, steps)
-        _episode(mirror.arrays, mirror.constants, commands, scans)
+        scans = np.empty((steps, stack.worlds, n, 9))
+        stack.prepare(steps, steps)
+        _episode(stack.arrays, stack.constants, commands, scans)
         for t in range(steps):
             start = 0
             for b, e in enumerate(engines):
@@ -66,9 +68,9 @@ def test_blocks_are_their_batch_worlds(config: WorldConfig) -> None:
                 start += runs[b]
         if odometry:  # the last step's realised speeds, as the engine's
             np.testing.assert_array_equal(
-                mirror.arrays.forward, np.concatenate([e.realised_speed() for e in engines]))
+                stack.arrays.forward, np.concatenate([e.realised_speed() for e in engines]))
         poses = np.concatenate([e.poses() for e in engines])
-        a = mirror.arrays
+        a = stack.arrays
         np.testing.assert_array_equal(np.stack([a.x, a.y, a.th], axis=-1), poses)
     assert np.any(scans > 0.5)  # robots met walls (and, with several, each other)
 
@@ -78,9 +80,10 @@ def test_world_options_it_does_not_know_are_refused() -> None:
     class Newer(WorldConfig):
         wind: float = 0.0
 
-    stacked.check_config(WorldConfig())
-    with pytest.raises(NotImplementedError, match="wind"):
-        StackedWorlds(Newer(), [1], [1])
+    batch_step.constants(WorldConfig())
+    for face in (lambda: StackedWorlds(Newer(), [1], [1]), lambda: BatchWorld(Newer(), 1, 1)):
+        with pytest.raises(NotImplementedError, match="wind"):
+            face()
 
 
 def test_compiled_code_goes_stale_with_the_kernels_it_calls(tmp_path) -> None:  # type: ignore[no-untyped-def]

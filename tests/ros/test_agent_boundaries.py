@@ -109,7 +109,9 @@ def test_a_malformed_best_is_dropped_and_the_run_goes_on(processes: ProcessGroup
 # --- 3: an evaluation spanning a freeze is run again -------------------------------------------
 def test_an_evaluation_spanning_a_freeze_is_run_again(processes: ProcessGroup,
                                                       probe: Probe) -> None:
-    steps = 300  # long evaluations: the freeze falls inside one
+    # Long evaluations: the freeze falls inside one. The status that says the second has
+    # begun comes about a second late, and a quick machine steps ~450 times a second.
+    steps = 1000
     evaluations = [probe.collect(Evaluation, evaluation_topic(i), QOS) for i in range(2)]
     status = probe.collect(DiagnosticStatus, STATUS)
 
