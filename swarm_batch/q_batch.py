@@ -234,22 +234,13 @@ def _realised(loop: _Loop, a: stacked.Arrays) -> None:
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
 def _table_learn(t: _Table, p: _TableParams, cur: int, reward: np.ndarray) -> None:
-    """Eq. 9 for every learner (`qtable.update`'s arithmetic): the previous state's action
-    value moves towards reward + gamma max Q(current state, .), then the schedules decay."""
-    actions = t.q.shape[2]
+    """Eq. 9 for every learner (`qtable.learn_one`, the agents' own update): the previous
+    state's action value moves towards reward + gamma max Q(current state, .), then the
+    schedules decay."""
     for i in range(t.q.shape[0]):
-        s, s_next, a = t.state[1 - cur, i], t.state[cur, i], t.action[i]
-        bootstrap = t.q[i, s_next, 0]
-        for b in range(1, actions):
-            bootstrap = max(bootstrap, t.q[i, s_next, b])
-        rate = t.alpha[i, s] if p.per_state else t.alpha[i, 0]
-        t.q[i, s, a] = (1.0 - rate) * t.q[i, s, a] + rate * (reward[i] + p.gamma * bootstrap)
-        if not p.per_step:
-            continue
-        k = s if p.per_state else 0
-        t.alpha[i, k] = max(rate / p.alpha_decay, p.alpha_min)
-        t.temperature[i, k] = max(t.temperature[i, k] / p.temperature_decay,
-                                  p.temperature_min)
+        qtable.learn_one(t.q, t.alpha, t.temperature, i, t.state[1 - cur, i], t.action[i],
+                         reward[i], t.state[cur, i], p.gamma, p.per_state, p.per_step,
+                         p.alpha_decay, p.alpha_min, p.temperature_decay, p.temperature_min)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)

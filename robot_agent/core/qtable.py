@@ -21,20 +21,27 @@ in +-``q_init_noise`` (default 0: none) drawn from the generator given to `init`
 Every array of `QTableState` has arbitrary leading ("run") dimensions; `act` and `update` take
 states/actions/rewards of that leading shape and work in place, without per-step allocation
 beyond a few run-sized index arrays, for one agent or thousands of runs at once.
+
+Eq. 9 and the schedules' step are one compiled function, `learn_one` (a learner's update);
+`update` runs it over the runs, and the batched Table IV runner (`swarm_batch.q_batch`)
+inlines it into its compiled episodes.
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from robot_agent.core.controller import PROXIMITY_SENSORS, SENSOR_THRESHOLD
-from robot_agent.core.softmax import float_max, float_maximum, sample_softmax
+from robot_agent.core.softmax import sample_softmax
+from swarm_common import jitcache
 from swarm_common.config import ConfigError, check_range, check_ranges, setting
+
+jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = [
     "STATES",
@@ -45,6 +52,7 @@ __all__ = [
     "encode_state",
     "end_episode",
     "init",
+    "learn_one",
     "update",
 ]
 
@@ -162,14 +170,6 @@ def action_wheels(
     return np.stack([lv[a // n], lv[a % n]], axis=-1)
 
 
-@functools.lru_cache(maxsize=64)
-def _row_offsets(batch_shape: tuple[int, ...], row_size: int) -> np.ndarray:
-    """Flat offset of each run's table in a C-contiguous (..., S, A) array (cached, read-only)."""
-    offsets = (np.arange(math.prod(batch_shape), dtype=np.int64) * row_size).reshape(batch_shape)
-    offsets.flags.writeable = False
-    return offsets
-
-
 def is_index(x: object) -> bool:
     """Whether x is one integer index (a Python or NumPy integer, not a bool or an array)."""
     return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
@@ -221,43 +221,61 @@ def update(
     """
     q = state.q
     if not q.flags.c_contiguous:
-        raise ValueError("QTableState.q must be C-contiguous (in-place flat update)")
-    alpha, temperature, steps = state.alpha, state.temperature, state.steps
-    per_state = _per_state(state)
-    per_step = params.schedule != "episode"
-    if (per_step and not per_state and q.ndim == 2 and alpha.ndim == 0 and temperature.ndim == 0
-            and steps.ndim == 0 and is_index(s) and is_index(a) and is_index(s_next)
-            and isinstance(r, (float, int))):
-        # One learner, scalar arguments: the same arithmetic on floats (bit-identical).
-        flat = q.reshape(-1)
-        index = s * q.shape[-1] + a
-        bootstrap = float_max(q[s_next])
-        al = float(alpha)
-        flat[index] = (1.0 - al) * float(flat[index]) + al * (r + params.gamma * bootstrap)
-        alpha[()] = float_maximum(al / params.alpha_decay, params.alpha_min)
-        temperature[()] = float_maximum(float(temperature) / params.temperature_decay,
-                                        params.temperature_min)
-        steps[()] = int(steps) + 1
-        return
+        raise ValueError("QTableState.q must be C-contiguous (in-place update)")
     batch_shape = q.shape[:-2]
-    n_states, n_actions = q.shape[-2:]
-    flat = q.reshape(-1)  # a view, so the update below lands in state.q
-    index = _row_offsets(batch_shape, n_states * n_actions) + np.asarray(s) * n_actions + a
-    bootstrap = _rows(q, s_next).max(axis=-1)
-    rate = _at(alpha, s) if per_state else alpha
-    flat[index] = (1.0 - rate) * flat[index] + rate * (r + params.gamma * bootstrap)
-    steps += 1
-    if per_state:  # only state s's schedules move
-        key = np.asarray(s)[..., None]
-        t = _at(temperature, s)
-        np.put_along_axis(alpha, key, np.maximum(rate / params.alpha_decay,
-                                                 params.alpha_min)[..., None], axis=-1)
-        np.put_along_axis(temperature, key, np.maximum(t / params.temperature_decay,
-                                                       params.temperature_min)[..., None],
-                          axis=-1)
-        return
+    learners = math.prod(batch_shape)
+    per_state = _per_state(state)
+    schedules = STATES if per_state else 1
+    alpha, temperature = state.alpha, state.temperature
+    if not (alpha.flags.c_contiguous and temperature.flags.c_contiguous):
+        raise ValueError("QTableState.alpha and temperature must be C-contiguous")
+    _learn(q.reshape(learners, *q.shape[-2:]), alpha.reshape(learners, schedules),
+           temperature.reshape(learners, schedules), _per_run(s, batch_shape, np.int64),
+           _per_run(a, batch_shape, np.int64), _per_run(r, batch_shape, np.float64),
+           _per_run(s_next, batch_shape, np.int64), float(params.gamma), per_state,
+           params.schedule != "episode", float(params.alpha_decay), float(params.alpha_min),
+           float(params.temperature_decay), float(params.temperature_min))
+    state.steps += 1
+
+
+def _per_run(values: object, batch_shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """``values`` (a scalar, or of the batch shape) as a contiguous 1-d array, one per run."""
+    v: np.ndarray = np.asarray(values, dtype=dtype)
+    if v.shape != batch_shape:
+        v = np.broadcast_to(v, batch_shape)
+    return np.ascontiguousarray(v).reshape(-1)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def learn_one(q: np.ndarray, alpha: np.ndarray, temperature: np.ndarray, i: int, s: int,
+              a: int, r: float, s_next: int, gamma: float, per_state: bool, per_step: bool,
+              alpha_decay: float, alpha_min: float, temperature_decay: float,
+              temperature_min: float) -> None:
+    """Eq. 9 for learner ``i`` of q (learners, 512, A): Q(s, a) moves towards r + gamma
+    max Q(s', .) (read before the write: s' = s bootstraps from the old value) at rate
+    alpha; then, per step, alpha <- max(alpha / alpha_decay, alpha_min) and T likewise.
+    alpha and temperature (learners, K): one schedule per learner (K = 1), or one per state
+    (K = 512, only state s's moves)."""
+    actions = q.shape[2]
+    bootstrap = q[i, s_next, 0]
+    for b in range(1, actions):
+        bootstrap = max(bootstrap, q[i, s_next, b])
+    k = s if per_state else 0
+    rate = alpha[i, k]
+    q[i, s, a] = (1.0 - rate) * q[i, s, a] + rate * (r + gamma * bootstrap)
     if per_step:
-        _decay(state, params)
+        alpha[i, k] = max(rate / alpha_decay, alpha_min)
+        temperature[i, k] = max(temperature[i, k] / temperature_decay, temperature_min)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _learn(q: np.ndarray, alpha: np.ndarray, temperature: np.ndarray, s: np.ndarray,
+           a: np.ndarray, r: np.ndarray, s_next: np.ndarray, gamma: float, per_state: bool,
+           per_step: bool, alpha_decay: float, alpha_min: float, temperature_decay: float,
+           temperature_min: float) -> None:
+    for i in range(q.shape[0]):
+        learn_one(q, alpha, temperature, i, s[i], a[i], r[i], s_next[i], gamma, per_state,
+                  per_step, alpha_decay, alpha_min, temperature_decay, temperature_min)
 
 
 def _decay(state: QTableState, params: QTableParams) -> None:

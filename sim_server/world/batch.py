@@ -47,7 +47,7 @@ from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
 from swarm_common.rng import generator
 
-__all__ = ["NOISE_CUTOFF", "BatchWorld", "noisy_proximity"]
+__all__ = ["NOISE_CUTOFF", "BatchWorld", "noisy_proximity", "sample_poses"]
 
 _MAX_POSE_ROUNDS = 100_000
 
@@ -280,44 +280,58 @@ class BatchWorld:
     # ----------------------------------------------------------------------------- poses
 
     def _sample_poses(self, mask: np.ndarray) -> None:
-        """Rejection-sample valid poses where `mask` (worlds, robots), robot index by robot
-        index, redrawing only the rejected candidates."""
-        cfg = self.config
-        clearance = cfg.pose_clearance
-        limit = cfg.half_size - self._radius - clearance
-        min_sq = (2.0 * self._radius + clearance) ** 2
-        rng = self._pose_rng
-        x, y = self._x, self._y
-        self._a.speed[mask] = 0.0  # placed at rest
+        """New random poses where `mask` (worlds, robots) (`sample_poses`), placed at rest."""
+        self._a.speed[mask] = 0.0
         self._a.pending[:, mask] = 0.0
-        placed = ~mask  # the obstacles a new robot must clear
-        for i in range(self.robots):
-            todo = np.flatnonzero(mask[:, i])
-            rounds = 0
-            while todo.size:
-                rounds += 1
-                if rounds > _MAX_POSE_ROUNDS:
-                    raise RuntimeError(
-                        f"no free pose for robot {i} after {_MAX_POSE_ROUNDS} attempts; "
-                        "use fewer robots, a larger arena_size or a smaller pose_clearance"
-                    )
-                cand = rng.uniform(-limit, limit, size=(todo.size, 2))
-                dx = x[todo] - cand[:, :1]
-                dy = y[todo] - cand[:, 1:]
-                clear = (dx * dx + dy * dy >= min_sq) | ~placed[todo]
-                ok = clear.all(axis=1)
-                rows = todo[ok]
-                x[rows, i] = cand[ok, 0]
-                y[rows, i] = cand[ok, 1]
-                placed[rows, i] = True
-                todo = todo[~ok]
+        sample_poses(self._pose_rng, self.config, self._x, self._y, self._th, mask)
         rows, cols = np.nonzero(mask)
-        heading = rng.uniform(-math.pi, math.pi, size=rows.size)
-        heading[heading <= -math.pi] = math.pi  # (-pi, pi], as reported everywhere
-        self._th[rows, cols] = heading
+        heading = self._th[rows, cols]
         self._c[rows, cols] = np.cos(heading)
         self._s[rows, cols] = np.sin(heading)
         self._reading_valid = False
+
+
+def sample_poses(rng: np.random.Generator, config: WorldConfig, x: np.ndarray, y: np.ndarray,
+                 th: np.ndarray, mask: np.ndarray) -> None:
+    """The batch engine's pose rule: random valid poses, in place, for the robots where
+    `mask` (worlds, robots) is true, drawn from `rng`.
+
+    Robot index by robot index (for all worlds at once), x and y uniform in the square where
+    the body plus `config.pose_clearance` clears the walls, redrawn (only the rejected
+    candidates) until clear of the robots not being moved and of those already placed; then
+    every heading uniform in [-pi, pi), -pi read as pi, in (world, robot) order. With one
+    world, these are one arena's draws whatever else shares the generator's seed
+    (`swarmlab.envs.poses` gives every arena a stream of its own this way).
+    """
+    clearance = config.pose_clearance
+    radius = KHEPERA.body_radius
+    limit = config.half_size - radius - clearance
+    min_sq = (2.0 * radius + clearance) ** 2
+    placed = ~mask  # the obstacles a new robot must clear
+    for i in range(mask.shape[1]):
+        todo = np.flatnonzero(mask[:, i])
+        rounds = 0
+        while todo.size:
+            rounds += 1
+            if rounds > _MAX_POSE_ROUNDS:
+                raise RuntimeError(
+                    f"no free pose for robot {i} after {_MAX_POSE_ROUNDS} attempts; "
+                    "use fewer robots, a larger arena_size or a smaller pose_clearance"
+                )
+            cand = rng.uniform(-limit, limit, size=(todo.size, 2))
+            dx = x[todo] - cand[:, :1]
+            dy = y[todo] - cand[:, 1:]
+            clear = (dx * dx + dy * dy >= min_sq) | ~placed[todo]
+            ok = clear.all(axis=1)
+            rows = todo[ok]
+            x[rows, i] = cand[ok, 0]
+            y[rows, i] = cand[ok, 1]
+            placed[rows, i] = True
+            todo = todo[~ok]
+    rows, cols = np.nonzero(mask)
+    heading = rng.uniform(-math.pi, math.pi, size=rows.size)
+    heading[heading <= -math.pi] = math.pi  # (-pi, pi], as reported everywhere
+    th[rows, cols] = heading
 
 
 def _wrap(angle: np.ndarray) -> None:

@@ -272,7 +272,7 @@ def realised_speeds(x: np.ndarray, y: np.ndarray, before: np.ndarray, turn: np.n
                     period: float, max_speed: float, out: np.ndarray) -> None:
     """out (worlds, robots) <- each robot's normalised forward speed over the last control
     period from its motion: `sim_server.world.odometry.realised_speed` (the same formula,
-    compiled for the engine and its mirror; the PyBullet world uses that one and does not
+    compiled for the batch engine (`batch_step`); the PyBullet world uses that one and does not
     import numba). ``before`` (4, worlds, robots): x, y, cos, sin before the period; ``turn``
     its heading change (rad)."""
     worlds, n = x.shape

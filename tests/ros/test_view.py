@@ -156,8 +156,12 @@ def test_a_protocol_client_gets_the_scene_the_frames_and_the_evaluations(process
         evaluations: list[dict] = []
         scenes = 0
         deadline = time.monotonic() + 60
-        while len(frames) < 10 or len(evaluations) < 3 or not scenes:
-            assert time.monotonic() < deadline, (len(frames), len(evaluations), scenes)
+        # Until the frames show the world stepping: a quick machine runs the 3 evaluations in
+        # a third of a second, all 10 frames may come while the world waits for its agents.
+        while (len(frames) < 10 or len(evaluations) < 3 or not scenes
+               or frames[-1]["step"] <= frames[0]["step"]):
+            assert time.monotonic() < deadline, (len(frames), len(evaluations), scenes, [
+                f["step"] for f in frames[-3:]])
             msg = ws.recv(timeout=30)
             if isinstance(msg, str):
                 continue
