@@ -36,7 +36,8 @@ def _cmd_test(args: argparse.Namespace) -> int:
     if not extra and workers > 1:
         # The whole suite: its files spread over workers, each file's tests on one worker
         # (a file's tests share fixtures and names, e.g. the multi-host test's namespaces).
-        extra = ["-n", str(workers), "--dist", "loadfile"]
+        # The 15 slowest tests are listed at the end: where the suite's time goes.
+        extra = ["-n", str(workers), "--dist", "loadfile", "--durations", "15"]
     argv = [sys.executable, "-m", "pytest", *extra]
     os.execv(sys.executable, argv)
     return 0

@@ -40,11 +40,14 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from importlib.metadata import entry_points
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Generic, Literal, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
 from swarm_common.config import ConfigError, from_mapping
+
+if TYPE_CHECKING:  # batched imports this module: its types only
+    from robot_agent.core.batched import BatchedRuns, BatchJob
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -365,14 +368,21 @@ def final_tests(what: str) -> FinalRule:
     return rule
 
 
+S = TypeVar("S")  # a learner's settings class
+
+
 @dataclass(frozen=True)
-class LearnerSpec:
-    """Everything the lab needs to know of a learner, declared once by the learner."""
+class LearnerSpec(Generic[S]):
+    """Everything the lab needs to know of a learner, declared once by the learner.
+
+    Generic over the learner's settings class ``S``: ``LearnerSpec("mine", "...", MySettings,
+    build)`` is a ``LearnerSpec[MySettings]``, and a type checker then holds ``build`` and
+    ``channels`` to taking a ``MySettings``."""
 
     name: str  # the --algorithm name, e.g. "pso"
     summary: str  # one line for `./swarm learners`
-    settings: type  # a frozen dataclass with defaults, checked in its __post_init__
-    build: Callable[[AgentContext, Any], Learner]  # (context, settings) -> a fresh learner
+    settings: type[S]  # a frozen dataclass with defaults, checked in its __post_init__
+    build: Callable[[AgentContext, S], Learner]  # (context, settings) -> a fresh learner
     # Final performance from the Evaluations of every robot: (per robot, settings, expected
     # evaluations per robot) -> FinalPerformance. Default: the last fifth of the evaluations.
     final: FinalRule = dataclasses.field(default_factory=lambda: final_of_last_share(0.2))
@@ -380,7 +390,7 @@ class LearnerSpec:
     # (the best shared value per iteration, PSO's personal bests).
     curve: Literal["mean", "shared-best"] = "mean"
     # How many exchange channels a run of these settings has (0: the learner does not share).
-    channels: Callable[[Any], int] = lambda settings: 0
+    channels: Callable[[S], int] = lambda settings: 0
     # Evaluation kinds that are learning (drawn in curves); the rest (e.g. "final") are tests.
     learning_kinds: tuple[str, ...] = ()
 
@@ -395,16 +405,16 @@ class LearnerSpec:
     # function or as its import path "package.module:function", imported only when used (the
     # agent node never loads it). None: no batched form, the generic driver
     # (`swarm_batch.generic`) runs the learner's instances step by step.
-    batched: str | Callable[[Any], Any] | None = None
+    batched: str | Callable[[BatchJob], BatchedRuns | None] | None = None
 
     def setting_names(self) -> list[str]:
-        return [f.name for f in dataclasses.fields(self.settings)]
+        return [f.name for f in dataclasses.fields(self.settings)]  # type: ignore[arg-type]
 
-    def settings_from(self, values: Mapping[str, Any]) -> Any:
+    def settings_from(self, values: Mapping[str, Any]) -> S:
         """The settings of a run's recorded configuration (its `learner` section)."""
         return from_mapping(self.settings, dict(values))
 
-    def batched_form(self) -> Callable[[Any], Any] | None:
+    def batched_form(self) -> Callable[[BatchJob], BatchedRuns | None] | None:
         """The batched form as a function (imported if named by path), or None; ConfigError
         (one line) if its path does not name a function that imports."""
         if self.batched is None or callable(self.batched):
