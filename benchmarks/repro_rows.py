@@ -7,7 +7,7 @@ Every row's cost is its number of sequential control steps (PSO: (N_i (N_re + 1)
 for the learning rounds and the final evaluations; Q: episodes x 626 + 1) times the cost of
 one step of its whole batch. The default measures that per-step cost on the row's real batch
 shape (worlds x robots at the given runs per row, the controller or the learner included):
-PSO over `--steps` steps of each phase on the compiled engine mirror, Q over `--episodes`
+PSO over `--steps` steps of each phase on the stacked engine, Q over `--episodes`
 whole episodes (the network also with learning switched off, as after its 1000 learning
 episodes), and multiplies out. Printed per row: CPU ms per step and the extrapolated row
 (process CPU: what the row costs whatever else runs on the machine), then the whole table's

@@ -43,7 +43,8 @@ from swarm_common import jitcache
 jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = ["BEAMS", "CONTACT_ITERATIONS", "CONTACT_TOLERANCE", "NOISE_CUTOFF", "READ_REACH",
-           "Arrays", "Constants", "arrays", "constants", "read", "read_beams", "step"]
+           "Arrays", "Constants", "arrays", "commanded", "constants", "read", "read_beams",
+           "step"]
 
 BEAMS = KHEPERA.sensors
 # Beams ending at or beyond this distance (m) read 0 with sensor noise on, without a draw. The
@@ -169,6 +170,15 @@ def arrays(config: WorldConfig, runs: list[int], pose: np.ndarray | None = None,
         before=np.zeros((4, w, n)), turn=np.zeros((w, n)), forward=np.zeros((w, n)))
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def commanded(v: float) -> float:
+    """A wheel command as the model takes it: a non-finite one is 0, the rest clipped to
+    [-1, 1] (`step`'s rule, before slip and the torque limit)."""
+    if not math.isfinite(v):
+        return 0.0
+    return min(max(v, -1.0), 1.0)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
 def read_beams(a: Arrays, k: Constants, out: np.ndarray) -> None:
     """out (W, n, 9) <- every robot's proximities from the beam distances in ``a.dist``
@@ -225,9 +235,7 @@ def step(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
                     v = command[w, i, j]
                     if delay:
                         v, a.pending[due, w, i, j] = a.pending[due, w, i, j], v
-                    if not math.isfinite(v):
-                        v = 0.0
-                    v = min(max(v, -1.0), 1.0)
+                    v = commanded(v)
                     if k.slip > 0.0:
                         f = a.slip[base + ((w - w0) * robots + i) * 2 + j]
                         f *= k.two_slip

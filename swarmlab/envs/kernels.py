@@ -8,12 +8,11 @@ run the fitness's own compiled terms (`fitness.speed_term`, `proximity_term`,
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 
 from robot_agent.core.fitness import proximity_term, speed_term, step_reward
+from sim_server.world.batch_step import commanded
 from swarm_common import jitcache
 
 jitcache.install()  # its cached kernels go stale with every project file it imports
@@ -24,19 +23,13 @@ __all__ = ["commanded_wheels", "step_rewards"]
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def commanded_wheels(actions: np.ndarray, out: np.ndarray) -> None:
     """out (arenas, robots, 2)[:, :learners] = actions (arenas, learners, 2), non-finite
-    speeds read as 0 and the rest clipped to [-1, 1] (what `BatchWorld.step` does)."""
+    speeds read as 0 and the rest clipped to [-1, 1] (`batch_step.commanded`, the engine's
+    rule)."""
     arenas, learners, _ = actions.shape
     for a in range(arenas):
         for r in range(learners):
             for k in range(2):
-                v = actions[a, r, k]
-                if not math.isfinite(v):
-                    v = 0.0
-                elif v > 1.0:
-                    v = 1.0
-                elif v < -1.0:
-                    v = -1.0
-                out[a, r, k] = v
+                out[a, r, k] = commanded(actions[a, r, k])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
