@@ -189,12 +189,14 @@ class AgentProgram(NodeProgram):
         """The last messages to their readers (bounded), then ROS down."""
         import rclpy
 
+        from swarm_ros.process import release_writers
+
         late = node.flush() if rclpy.ok() else []
         if late:
             node.get_logger().warning(f"not every subscriber acknowledged the last messages "
                                       f"on {', '.join(late)} within 3 s")
         node.waiter.close()
-        node.destroy_node()
+        release_writers(node)
         rclpy.try_shutdown()
 
 

@@ -93,6 +93,8 @@ class WorldProgram(NodeProgram):
         """The last status, the flush to the readers, the summary, and ROS down."""
         import rclpy
 
+        from swarm_ros.process import release_writers
+
         with contextlib.suppress(Exception):  # the context may be going down under us
             node.publish_status(force=True)
         if rclpy.ok():
@@ -102,7 +104,7 @@ class WorldProgram(NodeProgram):
             print(f"[world_server] {node.summary()}", file=sys.stderr, flush=True)
         node.waiter.close()
         node.pace.close()
-        node.destroy_node()
+        release_writers(node)
         node.world.close()
         rclpy.try_shutdown()
 

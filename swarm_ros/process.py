@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -10,7 +12,7 @@ from typing import Any
 import rclpy
 from rclpy.duration import Duration
 
-__all__ = ["init_node_process", "wait_acked"]
+__all__ = ["init_node_process", "leave", "release_writers", "wait_acked"]
 
 
 def init_node_process(ros_args: Sequence[str]) -> None:
@@ -34,3 +36,25 @@ def wait_acked(publishers: Iterable[Any], timeout: float) -> list[str]:
         if not pub.wait_for_all_acked(Duration(seconds=left)):
             late.append(pub.topic_name)
     return late
+
+
+def release_writers(node: Any) -> None:
+    """The last step of a node's shutdown: its publishers destroyed, so that every reader
+    sees them leave (a clean exit, not a lapsed liveliness), and nothing else torn down.
+
+    Destroying the node (`destroy_node`, its subscriptions' event handlers, the context's
+    participant) has been seen to spin forever inside Fast DDS (`DomainParticipant::
+    set_listener`, 100 % CPU, holding the GIL, so no Python timer can act): an agent that had
+    finished its run ignored SIGINT and SIGTERM and was killed. The process ends with
+    `leave` instead, and the operating system reclaims the rest; the others drop its
+    remaining endpoints from the graph when its participant lease runs out."""
+    for pub in list(node.publishers):
+        node.destroy_publisher(pub)
+
+
+def leave(code: int) -> None:
+    """End the process now with exit code `code`, without Python's finalisation (which
+    would destroy the ROS entities still held: see `release_writers`)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

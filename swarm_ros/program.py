@@ -13,7 +13,9 @@ way: one line on stderr that names the value or the other party, and an exit cod
 3. serving (`NodeProgram.serve`), until done, stopped by a signal (exit 0) or failed: the
    failures a program names (`NodeProgram.failures`) end it with their exit code and one
    line; anything else raised while ROS is still up is a bug and shows its traceback;
-4. shutdown, under the watchdog again (`NodeProgram.shut_down`).
+4. shutdown, under the watchdog again (`NodeProgram.shut_down`: the last messages flushed,
+   the publishers released), then the process ends with `os._exit`: what DDS still holds
+   is never torn down (`swarm_ros.process.release_writers` says why).
 
 A program says only what is its own; `run` is the rest.
 """
@@ -136,6 +138,9 @@ def run(program: NodeProgram, argv: list[str] | None = None) -> int:
         # A signal shut the context down while a call was under way: a clean stop.
     finally:
         dog.stage("shutdown", lambda: program.shut_down(node))
+    from swarm_ros.process import leave
+
+    leave(code)  # no teardown of what DDS still holds (`process.release_writers`)
     return code
 
 
