@@ -40,14 +40,11 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from importlib.metadata import entry_points
-from typing import TYPE_CHECKING, Any, Generic, Literal, Protocol, TypeVar, runtime_checkable
+from typing import Any, Generic, Literal, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
 from swarm_common.config import ConfigError, from_mapping
-
-if TYPE_CHECKING:  # batched imports this module: its types only
-    from robot_agent.core.batched import BatchedRuns, BatchJob
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -405,7 +402,7 @@ class LearnerSpec(Generic[S]):
     # function or as its import path "package.module:function", imported only when used (the
     # agent node never loads it). None: no batched form, the generic driver
     # (`swarm_batch.generic`) runs the learner's instances step by step.
-    batched: str | Callable[[BatchJob], BatchedRuns | None] | None = None
+    batched: str | Callable[[Any], Any] | None = None
 
     def setting_names(self) -> list[str]:
         return [f.name for f in dataclasses.fields(self.settings)]  # type: ignore[arg-type]
@@ -414,7 +411,7 @@ class LearnerSpec(Generic[S]):
         """The settings of a run's recorded configuration (its `learner` section)."""
         return from_mapping(self.settings, dict(values))
 
-    def batched_form(self) -> Callable[[BatchJob], BatchedRuns | None] | None:
+    def batched_form(self) -> Callable[[Any], Any] | None:
         """The batched form as a function (imported if named by path), or None; ConfigError
         (one line) if its path does not name a function that imports."""
         if self.batched is None or callable(self.batched):

@@ -400,7 +400,7 @@ def test_an_agent_that_is_done_is_never_counted_a_miss(processes, probe) -> None
 
 # --- 4: a killed agent rejoins from its checkpoint ---------------------------------------------
 REJOIN = {  # long enough for the healthy robot to outlast the restart of the other
-    "pso": ["--particles", "4", "--iterations", "60", "--set", "final_evaluations=2"],
+    "pso": ["--particles", "4", "--iterations", "100", "--set", "final_evaluations=2"],
     "qlearn-table": ["--episodes", "600"],  # a restart takes 4-8 s (start-up checks)
     "qlearn-nn": ["--episodes", "600"],
 }
@@ -471,7 +471,10 @@ def test_a_killed_agent_rejoins_from_its_checkpoint(processes, probe, tmp_path,
         assert "done after" in _log(a), _log(a)
     assert f"resumed from {path} at {what} {k}" in _log(again)
     _drain(probe)
-    total = (2 * 60 * 2 + 2) if algorithm == "pso" else int(REJOIN[algorithm][1])
+    # pso: each robot's 2 particles, a candidate and a re-evaluation per iteration, then
+    # the final evaluations
+    total = (2 * int(REJOIN["pso"][3]) * 2 + 2) if algorithm == "pso" else int(
+        REJOIN[algorithm][1])
     # The healthy robot: every evaluation once, and never a miss while it learnt.
     ids = sorted(e.evaluation for e in evaluations[0])
     assert ids == list(range(1, total + 1))
