@@ -76,10 +76,13 @@ class Monitor:
     def _on_evaluation(self, robot: int, msg: Evaluation) -> None:
         records = self.evaluations[robot]
         k = int(msg.evaluation)
-        if records and k <= int(records[-1].evaluation):  # a restarted agent runs again
-            # What its predecessor reported after the checkpoint (`restarting`; without one,
-            # from this id on) is superseded: counted once, as run again.
-            cut = min(self.restart_floor.pop(robot, k - 1), k - 1)
+        floor = self.restart_floor.pop(robot, None)  # the first report since a restart
+        if floor is not None or (records and k <= int(records[-1].evaluation)):
+            # A restarted agent runs again what its predecessor reported after the checkpoint
+            # (`restarting`; without one, from this id on): superseded, counted once, as run
+            # again. Also when its first id is past the last received (it found the first
+            # one after the checkpoint interrupted and ran it again under the next id).
+            cut = min(k - 1 if floor is None else floor, k - 1)
             kept = [e for e in records if int(e.evaluation) <= cut]
             self.redone[robot] += len(records) - len(kept)
             records[:] = kept

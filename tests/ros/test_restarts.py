@@ -201,6 +201,22 @@ def test_a_restart_whose_evaluation_was_interrupted_supersedes_what_came_after_i
     assert m.redone == [4] and m.received() == 5 and m.robot_complete(0)
 
 
+def test_a_restart_that_skips_past_the_last_reported_id_supersedes_it() -> None:
+    # Robot 0 reported 1-3 and died after its checkpoint at 2; restarted, it found 3
+    # interrupted at once and ran it again as 4: the dead one's 3 is not counted beside it
+    # (seen on CI: 19 evaluations received of 18).
+    m = _offline_monitor(robots=1, expected=4)
+    for k in range(1, 4):
+        m._on_evaluation(0, _episode(0, k, 0.1))
+    assert m.restarting(0, 2) == 1
+    for k in (4, 5):
+        m._on_evaluation(0, _episode(0, k, 0.3))
+    assert [e.evaluation for e in m.evaluations[0]] == [1, 2, 4, 5]
+    assert m.redone == [1] and m.received() == 4 and m.robot_complete(0)
+    m._on_evaluation(0, _episode(0, 6, 0.3))  # later ones append, no restart pending
+    assert [e.evaluation for e in m.evaluations[0]] == [1, 2, 4, 5, 6]
+
+
 def test_evaluations_run_again_are_kept_once_the_latest() -> None:
     m = _offline_monitor(robots=2, expected=4)
     for k in range(1, 4):  # robot 1 reported episodes 1-3, died after its checkpoint at 1
