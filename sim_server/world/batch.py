@@ -22,8 +22,9 @@ Model:
   robot pushing a resting one moves both at half speed. With `config.contact_friction` mu,
   position-based Coulomb friction then takes up to mu times the projection's push off each
   touching robot's sliding (`batch_kernels._rub`). Pairs are resolved together (Jacobi);
-  chains of three or more robots take a few passes (`_CONTACT_ITERATIONS`), and what is left
-  (well under a millimetre, while robots keep pushing) carries over to the next substep.
+  chains of three or more robots take a few passes (`batch_step.CONTACT_ITERATIONS`), and
+  what is left (well under a millimetre, while robots keep pushing) carries over to the next
+  substep.
 - Sensors: nine rays per robot from the body surface (`KHEPERA.sensor_radius`) at the sensor
   angles, cast in closed form against the four walls and the other robots' circles; the
   nearest hit's distance goes through `sensor.proximity_from_distance`'s lookup-table
@@ -31,7 +32,8 @@ Model:
   without a draw, see there).
 
 The state and the random draws live here, in NumPy arrays; motion, contacts and the rays
-are compiled loops over worlds (`batch_kernels`).
+are compiled loops over worlds: the step and the read are `batch_step`'s (the one
+definition, which `swarm_batch.stacked` runs too), on `batch_kernels`.
 """
 
 from __future__ import annotations
