@@ -59,7 +59,12 @@ from robot_agent.core.controller import (
     kernel_control,
     wheel_speed,
 )
-from robot_agent.core.fitness import FitnessAccumulator, proximity_term, speed_term
+from robot_agent.core.fitness import (
+    FitnessAccumulator,
+    forward_speed_term,
+    proximity_term,
+    speed_term,
+)
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_batch import stacked
@@ -156,7 +161,7 @@ def _evaluate_steps(a: stacked.Arrays, k: stacked.Constants, weights: np.ndarray
         if k.odometry:
             for i in range(p.shape[0]):
                 if not (off and idle[i]):  # as their commands: an idle slot's term is 0
-                    sums[0, i] += abs(forward[i])
+                    sums[0, i] += forward_speed_term(forward[i])
 
 
 class _Chunked:

@@ -43,7 +43,7 @@ import numba
 import numpy as np
 
 from robot_agent.core import qnet, qnet_kernel, qtable, vexp
-from robot_agent.core.fitness import proximity_term, speed_term, step_reward
+from robot_agent.core.fitness import forward_speed_term, proximity_term, speed_term, step_reward
 from robot_agent.core.qnet_kernel import LANES
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
@@ -229,7 +229,7 @@ def _realised(loop: _Loop, a: stacked.Arrays) -> None:
     """The speed terms of the last actions from the robots' realised motion ("encoder")."""
     forward = a.forward.reshape(-1)
     for i in range(loop.speed.shape[0]):
-        loop.speed[i] = abs(forward[i])
+        loop.speed[i] = forward_speed_term(forward[i])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)

@@ -24,13 +24,22 @@ from swarm_common import jitcache
 
 jitcache.install()  # its cached kernels go stale with every project file it imports
 
-__all__ = ["FitnessAccumulator", "proximity_term", "speed_term", "step_fitness", "step_reward"]
+__all__ = ["FitnessAccumulator", "forward_speed_term", "proximity_term", "speed_term",
+           "step_fitness", "step_reward"]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def speed_term(left: float, right: float) -> float:
     """A step's speed term of Eq. 2, |v_l + v_r| / 2, of normalised wheel speeds."""
     return abs(left + right) * 0.5
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def forward_speed_term(forward: float) -> float:
+    """The speed term of a realised normalised forward speed (the "encoder" reading, (v_l +
+    v_r) / 2 of the wheels that moved the body): `speed_term` of both wheels at it, |forward|
+    exactly."""
+    return speed_term(forward, forward)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")

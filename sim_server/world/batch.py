@@ -1,11 +1,11 @@
 """Many independent arenas stepped at once: the world model for sweeps.
 
-`BatchWorld` is the model of `pybullet_world.PyBulletWorld` (same geometry, drive, slip,
-sensor response and noise, same pose rule) with a leading worlds dimension on every array:
-poses (worlds, robots, 3), proximity (worlds, robots, 9), wheels (worlds, robots, 2).
-It agrees with the PyBullet world statistically (tests/world/test_agreement.py), not bit for
-bit: the random streams are its own, and contacts are resolved by projection instead of
-Bullet's impulse solver.
+`BatchWorld` is the world model with a leading worlds dimension on every array: poses
+(worlds, robots, 3), proximity (worlds, robots, 9), wheels (worlds, robots, 2). The PyBullet
+world (`pybullet_world.PyBulletWorld`) is one arena of it with Bullet's contacts in place of
+the projection: it runs this class's drive (`actuate`), sensor read, odometry and pose draws
+and `track`s Bullet's poses. The two agree statistically (tests/world/test_agreement.py), not
+bit for bit: contacts differ, and each world has its own random streams.
 
 Model:
 - Arena: square of side `config.arena_size` centred on 0; walls' inner faces at +-half_size.
@@ -78,12 +78,18 @@ class BatchWorld:
     """`worlds` independent arenas of `config.robots` robots each, stepped together.
 
     The calls are those of `interface.World` with a leading worlds dimension. Randomness
-    (all from `seed`): poses from `generator(seed, "batch.pose")`, sensor noise from
-    `generator(seed, "batch.sensor")`, slip from `generator(seed, "batch.slip")`; the same
-    seed, config, worlds and sequence of calls give bit-identical results.
+    (all from `seed`): poses from `generator(seed, f"{streams}.pose")`, sensor noise from
+    `generator(seed, f"{streams}.sensor")`, slip from `generator(seed, f"{streams}.slip")`;
+    the same seed, config, worlds and sequence of calls give bit-identical results.
+
+    An outside physics engine can drive the model in place of its own motion: `actuate`
+    gives a step's realised wheel speeds, the engine moves the bodies, and `track` takes
+    their new poses; reads, odometry and pose draws are then this model's (the PyBullet
+    world is one arena driven so, with Bullet's contacts).
     """
 
-    def __init__(self, config: WorldConfig, worlds: int, seed: int) -> None:
+    def __init__(self, config: WorldConfig, worlds: int, seed: int, *,
+                 streams: str = "batch") -> None:
         """Make the arenas and give every robot a random valid pose (always, even when
         `config.randomise_poses` is false, so that a fresh world is valid)."""
         if isinstance(worlds, bool) or not isinstance(worlds, (int, np.integer)) or worlds < 1:
@@ -92,9 +98,9 @@ class BatchWorld:
         self.worlds = int(worlds)
         self.robots = config.robots
         self.seed = int(seed)
-        self._pose_rng = generator(self.seed, "batch.pose")
-        self._sensor_rng = generator(self.seed, "batch.sensor")
-        self._slip_rng = generator(self.seed, "batch.slip")
+        self._pose_rng = generator(self.seed, f"{streams}.pose")
+        self._sensor_rng = generator(self.seed, f"{streams}.sensor")
+        self._slip_rng = generator(self.seed, f"{streams}.slip")
         self._step_count = 0
 
         w, n = self.worlds, self.robots
@@ -137,10 +143,28 @@ class BatchWorld:
         (-pi, pi]."""
         return np.moveaxis(self._pose, 0, -1).copy()
 
-    def set_poses(self, poses: np.ndarray) -> None:
-        """Place the robots at `poses` (worlds, robots, 3) exactly; headings are wrapped to
-        (-pi, pi]. No validity check: overlapping poses are the caller's business (the next
+    def set_poses(self, poses: np.ndarray, which: np.ndarray | None = None) -> None:
+        """Place the robots at `poses` (worlds, robots, 3) exactly, at rest and with no
+        command pending; headings are wrapped to (-pi, pi]. With `which` (worlds, robots),
+        only the robots where it is true (the others keep their poses, speeds and pending
+        commands). No validity check: overlapping poses are the caller's business (the next
         step() separates them)."""
+        p = self._checked_poses(poses)
+        mask = (np.ones((self.worlds, self.robots), dtype=bool) if which is None
+                else np.asarray(which, dtype=bool))
+        if mask.shape != (self.worlds, self.robots):
+            raise ValueError(
+                f"which has shape {mask.shape}; expected ({self.worlds}, {self.robots})")
+        self._a.speed[mask] = 0.0  # placed at rest
+        self._a.pending[:, mask] = 0.0
+        self._set_state(np.where(mask[..., None], p, np.moveaxis(self._pose, 0, -1)))
+
+    def track(self, poses: np.ndarray) -> None:
+        """Take the poses (worlds, robots, 3) an outside physics engine moved the bodies to
+        after `actuate`: realised speeds and pending commands stay (see the class)."""
+        self._set_state(self._checked_poses(poses))
+
+    def _checked_poses(self, poses: np.ndarray) -> np.ndarray:
         p = np.asarray(poses, dtype=np.float64)
         if p.shape != (self.worlds, self.robots, 3):
             raise ValueError(
@@ -148,11 +172,12 @@ class BatchWorld:
             )
         if not np.all(np.isfinite(p)):
             raise ValueError("poses must be finite")
+        return p
+
+    def _set_state(self, p: np.ndarray) -> None:
         self._x[...] = p[..., 0]
         self._y[...] = p[..., 1]
         self._th[...] = p[..., 2]
-        self._a.speed.fill(0.0)  # placed at rest
-        self._a.pending.fill(0.0)
         _wrap(self._th)
         np.cos(self._th, out=self._c)
         np.sin(self._th, out=self._s)
@@ -197,6 +222,18 @@ class BatchWorld:
         out[out > sensor.MAX_RANGE] = np.inf
         return out
 
+    def read_distances(self, distances: np.ndarray) -> np.ndarray:
+        """The proximities (worlds, robots, 9) of given beam distances (m, >= 0, inf
+        allowed), through the sensor's response and with this world's noise draws, as
+        `proximity` reads its own beams (for beams cast by an outside engine). Counts as
+        the state's reading: `proximity` returns it until the next step or pose change."""
+        d = np.asarray(distances, dtype=np.float64)
+        if d.shape != self._a.dist.shape:
+            raise ValueError(f"distances have shape {d.shape}; expected {self._a.dist.shape}")
+        np.copyto(self._a.dist, d)
+        self._read(cast=False)
+        return self._reading.copy()
+
     def proximity(self, out: np.ndarray | None = None) -> np.ndarray:
         """The nine normalised proximities of each robot, float64 (worlds, robots, 9) in
         [0, 1], ordered ds0..ds8: `sensor.proximity_from_distance` of the beam distances,
@@ -212,6 +249,10 @@ class BatchWorld:
         np.copyto(out, self._reading)
         return out
 
+    def has_reading(self) -> bool:
+        """Whether the current state has been read: `proximity` would draw nothing."""
+        return self._reading_valid
+
     def step(self, wheels: np.ndarray) -> None:
         """Advance one control period with normalised wheel speeds (worlds, robots, 2)
         (left, right).
@@ -224,6 +265,22 @@ class BatchWorld:
         `config.actuation_delay = d` the step drives the commands given d steps earlier
         (zeros for a robot placed since) and keeps these for later.
         """
+        batch_step.step(self._a, self._k, 0, self._command(wheels))
+        self._step_count += 1
+        self._reading_valid = False
+
+    def actuate(self, wheels: np.ndarray) -> np.ndarray:
+        """`step`'s drive without its motion, for an outside physics engine: the realised
+        normalised wheel speeds (worlds, robots, 2) of these commands (delay, clipping, slip,
+        torque limit; the same draws as `step`). The engine moves the bodies by them for one
+        control period, then calls `track` with the poses they reached."""
+        batch_step.actuate(self._a, self._k, 0, self._command(wheels))
+        self._step_count += 1
+        self._reading_valid = False
+        return self._a.wheels.copy()
+
+    def _command(self, wheels: np.ndarray) -> np.ndarray:
+        """The commands of a step, checked; draws its slip and remembers the state before."""
         cmd = np.ascontiguousarray(wheels, dtype=np.float64)
         if cmd.shape != (self.worlds, self.robots, 2):
             raise ValueError(
@@ -234,9 +291,7 @@ class BatchWorld:
             self._slip_rng.random(out=a.slip)
         self._before[:2] = self._pose[:2]  # x, y
         self._before[2:] = self._cs
-        batch_step.step(a, self._k, 0, cmd)
-        self._step_count += 1
-        self._reading_valid = False
+        return cmd
 
     def realised_speed(self) -> np.ndarray:
         """Each robot's forward speed over the last step, from its motion, normalised like
@@ -264,13 +319,14 @@ class BatchWorld:
         kernels.beam_distances(a.x, a.y, a.c, a.s, a.cos_a, a.sin_a, k.half_size, k.radius,
                                k.sensor_radius, a.dist, reach)
 
-    def _read(self) -> None:
-        """Fill the cached reading for the current state (`batch_step.read_beams`): with
-        sensor noise, one standard normal drawn for each beam that ends within NOISE_CUTOFF
-        (about 40% of beams with 4 robots), in (world, robot, beam) order; the others read
-        0."""
+    def _read(self, cast: bool = True) -> None:
+        """Fill the cached reading for the current state (`batch_step.read_beams`) from its
+        beams (or, not ``cast``, the distances already in the scratch): with sensor noise,
+        one standard normal drawn for each beam that ends within NOISE_CUTOFF (about 40% of
+        beams with 4 robots), in (world, robot, beam) order; the others read 0."""
         a = self._a
-        self._beams(READ_REACH)  # no beam reads anything beyond it
+        if cast:
+            self._beams(READ_REACH)  # no beam reads anything beyond it
         if self._k.noise:
             near = np.count_nonzero(a.dist < NOISE_CUTOFF)
             if near:

@@ -271,10 +271,10 @@ def advance(x: np.ndarray, y: np.ndarray, th: np.ndarray, c: np.ndarray, s: np.n
 def realised_speeds(x: np.ndarray, y: np.ndarray, before: np.ndarray, turn: np.ndarray,
                     period: float, max_speed: float, out: np.ndarray) -> None:
     """out (worlds, robots) <- each robot's normalised forward speed over the last control
-    period from its motion: `sim_server.world.odometry.realised_speed` (the same formula,
-    compiled for the batch engine (`batch_step`); the PyBullet world uses that one and does not
-    import numba). ``before`` (4, worlds, robots): x, y, cos, sin before the period; ``turn``
-    its heading change (rad)."""
+    period from its motion (both worlds: `BatchWorld.realised_speed`): the displacement
+    along the period's mid heading over the chord factor of the arc, sin(turn/2) / (turn/2),
+    so that free motion gives back its speed exactly (to rounding). ``before`` (4, worlds,
+    robots): x, y, cos, sin before the period; ``turn`` its heading change (rad)."""
     worlds, n = x.shape
     for w in range(worlds):
         for i in range(n):

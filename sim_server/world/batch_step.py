@@ -1,13 +1,15 @@
 """The batch engine's control step and sensor read: the one definition of both.
 
-`step` (actuation: delay, non-finite commands, clipping, slip, the torque limit; then the
+`step` (`actuate`: delay, non-finite commands, clipping, slip, the torque limit; then the
 motion of `batch_kernels.advance`) and `read` (the beams of `batch_kernels.beam_distances`
 through the sensor's response and noise, `batch_kernels.noisy_reading`) are numba functions
 over an `Arrays` of state and random buffers and the `Constants` of one `WorldConfig`. Two
 faces call them and nothing else steps the model:
 
 - `BatchWorld` (`batch.py`): arenas of one seed, stepped from Python a control period at a
-  time; it draws each step's slip uniforms and each read's sensor normals as it goes.
+  time; it draws each step's slip uniforms and each read's sensor normals as it goes. The
+  PyBullet world is one of its arenas, driven by `actuate` (the step without its motion:
+  Bullet moves the bodies) and read by `read_beams`.
 - `swarm_batch.stacked.StackedWorlds`: blocks of arenas, each with the streams of its own
   `BatchWorld`, stepped inside a learner's compiled loop; it draws a whole episode's random
   numbers in advance, in the order `BatchWorld` would draw them.
@@ -43,8 +45,8 @@ from swarm_common import jitcache
 jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = ["BEAMS", "CONTACT_ITERATIONS", "CONTACT_TOLERANCE", "NOISE_CUTOFF", "READ_REACH",
-           "Arrays", "Constants", "arrays", "commanded", "constants", "read", "read_beams",
-           "step"]
+           "Arrays", "Constants", "actuate", "arrays", "commanded", "constants", "read",
+           "read_beams", "step"]
 
 BEAMS = KHEPERA.sensors
 # Beams ending at or beyond this distance (m) read 0 with sensor noise on, without a draw. The
@@ -214,15 +216,15 @@ def read(a: Arrays, k: Constants, out: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
-def step(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
-    """One control period with normalised wheel commands (W, n, 2) (left, right); ``t``: the
-    step's index in each block's slip uniforms.
+def actuate(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
+    """``a.wheels`` <- the realised wheel speeds of normalised commands (W, n, 2) (left,
+    right); ``t``: the step's index in each block's slip uniforms.
 
     Each wheel: with an actuation delay d the command given d steps earlier is driven (and
     this one kept); a non-finite one counts as 0; clipped to [-1, 1]; with wheel slip s
     times 1 - s + 2 s u for its uniform u; with the torque limit, the realised speed moves
-    from the last step's towards it by at most ``k.speed_limit``. Then `advance` moves the
-    bodies by the realised speeds (``a.wheels``)."""
+    from the last step's towards it by at most ``k.speed_limit``. The drive of both worlds:
+    `step` moves the bodies by these speeds, the PyBullet world gives them to Bullet."""
     robots = a.x.shape[1]
     delay = a.pending.shape[0]
     due = a.due[0]
@@ -249,6 +251,15 @@ def step(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
                     a.wheels[w, i, j] = v
     if delay:
         a.due[0] = (due + 1) % delay
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", forceinline=True)
+def step(a: Arrays, k: Constants, t: int, command: np.ndarray) -> None:
+    """One control period with normalised wheel commands (W, n, 2) (left, right); ``t``: the
+    step's index in each block's slip uniforms: `actuate`, then `advance` moves the bodies
+    by the realised speeds (``a.wheels``)."""
+    actuate(a, k, t, command)
+    robots = a.x.shape[1]
     if k.odometry:
         turn_scale = k.max_speed / k.separation * k.period
         for w in range(a.x.shape[0]):

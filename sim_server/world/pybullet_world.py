@@ -17,13 +17,21 @@ free robot follows the wheel model exactly (straight lines and arcs alike). Cont
 before bodies touch (speculative contacts, see `_contact_threshold_factor`), so nothing ever
 sinks into anything by more than Bullet's ~10-30 um slop.
 
+Everything but the contacts is the batch engine's model, run on one arena: the world keeps a
+one-arena `batch.BatchWorld` whose `actuate` gives each step's realised wheel speeds (delay,
+clipping, slip, torque limit) and which `track`s the poses Bullet reaches. Its pose draws,
+its sensor read (beams, lookup-table response and noise) and its odometry are then the
+PyBullet world's, with the same arithmetic and draw order as the batch engine's, from this
+world's own streams.
+
 Sensors: each of the 9 IR beams is a ray in the sensor plane (z = 0.027 m) from the mounting
-point on the body surface, pointing radially out. By default the ray distances are computed in
-closed form against the very geometry Bullet simulates (the walls' inner planes, the other
-robots' circles), which is exact to rounding and faster than Bullet's ray test: Bullet casts
-rays against curved convex shapes with GJK, to within 0.6 mm head-on and 5 mm near grazing, and
-misses an obstacle that already covers the ray's origin. `ray_test="bullet"` uses one
-`rayTestBatch` call for all robots instead (kept as a cross-check; see `ray_distances`).
+point on the body surface, pointing radially out. By default the ray distances are the batch
+engine's closed form against the very geometry Bullet simulates (the walls' inner planes, the
+other robots' circles), which is exact to rounding and faster than Bullet's ray test: Bullet
+casts rays against curved convex shapes with GJK, to within 0.6 mm head-on and 5 mm near
+grazing, and misses an obstacle that already covers the ray's origin. `ray_test="bullet"`
+uses one `rayTestBatch` call for all robots instead (kept as a cross-check; see
+`ray_distances`), read through the same response and noise.
 """
 
 from __future__ import annotations
@@ -36,10 +44,9 @@ import numpy as np
 import pybullet as pb
 
 from sim_server.world import sensor
+from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from sim_server.world.khepera import KHEPERA
-from sim_server.world.odometry import realised_speed
-from swarm_common.rng import generator
 
 __all__ = ["RAY_EPSILON", "WALL_HEIGHT", "WALL_THICKNESS", "PyBulletWorld"]
 
@@ -49,7 +56,6 @@ WALL_THICKNESS = 0.05  # m: far more than a robot moves in one physics substep (
 # far outside the body surface anyway so that rounding never puts the origin inside it; the
 # distance reported is still measured from the surface.
 RAY_EPSILON = 1e-6  # m
-_MAX_POSE_ATTEMPTS = 100_000
 # Contacts may nudge a robot out of its plane by rounding-sized amounts; beyond this it is reset.
 _UPRIGHT_TOLERANCE = 1e-9
 # The robot's collision shape: a vertical capsule whose cylindrical part is the body (radius
@@ -66,8 +72,9 @@ class PyBulletWorld:
     """One arena with `config.robots` Khepera III robots; implements `interface.World`.
 
     Randomness (all from `seed`): slip from `generator(seed, "world.slip")`, sensor noise from
-    `generator(seed, "world.sensor")`, poses from `generator(seed, "world.pose")`. The same
-    seed, config and sequence of calls give bit-identical results.
+    `generator(seed, "world.sensor")`, poses from `generator(seed, "world.pose")`, drawn as
+    the batch engine draws them (its model is this world's; see the module). The same seed,
+    config and sequence of calls give bit-identical results.
 
     The world owns a private PyBullet DIRECT client; call `close()` (or use it as a context
     manager) to release it.
@@ -89,31 +96,20 @@ class PyBulletWorld:
         self.ray_test = ray_test
         n = config.robots
         self._n = n
-        self._slip_rng = generator(self.seed, "world.slip")
-        self._sensor_rng = generator(self.seed, "world.sensor")
-        self._pose_rng = generator(self.seed, "world.pose")
+        # The model (drive, sensors, odometry, pose draws) of this one arena; its state is
+        # Bullet's, taken after every step (`_read_poses`).
+        self._model = BatchWorld(config, 1, self.seed, streams="world")
 
         self._radius = KHEPERA.body_radius
         self._z = 0.5 * KHEPERA.body_height
         self._max_speed = KHEPERA.max_speed
         self._separation = KHEPERA.wheel_separation
         self._dt = config.control_period / config.physics_substeps
-        self._speeds = [[0.0, 0.0] for _ in range(n)]  # realised, for wheel_acceleration
-        # Commands not yet applied (`config.actuation_delay`), oldest first, each (robots, 2).
-        self._pending = [[[0.0, 0.0] for _ in range(n)] for _ in range(config.actuation_delay)]
-        # Poses before the last step (a second buffer, swapped with the pose cache each step)
-        # and its turn rates (rad/s), for `realised_speed`.
-        self._before = np.full((n, 3), np.nan)
-        self._omegas: list[float] = [0.0] * n
         self._angles = KHEPERA.sensor_angles  # (9,)
         self._step_count = 0
-        # Ground truth (robots, 3), refreshed once per control step from Bullet, and the same
-        # as complex numbers for the ray casting: centres x + iy and headings exp(i theta).
-        self._poses = np.zeros((n, 3), dtype=np.float64)
-        self._centres = np.zeros(n, dtype=np.complex128)
-        self._units = np.ones(n, dtype=np.complex128)
+        # Ground truth (robots, 3), refreshed once per control step from Bullet.
+        self._poses = self._model.poses()[0]
         self._sensor_units = np.exp(1j * self._angles)  # (9,)
-        self._reading: np.ndarray | None = None  # cached proximity of the current state
 
         self._client = pb.connect(pb.DIRECT)
         if self._client < 0:
@@ -123,7 +119,7 @@ class PyBulletWorld:
         except BaseException:
             pb.disconnect(physicsClientId=self._client)
             raise
-        self._sample_poses(np.ones(n, dtype=bool))
+        self._place_from_model(np.ones(n, dtype=bool))  # the model's first poses
 
     # ----------------------------------------------------------------------------- building
 
@@ -199,12 +195,6 @@ class PyBulletWorld:
                 physicsClientId=cid,
             )
             self._bodies.append(body)
-        # R^2 per (robot j, beam of robot i), -1 where i == j: a beam never hits its own body.
-        m = self._sensor_units.size
-        r2 = np.full((self._n, self._n * m), self._radius * self._radius)
-        for j in range(self._n):
-            r2[j, j * m : (j + 1) * m] = -1.0
-        self._circle_r2 = r2
 
     # ----------------------------------------------------------------------------- protocol
 
@@ -230,11 +220,8 @@ class PyBulletWorld:
             raise ValueError(f"poses have shape {p.shape}; expected ({self._n}, 3)")
         if not np.all(np.isfinite(p)):
             raise ValueError("poses must be finite")
-        p = p.copy()
-        p[:, 2] = _wrap(p[:, 2])
-        for i in range(self._n):
-            self._place(i, p[i])
-        self._set_pose_cache(p)
+        self._model.set_poses(p[None])
+        self._place_from_model(np.ones(self._n, dtype=bool))
 
     def place_robot(self, robot: int, pose: np.ndarray) -> None:
         """Place robot `robot` at `pose` (x, y, heading) exactly, at rest; the others stay
@@ -242,11 +229,12 @@ class PyBulletWorld:
         p = np.asarray(pose, dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"pose {p.tolist()}: expected three finite numbers x, y, heading")
+        which = np.zeros(self._n, dtype=bool)
+        which[robot] = True
         poses = self._poses.copy()
         poses[robot] = p
-        poses[robot, 2] = _wrap(p[2:3])[0]
-        self._place(robot, poses[robot])
-        self._set_pose_cache(poses)
+        self._model.set_poses(poses[None], which[None])
+        self._place_from_model(which)
 
     def randomise_poses(self, which: np.ndarray | None = None) -> None:
         """Give the robots where `which` (robots,) is true (all if None) a random valid pose:
@@ -265,25 +253,20 @@ class PyBulletWorld:
             if mask.shape != (self._n,):
                 raise ValueError(f"which has shape {mask.shape}; expected ({self._n},)")
         if mask.any():
-            self._sample_poses(mask)
+            self._model.randomise_poses(mask[None])
+            self._place_from_model(mask)
 
     def proximity(self) -> np.ndarray:
         """The nine normalised proximities of each robot, float64 (robots, 9) in [0, 1],
-        ordered ds0..ds8: `sensor.proximity_from_distance` of the beam distances, noisy when
-        `config.sensor_noise`.
+        ordered ds0..ds8: the beam distances through the sensor's lookup-table response,
+        noisy when `config.sensor_noise` (the batch engine's read, `BatchWorld.proximity`).
 
         One reading per state: repeated calls without a step (or pose change) in between return
         the same values and draw no new noise.
         """
-        if self._reading is None:
-            rng = self._sensor_rng if self.config.sensor_noise else None
-            # Beyond MAX_RANGE the response is that of inf: no need to mark misses.
-            if self.ray_test == "analytic":
-                d = self._analytic_distances()
-            else:
-                d = self._bullet_distances()
-            self._reading = sensor.proximity_from_distance(d, rng)
-        return self._reading.copy()
+        if self.ray_test == "analytic" or self._model.has_reading():
+            return self._model.proximity()[0]
+        return self._model.read_distances(self._bullet_distances()[None])[0]
 
     def step(self, wheels: np.ndarray) -> None:
         """Advance one control period with normalised wheel speeds (robots, 2) (left, right).
@@ -299,31 +282,15 @@ class PyBulletWorld:
         w = np.asarray(wheels, dtype=np.float64)
         if w.shape != (self._n, 2):
             raise ValueError(f"wheels have shape {w.shape}; expected ({self._n}, 2)")
-        if self._pending:
-            self._pending.append(w.tolist())
-            w = np.asarray(self._pending.pop(0), dtype=np.float64)
-        slip = self.config.wheel_slip
-        if slip > 0.0:
-            factors = self._slip_rng.uniform(1.0 - slip, 1.0 + slip, size=w.shape).tolist()
-        else:
-            factors = [[1.0, 1.0]] * self._n
+        realised = self._model.actuate(w[None])[0].tolist()
         # Scalar Python maths: for a handful of robots it is several times faster than numpy.
         dt = self._dt
         half_v = 0.5 * self._max_speed
         turn = self._max_speed / self._separation
-        limit = self.config.speed_change_limit
         chords = []  # linear speed along the chord of each substep's arc, m/s
         omegas = []  # rad/s
         starts = []  # heading at the middle of the first substep
-        for (left, right), (slip_l, slip_r), heading, realised in zip(
-            w.tolist(), factors, self._poses[:, 2].tolist(), self._speeds, strict=True
-        ):
-            left = slip_l * (left if -1.0 <= left <= 1.0 else _clip_speed(left))
-            right = slip_r * (right if -1.0 <= right <= 1.0 else _clip_speed(right))
-            if limit < math.inf:  # torque-limited motors: the speed moves towards the command
-                left = realised[0] + min(max(left - realised[0], -limit), limit)
-                right = realised[1] + min(max(right - realised[1], -limit), limit)
-                realised[0], realised[1] = left, right
+        for (left, right), heading in zip(realised, self._poses[:, 2].tolist(), strict=True):
             v = half_v * (left + right)
             om = turn * (right - left)
             half_turn = 0.5 * om * dt
@@ -348,10 +315,7 @@ class PyBulletWorld:
                 )
             step_simulation(cid)
         self._step_count += 1
-        self._before, self._poses = self._poses, self._before  # _read_poses fills every row
-        self._omegas = omegas
         self._read_poses()
-        self._reading = None
 
     def realised_speed(self) -> np.ndarray:
         """Each robot's forward speed over the last step, from its motion, normalised like
@@ -359,11 +323,7 @@ class PyBulletWorld:
         moved (encoders of wheels that do not slip on the floor). A free robot's is its
         realised command's (slip, torque limit and delay included); one blocked by an
         obstacle reads only what it achieved. NaN before the first step."""
-        b = self._before
-        return realised_speed(self._poses[:, 0] - b[:, 0], self._poses[:, 1] - b[:, 1],
-                              np.cos(b[:, 2]), np.sin(b[:, 2]),
-                              np.asarray(self._omegas) * self.config.control_period,
-                              self.config.control_period)
+        return self._model.realised_speed()[0]
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
@@ -406,46 +366,17 @@ class PyBulletWorld:
         """
         method = self.ray_test if method is None else method
         if method == "analytic":
-            d = self._analytic_distances()
-            return np.where(d <= sensor.MAX_RANGE, d, np.inf)
+            return self._model.distances()[0]
         if method == "bullet":
             return self._bullet_distances()
         raise ValueError(f"method = {method!r}: expected 'analytic' or 'bullet'")
 
     def _beams(self) -> tuple[np.ndarray, np.ndarray]:
         """Beam origins and unit directions as complex numbers x + iy, each (robots, 9)."""
-        d = self._units[:, None] * self._sensor_units[None, :]
-        o = self._centres[:, None] + KHEPERA.sensor_radius * d
+        p = self._poses
+        d = np.exp(1j * p[:, 2:3]) * self._sensor_units[None, :]
+        o = (p[:, 0:1] + 1j * p[:, 1:2]) + KHEPERA.sensor_radius * d
         return o, d
-
-    def _analytic_distances(self) -> np.ndarray:
-        """Exact beam distances (robots, 9), >= 0, not limited to MAX_RANGE."""
-        n = self._n
-        # All beams of all robots in one flat axis: origins o and unit directions d as x + iy.
-        d = (self._units[:, None] * self._sensor_units[None, :]).ravel()
-        o = np.repeat(self._centres, self._sensor_units.size) + KHEPERA.sensor_radius * d
-        # Walls, x and y at once on the interleaved float views: a beam leaves the (convex)
-        # arena through the wall plane it points to, at t = (+-h - o) / d. A zero component
-        # keeps its sign on the denominator and gives a huge t instead of a division by zero.
-        dv = d.view(np.float64)
-        ov = o.view(np.float64)
-        t_axis = (np.copysign(self.config.half_size, dv) - ov) / (dv + np.copysign(1e-300, dv))
-        t = np.minimum(t_axis[0::2], t_axis[1::2])
-        if n > 1:
-            # Beam against robot j's circle, (robots j, beams): in the beam's frame (rotate by
-            # conj(d)) the origin is at along = b, across = e from the centre; the ray meets
-            # the circle iff |e| <= R, first at t = -b - sqrt(R^2 - e^2), and not at all if the
-            # circle is behind the origin (far intersection -b + sqrt(...) < 0).
-            q = (o[None, :] - self._centres[:, None]) * d.conj()[None, :]
-            b = q.real
-            e = q.imag
-            disc = self._circle_r2 - e * e  # R^2 is -1 against the beam's own body: no hit
-            root = np.sqrt(np.maximum(disc, 0.0))
-            key = np.where((disc >= 0.0) & (root >= b), b + root, -np.inf)
-            # Nearest hit over robots = -max(b + root); an origin inside a circle gives < 0.
-            t = np.minimum(t, -key.max(axis=0))
-        # An obstacle covering the mounting point (touching or penetrating) reads 0.
-        return np.maximum(t, 0.0).reshape(n, -1)
 
     def _bullet_distances(self) -> np.ndarray:
         o, d = self._beams()
@@ -470,26 +401,26 @@ class PyBulletWorld:
 
     # ----------------------------------------------------------------------------- poses
 
-    def _place(self, i: int, pose: np.ndarray) -> None:
+    def _place_from_model(self, which: np.ndarray) -> None:
+        """Put the bodies of the robots where `which` (robots,) is true at the model's poses,
+        at rest (the model has placed them at rest too)."""
         cid = self._client
-        body = self._bodies[i]
-        half = 0.5 * float(pose[2])
-        pb.resetBasePositionAndOrientation(
-            body, (float(pose[0]), float(pose[1]), self._z),
-            (0.0, 0.0, math.sin(half), math.cos(half)), physicsClientId=cid,
-        )
-        pb.resetBaseVelocity(body, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), physicsClientId=cid)
-        self._speeds[i] = [0.0, 0.0]  # placed at rest
-        for pending in self._pending:
-            pending[i] = [0.0, 0.0]
+        self._poses = self._model.poses()[0]
+        for i in np.flatnonzero(which):
+            x, y, heading = self._poses[i].tolist()
+            half = 0.5 * heading
+            pb.resetBasePositionAndOrientation(
+                self._bodies[i], (x, y, self._z), (0.0, 0.0, math.sin(half), math.cos(half)),
+                physicsClientId=cid,
+            )
+            pb.resetBaseVelocity(self._bodies[i], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                 physicsClientId=cid)
 
     def _read_poses(self) -> None:
         """Refresh the pose cache from Bullet; put robots back on their plane, upright, if
         contacts moved them off it by more than rounding."""
         cid = self._client
-        out = self._poses
-        centres = self._centres
-        units = self._units
+        out = np.empty((self._n, 3))
         tol = _UPRIGHT_TOLERANCE
         get_pose = pb.getBasePositionAndOrientation
         for i, body in enumerate(self._bodies):
@@ -500,55 +431,14 @@ class PyBulletWorld:
             out[i, 0] = x
             out[i, 1] = y
             out[i, 2] = yaw
-            centres[i] = complex(x, y)
-            units[i] = complex(math.cos(yaw), math.sin(yaw))
             if abs(z - self._z) > tol or abs(qx) > tol or abs(qy) > tol:
                 half = 0.5 * yaw
                 pb.resetBasePositionAndOrientation(
                     body, (x, y, self._z), (0.0, 0.0, math.sin(half), math.cos(half)),
                     physicsClientId=cid,
                 )
-
-    def _sample_poses(self, mask: np.ndarray) -> None:
-        """Rejection-sample valid poses for the robots in `mask`, in index order."""
-        cfg = self.config
-        clearance = cfg.pose_clearance
-        limit = cfg.half_size - self._radius - clearance
-        min_sq = (2.0 * self._radius + clearance) ** 2
-        rng = self._pose_rng
-        poses = self._poses.copy()
-        fixed = [i for i in range(self._n) if not mask[i]]
-        obstacles = [poses[i, :2] for i in fixed]
-        for i in np.flatnonzero(mask):
-            for _ in range(_MAX_POSE_ATTEMPTS):
-                x, y = rng.uniform(-limit, limit, size=2)
-                if all((x - o[0]) ** 2 + (y - o[1]) ** 2 >= min_sq for o in obstacles):
-                    break
-            else:
-                raise RuntimeError(
-                    f"no free pose for robot {i} after {_MAX_POSE_ATTEMPTS} attempts; "
-                    "use fewer robots, a larger arena_size or a smaller pose_clearance"
-                )
-            heading = rng.uniform(-math.pi, math.pi)
-            poses[i] = (x, y, heading)
-            obstacles.append(poses[i, :2])
-        poses[:, 2] = _wrap(poses[:, 2])
-        for i in np.flatnonzero(mask):
-            self._place(int(i), poses[i])
-        self._set_pose_cache(poses)
-
-    def _set_pose_cache(self, poses: np.ndarray) -> None:
-        self._poses = poses
-        self._centres = poses[:, 0] + 1j * poses[:, 1]
-        self._units = np.exp(1j * poses[:, 2])
-        self._reading = None
-
-
-def _clip_speed(speed: float) -> float:
-    """A normalised wheel speed outside [-1, 1] or non-finite, made valid (non-finite -> 0)."""
-    if not math.isfinite(speed):
-        return 0.0
-    return 1.0 if speed > 1.0 else -1.0
+        self._poses = out
+        self._model.track(out[None])
 
 
 def _contact_threshold_factor(dt: float, slip: float) -> float:
@@ -568,9 +458,3 @@ def _contact_threshold_factor(dt: float, slip: float) -> float:
     bounding_radius = math.hypot(r, r, r + 0.5 * KHEPERA.body_height)
     closing = 2.0 * KHEPERA.max_speed * (1.0 + slip) * dt
     return max(0.02, 1.25 * closing / bounding_radius)
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    wrapped = np.mod(angle + math.pi, 2.0 * math.pi) - math.pi  # [-pi, pi)
-    return np.where(wrapped <= -math.pi, math.pi, wrapped)
