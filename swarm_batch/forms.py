@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot_agent.core.batched import BatchedRuns, BatchJob
+from robot_agent.core.learner import BatchedRuns, BatchJob
 from sim_server.world.config import WorldConfig
 from swarm_batch.rows import ROW_BY_KEY, Settings
 from swarm_batch.tasks import run_row

@@ -19,7 +19,7 @@ stream of robot i's agent in a ROS run with ``--seed seed + r``; the engine from
 `BatchJob` is what the leaderboard asks of a learner on the batch engine, and `BatchedRuns`
 what it gets back, from the learner's batched form (`LearnerSpec.batched`) or, without one,
 from `run_generic` here. `summarise` turns every Evaluation of a batch of runs into a
-`BatchedRuns`, with the learner's own kind of curve (`LearnerSpec.curve`): "mean", the mean
+`BatchedRuns`, with the learner's own kind of curve (`Scoring.curve`): "mean", the mean
 fitness of the learning evaluations against evaluation time per robot; "shared-best", the
 best value shared so far after each iteration (PSO's swarm best, Fig. 3).
 """
@@ -31,9 +31,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot_agent.core.batched import BatchedRuns, BatchJob
 from robot_agent.core.learner import (
     AgentContext,
+    BatchedRuns,
+    BatchJob,
     EvaluationResult,
     FinalPerformance,
     LearnerSpec,
@@ -129,13 +130,13 @@ def run_learner(spec: LearnerSpec, settings: object, config: WorldConfig, runs: 
         step += 1
     world.close()
     expected = [[int(a.total_evaluations) for a in row] for row in learners]
-    finals = [spec.final(evaluations[r], settings, expected[r]) for r in range(runs)]
+    finals = [spec.scoring.final(evaluations[r], settings, expected[r]) for r in range(runs)]
     return GenericResult(evaluations, finals, step, shared_of)
 
 
 def _mean_curve(spec: LearnerSpec, result: GenericResult, t_e: float,
                 window: int) -> tuple[np.ndarray, np.ndarray]:
-    learning = set(spec.learning_kinds)
+    learning = set(spec.scoring.learning_kinds)
     per_run_robot = [[e.fitness for e in evs if not learning or e.kind in learning]
                      for run in result.evaluations for evs in run]
     n = min((len(v) for v in per_run_robot), default=0)
@@ -147,7 +148,7 @@ def _mean_curve(spec: LearnerSpec, result: GenericResult, t_e: float,
 
 def _shared_best_curve(spec: LearnerSpec, result: GenericResult,
                        t_e: float) -> tuple[np.ndarray, np.ndarray]:
-    learning = set(spec.learning_kinds)
+    learning = set(spec.scoring.learning_kinds)
     xs, ys = [], []
     for run, bests in zip(result.evaluations, result.shared, strict=True):
         per_iteration: dict[int, dict[int, float]] = {}
@@ -178,7 +179,7 @@ def summarise(spec: LearnerSpec, result: GenericResult, evaluation_steps: int, h
     the budget, the evaluations of the busiest robot. Time: `evaluation_steps` x `period`
     (default: the default world's control period) per evaluation."""
     t_e = evaluation_steps * (WorldConfig().control_period if period is None else period)
-    if spec.curve == "shared-best" and result.shared and any(result.shared):
+    if spec.scoring.curve == "shared-best" and result.shared and any(result.shared):
         t, y = _shared_best_curve(spec, result, t_e)
     else:
         t, y = _mean_curve(spec, result, t_e, window)

@@ -68,8 +68,8 @@ def _list(args: argparse.Namespace) -> int:
         if args.brief:
             continue
         channels = spec.channels(spec.settings())
-        print(f"  curve: {spec.curve}; exchange channels: {channels or 'none'}; rescore: "
-              f"{spec.scoring or 'no'}; on the batch engine: {_batched(spec.batched)}")
+        print(f"  curve: {spec.scoring.curve}; exchange channels: {channels or 'none'}; rescore: "
+              f"{spec.scoring.rescore or 'no'}; on the batch engine: {_batched(spec.batched)}")
         print("  settings (--agent-set KEY=VALUE):")
         for f in field_specs(spec.settings):
             default = f.default if not isinstance(f.default, tuple) else list(f.default)

@@ -157,7 +157,7 @@ class Monitor:
         total = sum(self.expected[i] for i in self.robot_ids)
         sim = self.sim_time()
         rtf = sim / wall if wall > 0 else 0.0
-        if self.spec.curve == "shared-best":
+        if self.spec.scoring.curve == "shared-best":
             channels = self.spec.channels(self.settings)
             iterations = getattr(self.settings, "iterations", "?")
             finished = [t for t in sorted(self.bests) if len(self.bests[t]) == channels]
@@ -186,14 +186,14 @@ class Monitor:
         t_e = agent["evaluation_steps"] * world["control_period"]
         out: dict[str, Any] = {"algorithm": self.algorithm, "robots": self.robots,
                                "config": config}
-        if self.spec.curve == "shared-best":
+        if self.spec.scoring.curve == "shared-best":
             out["iterations"] = self._shared_best_curve(t_e)
             channels = self.spec.channels(self.settings)
             out["iterations_completed"] = sum(len(b) == channels for b in self.bests.values())
             best = [e for ev in self.evaluations for e in ev if e.kind == "final"]
             out["best_position"] = list(best[0].position) if best else []
         counts = [len(e) for e in self.evaluations]
-        if self.spec.curve == "mean":  # one row per evaluation index: the robots' fitness
+        if self.spec.scoring.curve == "mean":  # one row per evaluation index: the robots' fitness
             rows = []
             for k in range(max(counts, default=0)):
                 per = [float(ev[k].fitness) if k < len(ev) else None for ev in self.evaluations]
@@ -202,8 +202,8 @@ class Monitor:
                              "per_robot": per})
             out["episodes"] = rows
             out["episodes_completed"] = min(counts, default=0)
-        final = self.spec.final(self.evaluations, self.settings, self.expected)
-        per_robot = [self.spec.final([ev], self.settings, [n]).values
+        final = self.spec.scoring.final(self.evaluations, self.settings, self.expected)
+        per_robot = [self.spec.scoring.final([ev], self.settings, [n]).values
                      for ev, n in zip(self.evaluations, self.expected, strict=True)]
         values = final.values
         what = final.what + (f"; partial: {len(values)} of {final.expected_n}"

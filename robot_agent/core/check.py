@@ -63,6 +63,7 @@ from robot_agent.core.learner import (
     EvaluationResult,
     FinalPerformance,
     LearnerSpec,
+    Scoring,
     StepOutput,
     best_limits,
     best_problem,
@@ -96,7 +97,7 @@ CHECKPOINT_METHODS = ("at_safe_point", "safe_point_label", "last_reported",
                       "checkpoint_settings", "checkpoint_state", "restore_state")
 _SCALARS: tuple[type, ...] = (bool, int, float, str)
 _CURVES = ("mean", "shared-best")
-_SCORINGS = ("evaluation", "reward", "")
+_RESCORES = ("evaluation", "reward", "")
 
 
 # --- the report -------------------------------------------------------------------------------
@@ -352,17 +353,23 @@ def _check_declarations(spec: LearnerSpec, found: _Findings, load_batched: bool)
         found.add("spec.name", "name", "a non-empty str without spaces around it", _a(spec.name))
     if not isinstance(spec.summary, str):
         found.add("spec.summary", "summary", "a str", _a(spec.summary))
-    if spec.curve not in _CURVES:
-        found.add("spec.curve", "curve", f"one of {', '.join(map(repr, _CURVES))}",
-                  _short(spec.curve))
-    if spec.scoring not in _SCORINGS:
-        found.add("spec.scoring", "scoring", f"one of {', '.join(map(repr, _SCORINGS))}",
-                  _short(spec.scoring))
-    if not isinstance(spec.learning_kinds, tuple) or not all(
-            isinstance(k, str) and k for k in spec.learning_kinds):
-        found.add("spec.learning_kinds", "learning_kinds", "a tuple of non-empty str",
-                  _a(spec.learning_kinds))
-    for what in ("build", "final", "channels"):
+    scoring = spec.scoring
+    if not isinstance(scoring, Scoring):
+        found.add("spec.scoring", "scoring", "a Scoring", _a(scoring))
+        scoring = Scoring()
+    if scoring.curve not in _CURVES:
+        found.add("spec.scoring.curve", "scoring.curve",
+                  f"one of {', '.join(map(repr, _CURVES))}", _short(scoring.curve))
+    if scoring.rescore not in _RESCORES:
+        found.add("spec.scoring.rescore", "scoring.rescore",
+                  f"one of {', '.join(map(repr, _RESCORES))}", _short(scoring.rescore))
+    if not isinstance(scoring.learning_kinds, tuple) or not all(
+            isinstance(k, str) and k for k in scoring.learning_kinds):
+        found.add("spec.scoring.learning_kinds", "scoring.learning_kinds",
+                  "a tuple of non-empty str", _a(scoring.learning_kinds))
+    if not callable(scoring.final):
+        found.add("spec.scoring.final", "scoring.final", "a function", _a(scoring.final))
+    for what in ("build", "channels"):
         if not callable(getattr(spec, what)):
             found.add(f"spec.{what}", what, "a function", _a(getattr(spec, what)))
     if spec.batched is not None and load_batched:
@@ -405,13 +412,13 @@ def _check_channels(spec: LearnerSpec, settings: Any, learner: Any, sharing: boo
 
 def _check_final(spec: LearnerSpec, settings: Any, evaluations: list[EvaluationResult],
                  total: Any, found: _Findings) -> None:
-    """`spec.final` of a whole run's evaluations (its completeness only if the run reported
+    """`spec.scoring.final` of a whole run's evaluations (its completeness only if the run reported
     as many as `total_evaluations` said: else that is the violation)."""
     whole = "total_evaluations.count" not in found and "total_evaluations.more" not in found
     subject = "final(the run's evaluations)"
     expected = total if _is_int(total) else len(evaluations)
     try:
-        result = spec.final([evaluations], settings, [expected])
+        result = spec.scoring.final([evaluations], settings, [expected])
     except Exception as exc:
         found.add("final", subject, "a FinalPerformance", f"it raised {_why(exc)}")
         return
@@ -856,11 +863,11 @@ def _check_run(spec: LearnerSpec, settings: Any, seed: int, evaluation_steps: in
         _check_final(spec, settings, run.reported, total, found)
     _check_channels(spec, settings, learner, driver.sharing, found)
     kinds = {r.kind for r in run.reported}
-    unseen = [k for k in spec.learning_kinds if k not in kinds] if isinstance(
-        spec.learning_kinds, tuple) else []
+    learning = getattr(spec.scoring, "learning_kinds", ())
+    unseen = [k for k in learning if k not in kinds] if isinstance(learning, tuple) else []
     if unseen and done_at is not None:
-        report.notes.append(f"learning kind(s) {', '.join(unseen)} (learning_kinds) were never "
-                            f"reported in this run")
+        report.notes.append(f"learning kind(s) {', '.join(unseen)} (scoring.learning_kinds) "
+                            f"were never reported in this run")
     if spec.batched is not None:
         checks.append("batched form")
     return checks

@@ -43,6 +43,7 @@ from robot_agent.core.learner import (
     AgentContext,
     EvaluationResult,
     LearnerSpec,
+    Scoring,
     SharedBest,
     StepOutput,
     best_limits,
@@ -375,7 +376,8 @@ SPEC = LearnerSpec(
     name="pso",
     summary="distributed noise-resistant PSO of the 20 Braitenberg weights (the paper's "
             "Section III; ring neighbourhood, personal bests shared over ROS)",
-    settings=PsoSettings, build=_build, final=final_tests("the swarm's best on each robot"),
-    curve="shared-best", scoring="evaluation",
-    channels=lambda s: int(s.particles), learning_kinds=("candidate", "reevaluation"),
+    settings=PsoSettings, build=_build,
+    scoring=Scoring(final=final_tests("the swarm's best on each robot"), curve="shared-best",
+                    rescore="evaluation", learning_kinds=("candidate", "reevaluation")),
+    channels=lambda s: int(s.particles),
     batched="swarm_batch.forms:table4_pso")  # Table IV's CC row (the batch engine)

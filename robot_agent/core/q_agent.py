@@ -26,6 +26,7 @@ from robot_agent.core.learner import (
     EvaluationResult,
     FinalPerformance,
     LearnerSpec,
+    Scoring,
     StepOutput,
 )
 from robot_agent.core.softmax import float_max
@@ -343,11 +344,11 @@ QTABLE_SPEC = LearnerSpec(
     name="qlearn-table", summary="tabular Q-learning, 512 binarised scans x 9 actions, "
     "softmax exploration (the paper's Section IV-B)", settings=QTableSettings,
     build=_build_table,
-    final=_final("qlearn-table"), learning_kinds=("episode",), scoring="reward",
+    scoring=Scoring(final=_final("qlearn-table"), learning_kinds=("episode",), rescore="reward"),
     batched="swarm_batch.forms:table4_qtable")  # Table IV's row (the batch engine)
 QNET_SPEC = LearnerSpec(
     name="qlearn-nn", summary="Q-learning with a 9-input network, one Q-value per action "
     "(the paper's Section IV-C)", settings=QNetSettings,
     build=_build_net,
-    final=_final("qlearn-nn"), learning_kinds=("episode",), scoring="reward",
+    scoring=Scoring(final=_final("qlearn-nn"), learning_kinds=("episode",), rescore="reward"),
     batched="swarm_batch.forms:table4_qnet")  # Table IV's row (the batch engine)

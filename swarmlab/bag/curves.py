@@ -104,15 +104,15 @@ def learning_curve(bag: Bag, time_axis: str = "total") -> Curve:
         raise MissingDataError(f"{bag.path}: learner {algorithm!r} is not installed here (no "
                                f"/run/info and no Evaluations, or a plug-in missing?)") from None
     plural = "s" * (robots != 1)
-    if spec.curve == "shared-best":
+    if spec.scoring.curve == "shared-best":
         control = bag.setting("learner", "control", bag.setting("agent", "control", ""))
-        x, y = _pso_curve(bag, time_axis, spec.learning_kinds)
+        x, y = _pso_curve(bag, time_axis, spec.scoring.learning_kinds)
         xlabel = ("total evaluation time (s)" if time_axis == "total"
                   else "simulated time (s)")
         label = f"{algorithm} {control}".strip()
         return Curve(f"{label}, {robots} robot{plural}", algorithm, x, y, np.zeros_like(y),
                      xlabel, "best fitness")
-    x, y, spread = _q_curve(bag, time_axis, spec.learning_kinds)
+    x, y, spread = _q_curve(bag, time_axis, spec.scoring.learning_kinds)
     xlabel = ("learning time per robot (s)" if time_axis == "total" else "simulated time (s)")
     return Curve(f"{algorithm}, {robots} robot{plural}", algorithm, x, y, spread, xlabel,
                  "mean fitness per evaluation" if algorithm not in ("qlearn-table", "qlearn-nn")

@@ -44,7 +44,7 @@ def final_performance(bag: Bag, evaluations: list[Any], algorithm: str,
     if not (isinstance(planned, list) and len(planned) == len(per_robot)
             and all(isinstance(n, int) for n in planned)):
         planned = [len(v) for v in per_robot]
-    final = spec.final(per_robot, settings, planned)
+    final = spec.scoring.final(per_robot, settings, planned)
     if not final.values:
         return None
     what = final.what + (f"; partial: {len(final.values)} of {final.expected_n}"

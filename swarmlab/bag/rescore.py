@@ -2,7 +2,7 @@
 
 Which steps an evaluation scores comes from its first and last step (inclusive; bags of older
 lab versions give them through their stamps, see `series.load_evaluations`). How is the
-learner's `LearnerSpec.scoring`: "evaluation" (PSO, Eq. 1-3, `robot_agent.core.fitness`)
+learner's `Scoring.rescore`: "evaluation" (PSO, Eq. 1-3, `robot_agent.core.fitness`)
 scores scan k with the command answering scan k; "reward" (Q-learning) rewards the action
 answering scan k with the proximities of scan k + 1, and an episode's fitness is its mean
 reward. Sums run in step order, as on board, so an agent that scores
@@ -76,9 +76,9 @@ def _rows(series: StepSeries, index: dict[int, int], steps: range) -> np.ndarray
 
 
 def _scoring(algorithm: str) -> str:
-    """How the learner `algorithm` scores (`LearnerSpec.scoring`); "" if not installed."""
+    """How the learner `algorithm` scores (`Scoring.rescore`); "" if not installed."""
     try:
-        return learner(algorithm).scoring
+        return learner(algorithm).scoring.rescore
     except ConfigError:
         return ""
 

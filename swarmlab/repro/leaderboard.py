@@ -15,7 +15,7 @@ them).
 
 Per entry: final performance (mean +- std over runs), the evaluation time each robot spent
 learning (its budget; the paper's PSO and Q rows are the yardstick), the learning curve of the
-learner's own kind (`LearnerSpec.curve`: "mean", the moving mean of its learning evaluations'
+learner's own kind (`Scoring.curve`: "mean", the moving mean of its learning evaluations'
 fitness; "shared-best", the best shared value after each iteration) against evaluation time
 per robot, the time at which that curve first reaches 90 % of the final level, and the
 Mann-Whitney p-value against the paper's best row of the same robot count (PSO CC: 0.82 with
@@ -63,7 +63,7 @@ class Entry:
     curve_y: np.ndarray  # the learner's own curve there (`curve`), mean over runs
     budget_s: float  # evaluation time per robot, learning and tests
     how: str  # "batched (table4 row pso-cc-4)" or "generic driver"
-    curve: str = "mean"  # its kind, LearnerSpec.curve: "mean" or "shared-best"
+    curve: str = "mean"  # its kind, Scoring.curve: "mean" or "shared-best"
 
     @property
     def time_to_90(self) -> float:
@@ -100,7 +100,7 @@ def run_entry(name: str, robots: int, runs: int | None, seed: int, scale: float,
     return Entry(name, robots, np.asarray(res.final, dtype=np.float64),
                  np.asarray(res.curve_t, dtype=np.float64),
                  np.asarray(res.curve_y, dtype=np.float64), float(res.budget_s), res.how,
-                 job.spec.curve)
+                 job.spec.scoring.curve)
 
 
 def _fmt(x: float, digits: int = 3) -> str:

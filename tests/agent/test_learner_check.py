@@ -20,6 +20,7 @@ from robot_agent.core.learner import (
     AgentContext,
     EvaluationResult,
     LearnerSpec,
+    Scoring,
     StepOutput,
     learner,
 )
@@ -316,6 +317,23 @@ def test_a_broken_learner_gets_its_violations(name: str) -> None:
     assert lines[len(report.violations)].startswith(f"{name}: {len(report.violations)} "
                                                     "violation")
     assert all(line.startswith(f"{name}: ") and "\n" not in line for line in lines)
+
+
+@pytest.mark.parametrize("scoring, expected", [
+    # An old-style spec (before Scoring) named its rescore mode where the Scoring goes.
+    ("evaluation", "toy: scoring: expected a Scoring, found a str 'evaluation'"),
+    (Scoring(curve="best"),  # type: ignore[arg-type]
+     "toy: scoring.curve: expected one of 'mean', 'shared-best', found 'best'"),
+    (Scoring(rescore="fitness"),  # type: ignore[arg-type]
+     "toy: scoring.rescore: expected one of 'evaluation', 'reward', '', found 'fitness'"),
+    (Scoring(learning_kinds=["candidate"]),  # type: ignore[arg-type]
+     "toy: scoring.learning_kinds: expected a tuple of non-empty str, found a list"),
+])
+def test_a_bad_scoring_declaration_is_a_violation(scoring: Any, expected: str) -> None:
+    spec = LearnerSpec("toy", "a toy learner (tests)", ToySettings, Toy, scoring=scoring)
+    report = check_learner(spec)
+    text = "\n".join(report.lines())
+    assert not report.ok and any(line.startswith(expected) for line in report.lines()), text
 
 
 @pytest.mark.parametrize("mode, expected", [

@@ -39,5 +39,5 @@ def test_the_readme_learner_runs_and_reports_its_evaluations() -> None:
     assert [r.evaluation for r in finished] == [1, 2, 3] and ids == {1, 2, 3}
     assert all(r.end_step - r.start_step + 1 == r.steps == 10 for r in finished)
     assert all(0.0 <= r.fitness <= 1.0 for r in finished)
-    final = spec.final([finished], settings, [3])  # the default rule: the last fifth
+    final = spec.scoring.final([finished], settings, [3])  # the default rule: the last fifth
     assert final.values == [finished[-1].fitness] and final.expected_n == 1

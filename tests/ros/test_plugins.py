@@ -122,7 +122,7 @@ def test_the_gymnasium_learner_runs_recorded_on_two_robots(plugin_env, tmp_path)
     info = _swarm(plugin_env, "bag", "info", str(run))
     assert info.returncode == 0, info.stderr
     assert "gym-xnes" in info.stdout and "each robot's search mean" in info.stdout
-    # scoring="reward": every episode's mean reward again from the recorded scans and commands
+    # rescore="reward": every episode's mean reward again from the recorded scans and commands
     rescore = _swarm(plugin_env, "bag", "rescore", str(run))
     assert rescore.returncode == 0, rescore.stdout + rescore.stderr
     assert f"re-scored {2 * XNES_EVALUATIONS} evaluations" in rescore.stdout

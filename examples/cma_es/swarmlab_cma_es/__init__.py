@@ -33,6 +33,7 @@ from robot_agent.core.learner import (
     AgentContext,
     EvaluationResult,
     LearnerSpec,
+    Scoring,
     StepOutput,
     final_tests,
 )
@@ -165,6 +166,6 @@ SPEC = LearnerSpec(
     name="cma-es",
     summary="CMA-ES (the cma package) of the 20 Braitenberg weights on each robot, with "
             "re-evaluation of the incumbent under noise (example plug-in)",
-    settings=CmaEsSettings, build=_build, final=final_tests("each robot's incumbent"),
-    curve="mean", scoring="evaluation",
-    learning_kinds=("candidate", "reevaluation"))
+    settings=CmaEsSettings, build=_build,
+    scoring=Scoring(final=final_tests("each robot's incumbent"), curve="mean",
+                    rescore="evaluation", learning_kinds=("candidate", "reevaluation")))

@@ -19,13 +19,14 @@ Schedule per robot: `generations` x `population` candidate episodes, then
 `final_evaluations` episodes of the search's mean (kind "final": the final performance, their
 mean reward). The defaults, 25 x 12 = 300 learning episodes and 40 tests, are the paper's PSO
 budget per robot with 4 robots (and the CMA-ES example's). Fitness: an episode's mean reward,
-the Q-learners' measure, so `./swarm bag rescore` re-scores it as theirs (``scoring="reward"``).
+the Q-learners' measure, so `./swarm bag rescore` re-scores it as theirs
+(``Scoring(rescore="reward")``).
 No exchange between robots, no checkpoints.
 """
 
 from __future__ import annotations
 
-from robot_agent.core.learner import AgentContext, LearnerSpec, final_tests
+from robot_agent.core.learner import AgentContext, LearnerSpec, Scoring, final_tests
 from swarmlab_gym_xnes.onboard import OnboardLearner, task_spaces
 from swarmlab_gym_xnes.policy import LinearPolicy
 from swarmlab_gym_xnes.search import Episode, PolicySearch, XnesSettings, train, train_vector
@@ -44,6 +45,7 @@ SPEC = LearnerSpec(
     name="gym-xnes",
     summary="xNES (the cmaes package) of a linear tanh policy, a Gymnasium learner on each "
             "robot; batched on the vector environment (example plug-in)",
-    settings=XnesSettings, build=_build, final=final_tests("each robot's search mean"),
-    curve="mean", scoring="reward", learning_kinds=("candidate",),
+    settings=XnesSettings, build=_build,
+    scoring=Scoring(final=final_tests("each robot's search mean"), curve="mean",
+                    rescore="reward", learning_kinds=("candidate",)),
     batched="swarmlab_gym_xnes.batched:run_batched")

@@ -10,7 +10,7 @@ Gymnasium vector environment of `runs` arenas, stepped in one batch-engine call 
   of arena a being sub-environment ``a * robots + i`` (the lab's vector environment lets robot
   0 alone learn, the others being avoiders; its PettingZoo environment is one arena).
 
-Seeds as the generic driver's (`robot_agent.core.batched.BatchJob`): robot i of run r draws from
+Seeds as the generic driver's (`robot_agent.core.learner.BatchJob`): robot i of run r draws from
 its agent's stream of a ROS run with seed ``seed + r``, and arena r of the engine from
 ``world_seed + r``. The episodes are those of the environment (no settling step: robots placed
 at rest that are told to stand still do not move), so the numbers are not those of the generic
@@ -28,8 +28,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 import swarmlab.envs
-from robot_agent.core.batched import BatchedRuns, BatchJob
-from robot_agent.core.learner import EvaluationResult
+from robot_agent.core.learner import BatchedRuns, BatchJob, EvaluationResult
 from sim_server.world.config import WorldConfig
 from swarm_batch.generic import GenericResult, summarise
 from swarm_common.paper import EVALUATION_STEPS
@@ -133,7 +132,7 @@ def run_batched(job: BatchJob) -> BatchedRuns:
     evaluations = [[[_evaluation(e, k) for k, e in enumerate(episodes[r * robots + i])]
                     for i in range(robots)] for r in range(runs)]
     expected = [s.total_episodes for s in searches[:robots]]
-    finals = [job.spec.final(evaluations[r], job.settings, expected) for r in range(runs)]
+    finals = [job.spec.scoring.final(evaluations[r], job.settings, expected) for r in range(runs)]
     steps = max((sum(e.steps for e in eps) for eps in episodes), default=0)
     result = GenericResult(evaluations, finals, steps)
     how = f"batched (vector env: {runs} arenas x {robots} robot{'s' * (robots != 1)})"

@@ -18,7 +18,7 @@ on the batch engine:
 Observations are the scans as float32, as the environment's `Box(0, 1, (9,), float32)`. Each
 finished episode is reported as an Evaluation of the same kind ("candidate" or "final"),
 fitness its mean reward, f_v and f_i the means of the two factors, so `./swarm bag rescore`
-recomputes it from the recorded scans and commands (``scoring="reward"``).
+recomputes it from the recorded scans and commands (``Scoring(rescore="reward")``).
 """
 
 from __future__ import annotations

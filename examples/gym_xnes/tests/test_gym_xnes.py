@@ -20,9 +20,8 @@ from swarmlab_gym_xnes import (
 from swarmlab_gym_xnes.batched import RobotsVectorEnv, run_batched, vector_env
 
 import swarmlab.envs
-from robot_agent.core.batched import BatchJob
 from robot_agent.core.check import check_learner
-from robot_agent.core.learner import AgentContext, Learner
+from robot_agent.core.learner import AgentContext, BatchJob, Learner
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError
 from swarmlab.envs import parallel_env
@@ -70,7 +69,7 @@ def test_it_speaks_the_learner_protocol_with_its_schedule() -> None:
 
 
 def test_onboard_rewards_are_what_bag_rescore_recomputes() -> None:
-    # scoring="reward": the command answering scan k is judged on scan k + 1, with the speeds
+    # rescore="reward": the command answering scan k is judged on scan k + 1, with the speeds
     # as the WheelSpeeds message carries them (float32).
     learner = SPEC.build(AgentContext(0, 1, 2, STEPS, np.random.default_rng(2)), SMALL)
     log, finished = _scans(learner)

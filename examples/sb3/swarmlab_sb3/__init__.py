@@ -18,7 +18,7 @@ an SB3 model on each robot, the same code three ways:
 Schedule per robot (`algorithms`): `episodes` learning episodes, then `final_evaluations` test
 episodes of the learnt policy (kind "final", the final performance: their mean reward). The
 defaults, 300 + 40 episodes of 20 s, are the paper's PSO budget per robot with 4 robots.
-Fitness: an episode's mean reward (``scoring="reward"``), as the Q-learners'. No exchange
+Fitness: an episode's mean reward (``Scoring(rescore="reward")``), as the Q-learners'. No exchange
 between robots, no checkpoints.
 
 Needs torch and stable-baselines3 (the sb3 venv: examples/sb3/make_venv.sh) and the gym_xnes
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from swarmlab_gym_xnes.onboard import OnboardLearner
 
-from robot_agent.core.learner import AgentContext, LearnerSpec, final_tests
+from robot_agent.core.learner import AgentContext, LearnerSpec, Scoring, final_tests
 from swarmlab_sb3.algorithms import PpoSettings, Randomness, SacSettings, make_model
 from swarmlab_sb3.onboard import BridgeEnv, Sb3Agent
 
@@ -46,8 +46,9 @@ def _spec(name: str, what: str, settings: type) -> LearnerSpec:
     return LearnerSpec(
         name=name, summary=f"Stable-Baselines3 {what} on each robot, through the Gymnasium "
                            "adapter; batched on the vector environment (example plug-in)",
-        settings=settings, build=_build, final=final_tests("each robot's learnt policy"),
-        curve="mean", scoring="reward", learning_kinds=("episode",),
+        settings=settings, build=_build,
+        scoring=Scoring(final=final_tests("each robot's learnt policy"), curve="mean",
+                        rescore="reward", learning_kinds=("episode",)),
         batched="swarmlab_sb3.batched:run_batched")
 
 

@@ -21,8 +21,7 @@ from swarmlab_gym_xnes.batched import vector_env
 from swarmlab_gym_xnes.onboard import task_spaces
 from swarmlab_gym_xnes.search import Episode
 
-from robot_agent.core.batched import BatchedRuns, BatchJob
-from robot_agent.core.learner import EvaluationResult
+from robot_agent.core.learner import BatchedRuns, BatchJob, EvaluationResult
 from swarm_batch.generic import GenericResult, summarise
 from swarmlab_sb3.onboard import Sb3Agent
 
@@ -91,7 +90,7 @@ def run_batched(job: BatchJob) -> BatchedRuns:
     evaluations = [[[_evaluation(e, k) for k, e in enumerate(episodes[r * robots + i])]
                     for i in range(robots)] for r in range(runs)]
     expected = [a.total_episodes for a in agents[:robots]]
-    finals = [job.spec.final(evaluations[r], job.settings, expected) for r in range(runs)]
+    finals = [job.spec.scoring.final(evaluations[r], job.settings, expected) for r in range(runs)]
     steps = max((sum(e.steps for e in eps) for eps in episodes), default=0)
     result = GenericResult(evaluations, finals, steps)
     how = f"batched (vector env: {runs} arenas x {robots} robot{'s' * (robots != 1)})"

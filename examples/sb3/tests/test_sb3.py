@@ -34,9 +34,8 @@ from swarmlab_sb3 import (
 )
 from swarmlab_sb3.batched import run_batched, run_lockstep
 
-from robot_agent.core.batched import BatchJob
 from robot_agent.core.check import check_learner
-from robot_agent.core.learner import AgentContext, Learner
+from robot_agent.core.learner import AgentContext, BatchJob, Learner
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError
 
@@ -291,7 +290,7 @@ def test_it_learns_on_two_robots_over_ros_recorded(plugin_env, tmp_path: Path,
     assert result["evaluations_received"] == [5, 5]
     assert result["final"]["n"] == result["final"]["expected_n"] == 2
     assert 0.0 <= result["final"]["mean"] <= 1.0 and result["missed_commands"] == 0
-    # scoring="reward": every episode's mean reward again from the recorded scans and commands
+    # rescore="reward": every episode's mean reward again from the recorded scans and commands
     rescore = _swarm(plugin_env, "bag", "rescore", str(run))
     assert rescore.returncode == 0, rescore.stdout + rescore.stderr
     assert "re-scored 10 evaluations" in rescore.stdout
