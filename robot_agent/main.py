@@ -146,7 +146,7 @@ class AgentProgram(NodeProgram):
         return None
 
     def alive_topic(self, node: Any) -> str:
-        return str(node.alive_pub.topic_name)
+        return str(node.link.alive.topic_name)
 
     def rival(self, node: Any, holders: list[str]) -> str:
         return (f"robot {node.config.robot} is already driven on ROS domain "
@@ -167,16 +167,15 @@ class AgentProgram(NodeProgram):
         world = WorldWatch(node, config.world_timeout)
         while node.waiter.ok():  # rclpy.ok(), cheaper
             node.waiter.wait(0.5)
-            if node.scans:  # in lockstep one at a time; a rejoining agent finds a backlog
-                raw = node.scans[-1]  # answer the newest: the older steps are done
-                node.scans.clear()
-                node.answer_raw(raw)
+            scan = node.link.take()  # the newest: a rejoining agent finds a backlog, done
+            if scan is not None:
+                node.respond(scan)
             if learner.done and not announced:
                 log.info(f"done after {node.answered} steps")
                 announced = True
                 if config.exit_when_done:
                     break
-            if node.scans or world.heard(node.last_step):
+            if node.link.newest is not None or world.heard(node.last_step):
                 continue
             gone = world.missing()
             if gone:  # no world to answer: exit 3, which a supervisor does not restart

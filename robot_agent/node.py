@@ -22,24 +22,23 @@ point (PSO: each iteration boundary; Q-learning: each episode start) into
 
 The learner is a pure core, any `core.learner.Learner` (an installed plug-in: PSO, the two
 Q-learners, or yours); the node turns messages into arrays, calls it, and turns its output
-back into messages. A learner that also speaks `core.learner.Sharing` gets a topic per
-channel it owns and subscriptions to those it hears.
+back into messages. The lockstep exchange itself (the scan gate, repeats, the command's wire
+form, the liveliness writer) is `swarm_ros.lockstep.RobotLink`'s, the one client of it. A
+learner that also speaks `core.learner.Sharing` gets a topic per channel it owns and
+subscriptions to those it hears.
 """
 
 from __future__ import annotations
 
 import time
 import traceback
-from collections import deque
-from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
-from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
+from swarm_msgs.msg import Evaluation, ParticleBest
 
 from robot_agent.configure import ros_settings
 from robot_agent.core.checkpoint import Checkpointable, save_checkpoint
@@ -55,19 +54,10 @@ from robot_agent.core.learner import (
 )
 from robot_agent.settings import NODE_NAME, AgentConfig, robot_namespace
 from swarm_common.config import ConfigError
-from swarm_ros.cdr import WheelSpeedsWriter, read_scan
 from swarm_ros.liveliness import LivelinessWatch, announce
+from swarm_ros.lockstep import RobotLink, Scan
 from swarm_ros.process import wait_acked
-from swarm_ros.topics import (
-    ALIVE_RELATIVE,
-    EVALUATION_RELATIVE,
-    PROXIMITY_RELATIVE,
-    QOS,
-    QOS_LIVE,
-    WHEELS_RELATIVE,
-    channel_alive_topic,
-    particle_topic,
-)
+from swarm_ros.topics import EVALUATION_RELATIVE, QOS, channel_alive_topic, particle_topic
 from swarm_ros.waiter import Waiter
 
 __all__ = ["AgentNode"]
@@ -81,19 +71,9 @@ class AgentNode(Node):
         config, params, learner = ros_settings(self, config, params, learner)  # parameters
         self.config, self.params, self.learner = config, params, learner
         i = config.robot
-        # The scans as they came (CDR): `answer_raw` reads the newest with struct, ~50 us
-        # a step less than rclpy's message (swarm_ros.cdr); the command goes out as bytes.
-        self.scans: deque[bytes] = deque()
-        self.alive_pub = announce(self, ALIVE_RELATIVE)  # /robot_<i>/alive: the world watches it
-        self.wheels_pub = self.create_publisher(WheelSpeeds, WHEELS_RELATIVE, QOS)
+        # Its scans in and commands out, and /robot_<i>/alive, which the world watches.
+        self.link = RobotLink(self, i, namespaced=True, on_refused=self._reject)
         self.eval_pub = self.create_publisher(Evaluation, EVALUATION_RELATIVE, QOS)
-        self.command = WheelSpeeds(robot=i)
-        self.command.header.frame_id = f"robot_{i}"
-        self.command_writer = WheelSpeedsWriter(i, self.command.header.frame_id)
-        self.last_command: WheelSpeeds | bytes = self.command  # what a repeated scan gets
-        self.create_subscription(ProximityScan, PROXIMITY_RELATIVE,
-                                 lambda raw: self.scans.append(raw),  # type: ignore[arg-type]
-                                 QOS_LIVE, raw=True)
         self.sharing: Sharing | None = learner if isinstance(learner, Sharing) else None
         # Protocol checks are slow (they look up every method): once here, not per scan.
         self.checkpointable: Checkpointable | None = (
@@ -126,8 +106,7 @@ class AgentNode(Node):
         self.interruptions = 0  # gaps in the scans' steps mid-run (the robot was away)
         self._strict_until = -1  # up to this step, any missed scan is an interruption
         self.answered = 0
-        self.rejected_scans = 0  # scans with proximities outside [0, 1], not answered
-        self.last_step = -1
+        self.last_step = -1  # the last step the learner saw
         # Stamps (sec, nanosec) by step of the scans since the last Evaluation ended: an
         # Evaluation carries the stamps of its first and last step's scans.
         self._stamps: dict[int, tuple[int, int]] = {}
@@ -329,50 +308,23 @@ class AgentNode(Node):
         The personal bests are not waited for: the last ones were received before the final
         tests began.
         """
-        late = wait_acked([self.wheels_pub], min(0.5, timeout))
-        self.destroy_publisher(self.wheels_pub)
-        self.destroy_publisher(self.alive_pub)
+        link = self.link
+        late = wait_acked([link.publisher], min(0.5, timeout))
+        self.destroy_publisher(link.publisher)
+        self.destroy_publisher(link.alive)
         return late + wait_acked([self.eval_pub], timeout)
 
-    def answer_raw(self, raw: bytes) -> None:
-        """Answer one scan as it came off the wire (CDR), as `answer` does.
+    @property
+    def rejected_scans(self) -> int:
+        """Scans refused at the gate (malformed, another robot's, out of range): never
+        answered."""
+        return self.link.gate.rejected
 
-        The world's scans are read with struct (`swarm_ros.cdr.read_scan`); anything else
-        (big-endian, an unusual frame_id or size) is decoded by rclpy, and what rclpy cannot
-        decode is rejected like a scan out of range.
-        """
-        fields = read_scan(raw)
-        if fields is None:
-            try:
-                scan = deserialize_message(raw, ProximityScan)
-            except Exception as exc:  # not a ProximityScan: never fed to the learner
-                self._reject(f"a malformed scan ({len(raw)} bytes: {exc})")
-                return
-            self.answer(scan)
-            return
-        _, step, sec, nanosec, proximity = fields
-        self.respond(step, (sec, nanosec), proximity)
-
-    def answer(self, scan: ProximityScan) -> None:
-        """Answer one scan, a decoded message: see `respond`."""
-        stamp = scan.header.stamp
-        self.respond(scan.step, (stamp.sec, stamp.nanosec),
-                     np.asarray(scan.proximity, dtype=np.float64).tolist())
-
-    def respond(self, step: int, stamp: tuple[int, int], proximity: Sequence[float]) -> None:
-        """Answer the scan of `step`, stamped `stamp` (sec, nanosec), with its nine
-        proximities: evaluations and bests first, then the command.
-
-        A scan the agent already answered (the world repeats step 0 until every agent is
-        heard) gets the same command again; the learner sees every step once.
-        """
-        if not all(0.0 <= p <= 1.0 for p in proximity):  # NaN is not
-            # Not the world's (its proximities are in [0, 1]): never fed to the learner.
-            self._reject(f"a scan of step {step} with proximities outside [0, 1]")
-            return
-        if step <= self.last_step:
-            self.wheels_pub.publish(self.last_command)
-            return
+    def respond(self, scan: Scan) -> None:
+        """Answer a new scan (checked at the gate, `swarm_ros.lockstep`): evaluations and
+        bests first, then the command. The learner sees every step once: a repeat of an
+        answered step gets the same command again from the link."""
+        step, stamp = scan.step, scan.stamp
         missed = step - self.last_step - 1 if self.last_step >= 0 else 0
         self.last_step = step
         if self._joined_late is None:
@@ -385,7 +337,7 @@ class AgentNode(Node):
             self._note_owners_gone(force=False)  # keep the neighbours' liveliness current
             self.wait_for_bests()
         try:
-            out = self.learner.on_scan(step, np.array(proximity, dtype=np.float64))
+            out = self.learner.on_scan(step, np.array(scan.proximity, dtype=np.float64))
         except Exception as exc:
             self._learner_raised(exc, step)
         problem = output_problem(out, self.owned, self.best_limits.get("dimension"))
@@ -393,16 +345,7 @@ class AgentNode(Node):
             raise LearnerFailed(f"robot {self.config.robot}: learner {self.learner_name!r} "
                                 f"returned {problem} at step {step}; stopping")
         self._publish_results(out, stamp)
-        sec, nanosec = stamp
-        command: WheelSpeeds | bytes | None = self.command_writer.pack(
-            sec, nanosec, step, out.left, out.right, out.evaluation)
-        if command is None:  # values rclpy converts (or refuses) its own way: the message
-            command = cmd = self.command
-            cmd.header.stamp.sec, cmd.header.stamp.nanosec = sec, nanosec
-            cmd.step = step
-            cmd.left, cmd.right, cmd.evaluation = out.left, out.right, out.evaluation
-        self.wheels_pub.publish(command)
-        self.last_command = command
+        self.link.send(step, stamp, out.left, out.right, out.evaluation)
         self.answered += 1
         self.save_checkpoint()  # after the command: the world steps meanwhile
 
@@ -442,7 +385,6 @@ class AgentNode(Node):
             f"stopping") from None
 
     def _reject(self, what: str) -> None:
-        self.rejected_scans += 1
         self.get_logger().warning(
             f"rejected {what} ({self.rejected_scans} so far; a publisher other than the "
             f"world?)", throttle_duration_sec=2.0)

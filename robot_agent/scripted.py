@@ -26,39 +26,35 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
-    from swarm_ros.liveliness import announce
-    from swarm_ros.topics import QOS, QOS_LIVE, alive_topic, proximity_topic, wheels_topic
+    from swarm_ros.lockstep import RobotLink
     from swarm_ros.waiter import Waiter
 
     rclpy.init()
     node = rclpy.create_node(f"scripted_agent_{args.robot}")
-    alive = announce(node, alive_topic(args.robot))  # noqa: F841 (kept: the world watches it)
-    pub = node.create_publisher(WheelSpeeds, wheels_topic(args.robot), QOS)
-    cmd = WheelSpeeds(robot=args.robot, left=args.left, right=args.right,
-                      evaluation=args.evaluation)
+    link = RobotLink(node, args.robot)  # the agents' own client: its scans in, commands out
     marks: dict[str, float] = {}
     done = []
 
-    def on_scan(scan: ProximityScan) -> None:
-        cmd.step = scan.step
-        cmd.header.stamp = scan.header.stamp
-        pub.publish(cmd)
+    def answer() -> None:
+        scan = link.take()
+        if scan is None:
+            return
+        link.send(scan.step, scan.stamp, args.left, args.right, args.evaluation)
         if args.log:
             print(json.dumps({"step": scan.step, "proximity": [float(x) for x in scan.proximity]}),
                   flush=True)
-        if scan.step == 10:
+        if scan.step >= 10 and "start" not in marks:
             marks["start"] = time.perf_counter()
         if args.steps and scan.step >= args.steps:
             marks["end"] = time.perf_counter()
             done.append(True)
 
-    node.create_subscription(ProximityScan, proximity_topic(args.robot), on_scan, QOS_LIVE)
     waiter = Waiter(node)
     try:
         while not done:
             waiter.wait(0.1)
+            answer()
         if "start" in marks:
             rate = (args.steps - 10) / (marks["end"] - marks["start"])
             print(json.dumps({"steps_per_s": rate}), flush=True)

@@ -46,6 +46,7 @@ import signal
 import tempfile
 import threading
 import time
+import warnings
 import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -58,15 +59,15 @@ import yaml
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
 from robot_agent.core import qtable
 from robot_agent.core.controller import PROXIMITY_SENSORS, warm_up
 from sim_server.settings import NODE_NAME as WORLD_NODE
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError, check_range, from_mapping
-from swarm_ros.liveliness import LivelinessWatch, announce
-from swarm_ros.topics import QOS, QOS_LIVE, WORLD_ALIVE, alive_topic, proximity_topic, wheels_topic
+from swarm_ros.liveliness import LivelinessWatch
+from swarm_ros.lockstep import RobotLink
+from swarm_ros.topics import WORLD_ALIVE
 from swarm_ros.waiter import Waiter
 from swarmlab.envs import kernels
 from swarmlab.envs.task import TaskConfig, check_poses, fill_commands
@@ -159,28 +160,6 @@ class _World:
     fresh: bool = True  # not yet sent a command: still at its step 0
 
 
-class _Inbox:
-    """The newest scan of every robot, as the subscriptions deliver them (kept apart from
-    the arena, so that its callbacks do not keep the arena alive)."""
-
-    def __init__(self, robots: int) -> None:
-        self.robots = robots
-        self.clear()
-
-    def clear(self) -> None:
-        self.got = [-1] * self.robots  # per robot: the step of its newest scan
-        self.msgs: list[ProximityScan | None] = [None] * self.robots
-        self.repeated = [False] * self.robots  # a scan of the step already held came again
-
-    def on_scan(self, robot: int, msg: ProximityScan) -> None:
-        step = int(msg.step)
-        if step == self.got[robot]:
-            self.repeated[robot] = True  # the world repeats a step it has no answer to
-        elif step > self.got[robot]:
-            self.got[robot] = step
-            self.msgs[robot] = msg
-
-
 class _Resources:
     """What a `RosArena` holds outside Python: released by `close()`, or when the arena is
     collected (or the interpreter exits) without it."""
@@ -216,6 +195,12 @@ class _Resources:
         if self.temp_dir is not None:
             shutil.rmtree(self.temp_dir, ignore_errors=True)
             self.temp_dir = None
+
+
+def _refused(robot: int, what: str) -> None:
+    """A scan refused at robot `robot`'s gate (not the world's): never taken."""
+    warnings.warn(f"robot {robot}: refused {what} (a publisher other than the world?)",
+                  RuntimeWarning, stacklevel=2)
 
 
 def _init_context(domain: int, discovery: str | None) -> Context:
@@ -259,7 +244,7 @@ class RosArena:
         n = config.robots
         self._res = _Resources()
         self._finalizer = weakref.finalize(self, self._res.close)
-        self._inbox = _Inbox(n)
+        self._links: list[RobotLink] = []  # every robot's lockstep client (made at _join)
         self._world: _World | None = None  # the started world (None: none yet, or attached)
         self._worlds: list[int] = []  # the pid of every world started
         self._seed: int | None = None  # the environment's seed (the last `seed`)
@@ -312,17 +297,11 @@ class RosArena:
         node = rclpy.create_node("swarmlab_env", context=res.context,
                                  start_parameter_services=False, enable_rosout=False)
         res.node = node
-        # It drives every robot, as their agents would: the world watches its liveliness.
-        self._alive = [announce(node, alive_topic(i)) for i in range(n)]
-        self._pubs = [node.create_publisher(WheelSpeeds, wheels_topic(i), QOS) for i in range(n)]
-        self._commands = [WheelSpeeds(robot=i) for i in range(n)]
-        for i, cmd in enumerate(self._commands):
-            cmd.header.frame_id = f"robot_{i}"
-        inbox = self._inbox
-        subs = [node.create_subscription(ProximityScan, proximity_topic(i),
-                                         functools.partial(inbox.on_scan, i), QOS_LIVE)
-                for i in range(n)]
-        res.waiter = Waiter(node, subs, services=[])
+        # It drives every robot, as their agents would (the same client: the world watches
+        # each robot's liveliness, a refused scan is never taken).
+        self._links = [RobotLink(node, i, on_refused=functools.partial(_refused, i))
+                       for i in range(n)]
+        res.waiter = Waiter(node, [link.subscription for link in self._links], services=[])
         # After the waiter, so that its reader stays out of the lean wait set.
         self._watch = (LivelinessWatch(node, {"world": WORLD_ALIVE})
                        if self._attached else None)
@@ -467,17 +446,11 @@ class RosArena:
         if self._answered:  # the last exchange was interrupted (Ctrl-C): finish it first
             self._await(self._step + 1, self.options.timeout, f"step {self._step}")
             self._hold_scans()
-        inbox = self._inbox
-        for i, (pub, cmd) in enumerate(zip(self._pubs, self._commands, strict=True)):
-            msg = inbox.msgs[i]
-            if msg is not None:
-                cmd.header.stamp = msg.header.stamp
-            cmd.step = self._step
-            cmd.left, cmd.right = float(wheels[i, 0]), float(wheels[i, 1])
-            cmd.evaluation = self._evaluation
-            pub.publish(cmd)
+        for i, link in enumerate(self._links):
+            held = link.latest
+            link.send(self._step, held.stamp if held is not None else (0, 0),
+                      float(wheels[i, 0]), float(wheels[i, 1]), self._evaluation)
         self._answered = True
-        inbox.repeated = [False] * self.config.robots  # repeats sent before these commands
         if self._world is not None:
             self._world.fresh = False
         self._await(self._step + 1, self.options.timeout, f"step {self._step}")
@@ -485,25 +458,27 @@ class RosArena:
 
     def _hold_scans(self) -> None:
         """Take the newest scans (every robot's, of one step) as the current ones."""
-        inbox = self._inbox
-        step = inbox.got[0]
-        for i, msg in enumerate(inbox.msgs):
-            assert msg is not None and inbox.got[i] == step
-            self._scan[0, i] = msg.proximity
+        step = self._links[0].gate.newest
+        for i, link in enumerate(self._links):
+            link.take()
+            scan = link.latest
+            assert scan is not None and scan.step == step
+            self._scan[0, i] = scan.proximity
         self._step = step
         self._answered = False
 
     def _await(self, step: int | None, timeout: float, what: str) -> None:
         """Wait until every robot's scan of `step` is in (None: every robot's of any one
-        step), at most `timeout` wall seconds, sending again a command whose step the world
-        repeats (it has not heard it: discovery is not delivery). A world that is gone ends
-        the wait at once."""
+        step), at most `timeout` wall seconds; a command whose step the world repeats (it has
+        not heard it: discovery is not delivery) goes again from its `RobotLink`. A world that
+        is gone ends the wait at once."""
         waiter = self._res.waiter
         assert waiter is not None
-        inbox = self._inbox
+        links = self._links
         deadline = time.monotonic() + timeout
         while True:
-            low, high = min(inbox.got), max(inbox.got)
+            got = [link.gate.newest for link in links]
+            low, high = min(got), max(got)
             if step is None and low == high >= 0:
                 return
             if step is not None and low >= step:
@@ -513,11 +488,6 @@ class RosArena:
                                f"command_timeout ran out: start it with --set "
                                f"command_timeout=3600.0)")
                 return
-            if step is not None and self._answered and any(inbox.repeated):
-                for i, again in enumerate(inbox.repeated):
-                    if again and inbox.got[i] == step - 1:
-                        self._pubs[i].publish(self._commands[i])
-                inbox.repeated = [False] * self.config.robots
             if self._watch is not None:
                 self._watch.poll()  # at most every 50 ms: it must see the world alive first
             left = deadline - time.monotonic()
@@ -587,7 +557,8 @@ class RosArena:
         res.stop_worlds()
         while res.waiter.wait(0):  # what the old world sent last is not the new one's
             pass
-        self._inbox.clear()
+        for link in self._links:
+            link.reset()
         self._step = -1
         self._broken = None
         # The kernel's parent-death signal follows the spawning *thread*: only the main
@@ -605,7 +576,8 @@ class RosArena:
 
     def _attach(self) -> None:
         """Check the world on the domain (its robots, lockstep) and wait for its scans."""
-        self._inbox.clear()
+        for link in self._links:
+            link.reset()
         self._step = -1
         self._broken = None
         self._connected = False

@@ -357,18 +357,22 @@ def test_every_learner_within_the_contract(name: str, style: str, seed: int,
 
 # --- the agent node's scan gate --------------------------------
 def _agent_stand_in(learner: Any) -> Any:
-    """What `AgentNode.answer` touches, around a real learner, and no ROS node."""
-    from rclpy.serialization import deserialize_message
-    from swarm_msgs.msg import WheelSpeeds
-
+    """What `AgentNode.respond` touches, around a real learner, and no ROS node: scans pass
+    the robot's real `ScanGate` first, as a `RobotLink` sorts them."""
     from robot_agent.node import AgentNode
-    from swarm_ros.cdr import WheelSpeedsWriter
+    from swarm_ros.lockstep import ScanGate
 
     node = SimpleNamespace(learner=learner, last_step=-1, sharing=None, answered=0,
-                           rejected_scans=0, command=WheelSpeeds(), commands=[], results=[],
-                           command_writer=WheelSpeedsWriter(0, "robot_0"), _joined_late=None,
+                           commands=[], results=[], _joined_late=None,
                            get_logger=lambda: SimpleNamespace(warning=lambda *a, **k: None))
-    node.last_command = node.command
+    gate = ScanGate(0)
+
+    def send(step: int, stamp: Any, left: float, right: float, evaluation: int) -> None:
+        node.commands.append((left, right))
+        gate.answered = step
+
+    node.gate = gate
+    node.link = SimpleNamespace(send=send)
     # What the output check and the interruption path read (a learner of one robot).
     interrupt = getattr(learner, "interrupt", None)
     owned = getattr(learner, "owned_channels", None)  # the bests it may publish (PSO's)
@@ -380,14 +384,6 @@ def _agent_stand_in(learner: Any) -> Any:
     node._interrupt = interrupt if callable(interrupt) else None
     node._interrupted = lambda *args: AgentNode._interrupted(node, *args)
     node._learner_raised = lambda *args: AgentNode._learner_raised(node, *args)
-
-    def publish(cmd: Any) -> None:  # bytes (the plain case) or the message
-        msg = deserialize_message(cmd, WheelSpeeds) if isinstance(cmd, bytes) else cmd
-        node.commands.append((msg.left, msg.right))
-
-    node.wheels_pub = SimpleNamespace(publish=publish)
-    node.respond = lambda *args: AgentNode.respond(node, *args)
-    node._reject = lambda what: AgentNode._reject(node, what)
     node._remember_stamp = lambda step, stamp: None
     node._publish_results = lambda out, stamp: node.results.extend(out.finished)
     node.save_checkpoint = lambda: None
@@ -404,6 +400,7 @@ BAD = [math.nan, math.inf, -math.inf, -0.5, 1.5, 1e30]
 def test_agent_node_keeps_a_learner_sane_on_any_scan(
         name: str, seed: int, bad: list[tuple[int, int, float]]) -> None:
     """40 scans within the contract but for a few values (NaN, inf, out of [0, 1])."""
+    from rclpy.serialization import serialize_message
     from swarm_msgs.msg import ProximityScan
 
     from robot_agent.node import AgentNode
@@ -420,11 +417,14 @@ def test_agent_node_keeps_a_learner_sane_on_any_scan(
     for step, p in enumerate(scans):
         scan = ProximityScan(robot=0, step=step)
         scan.proximity = p.astype(np.float32)
-        AgentNode.answer(node, scan)
+        kind, checked = node.gate.sort(serialize_message(scan))
+        if kind == "new":
+            AgentNode.respond(node, checked)
     assert all(math.isfinite(v) and -1 <= v <= 1 for c in node.commands for v in c), \
         "a command that is not a speed"
     assert all(math.isfinite(r.fitness) for r in node.results), "an evaluation without fitness"
-    assert node.rejected_scans == len({step for step, _, _ in bad}), "a bad scan answered"
+    assert node.gate.rejected == len({step for step, _, _ in bad}), "a bad scan answered"
+    assert len(node.commands) == 40 - node.gate.rejected, "a good scan not answered"
     state = getattr(learner, "net", None) or getattr(learner, "table", None)
     if state is not None:
         assert all(np.isfinite(v).all() for v in dataclasses.asdict(state).values()), \
