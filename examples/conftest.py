@@ -2,8 +2,12 @@
 importable from its folder (installing it, which registers its entry point, is what
 tests/ros/test_plugins.py does)."""
 
+import os
 import sys
 from pathlib import Path
+
+# As the lab's suite (tests/conftest.py): a 1 s rival-probe window for the nodes tests start.
+os.environ.setdefault("SWARM_DISCOVERY_WINDOW", "1.0")
 
 for folder in sorted(Path(__file__).parent.iterdir()):
     if (folder / "pyproject.toml").is_file() and str(folder) not in sys.path:

@@ -28,6 +28,7 @@ lost" (`WatchBroken`).
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -44,12 +45,32 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from std_msgs.msg import Empty
 
+from swarm_common.config import ConfigError
 from swarm_ros.topics import QOS_ALIVE, QOS_WATCH, WATCH_LEASE
 
-__all__ = ["Liveliness", "LivelinessWatch", "WatchBroken", "announce", "live_writers",
-           "others_alive"]
+__all__ = ["WINDOW", "WINDOW_VARIABLE", "Liveliness", "LivelinessWatch", "WatchBroken",
+           "announce", "discovery_window", "live_writers", "others_alive"]
 
 _CAP = 10.0  # s: the longest `others_alive` waits for discovery
+WINDOW = 3.5  # s: the probes' default discovery window (`others_alive`)
+WINDOW_VARIABLE = "SWARM_DISCOVERY_WINDOW"
+
+
+def discovery_window() -> float:
+    """The probes' discovery window (s): `WINDOW`, or the environment's
+    ``SWARM_DISCOVERY_WINDOW`` (0.5-30 s; ConfigError, one line, otherwise). A shorter one
+    starts every node sooner and may miss a rival that is discovered late (see
+    `others_alive`); the test suite uses 1 s except where it tests rivals."""
+    text = os.environ.get(WINDOW_VARIABLE, "")
+    if not text:
+        return WINDOW
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.5 <= value <= 30.0:
+        raise ConfigError(f"{WINDOW_VARIABLE} = {text!r}: expected seconds in [0.5, 30]")
+    return value
 
 
 class _Ready:
@@ -166,11 +187,12 @@ def _watchable(node: Node, topic: str) -> int:
 
 
 def live_writers(domain: int, topics: Sequence[str],
-                 window: float = 3.5) -> dict[str, list[str]]:
+                 window: float | None = None) -> dict[str, list[str]]:
     """The live writers of each of `topics` on `domain` (graph names; only topics that have
     some), as a fresh participant sees them within `window` wall seconds (see `others_alive`
-    for why 3.5 s). For refusing to start agents for robots that live agents already drive.
-    Asked in a child process (`_in_child`)."""
+    for why 3.5 s; None: `discovery_window()`). For refusing to start agents for robots that
+    live agents already drive. Asked in a child process (`_in_child`)."""
+    window = discovery_window() if window is None else window
     found = _in_child("live_writers", {"domain": domain, "topics": list(topics),
                                        "window": window}, window)
     return {str(k): [str(n) for n in v] for k, v in found.items()}
@@ -203,9 +225,9 @@ def _live_writers_here(domain: int, topics: Sequence[str],
     return found  # the child exits without tearing the probe down (`_in_child`)
 
 
-def others_alive(node: Node, topic: str, window: float = 3.5) -> list[str]:
+def others_alive(node: Node, topic: str, window: float | None = None) -> list[str]:
     """The other live writers of the liveliness-only `topic` (this node `announce`s itself
-    there) seen within `window` wall seconds of discovery.
+    there) seen within `window` wall seconds of discovery (None: `discovery_window()`).
 
     A fresh participant learns of some of the others only from their periodic announcements,
     every 3 s in Fast DDS (measured: a second agent found its rival 2.8-3.0 s after its
@@ -219,6 +241,7 @@ def others_alive(node: Node, topic: str, window: float = 3.5) -> list[str]:
     crash is not refused. Returns the graph's names of the other publishers (empty: none).
     """
     me = node.get_fully_qualified_name()
+    window = discovery_window() if window is None else window
     most, names = _in_child("others_alive", {
         "domain": node.context.get_domain_id(), "topic": topic, "window": window},
         _CAP)

@@ -179,7 +179,8 @@ def test_an_agents_part_with_other_settings_is_refused(tmp_path: Path) -> None:
     assert pids(tmp_path / "agents") == {}
 
 
-def test_overlapping_robot_ids_are_refused_and_every_part_ends(tmp_path: Path) -> None:
+def test_overlapping_robot_ids_are_refused_and_every_part_ends(rival_window: None,
+                                                              tmp_path: Path) -> None:
     with DomainLease() as lease:
         lease.share()
         where = ["--domain", str(lease.domain), "--discovery", "localhost"]

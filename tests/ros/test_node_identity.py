@@ -28,7 +28,7 @@ def test_an_agent_lives_in_its_robots_namespace_and_remaps(processes, probe) -> 
     assert "/robot_0/wheels" not in topics  # the remapped agent left robot 0's names
 
 
-def test_a_second_agent_for_the_same_robot_is_refused(processes, probe) -> None:
+def test_a_second_agent_for_the_same_robot_is_refused(rival_window, processes, probe) -> None:
     first = processes.spawn("first", [*AGENT, "--robot", "0"])
     wheels = probe.collect(WheelSpeeds, "/robot_0/wheels", QOS)
     scans = probe.publisher(ProximityScan, "/robot_0/proximity", QOS)
@@ -50,7 +50,7 @@ def test_a_second_agent_for_the_same_robot_is_refused(processes, probe) -> None:
     assert first.popen.poll() is None  # the first one goes on
 
 
-def test_a_second_world_on_the_domain_is_refused(processes, probe) -> None:
+def test_a_second_world_on_the_domain_is_refused(rival_window, processes, probe) -> None:
     first = processes.spawn("world", ["sim_server", "--robots", "1"])
     assert first.log_path is not None
     probe.spin_until(lambda: "serving 1 robots" in first.log_path.read_text(), 60,
