@@ -161,8 +161,15 @@ class BatchWorld:
 
     def track(self, poses: np.ndarray) -> None:
         """Take the poses (worlds, robots, 3) an outside physics engine moved the bodies to
-        after `actuate`: realised speeds and pending commands stay (see the class)."""
-        self._set_state(self._checked_poses(poses))
+        after `actuate`, headings in (-pi, pi]: realised speeds and pending commands stay
+        (see the class). Once a step: no more than the state's update."""
+        p = self._checked_poses(poses)
+        self._x[...] = p[..., 0]
+        self._y[...] = p[..., 1]
+        self._th[...] = p[..., 2]
+        np.cos(self._th, out=self._c)
+        np.sin(self._th, out=self._s)
+        self._reading_valid = False
 
     def _checked_poses(self, poses: np.ndarray) -> np.ndarray:
         p = np.asarray(poses, dtype=np.float64)
