@@ -173,8 +173,11 @@ def compare_samples(pb: np.ndarray, bt: np.ndarray) -> tuple[float, float, float
 
 @pytest.mark.parametrize(("weights", "level"), [(GOOD, 0.7), (POOR, 0.27)], ids=["good", "poor"])
 def test_fitness_agrees_quick(weights: np.ndarray, level: float) -> None:
-    # Seeded, so deterministic; measured: good -0.036 (p 0.07), poor +0.005 (p 0.25).
-    diff, mw, _, mean = compare(weights, 20, seed=21)
+    # Seeded, so deterministic; measured: good -0.008 (p 0.92), poor +0.000 (p 0.86). 40
+    # evaluations: with 20, seed 21's good sample was a 3.1 SE outlier (-0.063, p 0.002) once
+    # the PyBullet world drew as the engine does, while over seeds 21-40 the differences
+    # were +0.10 +- 1.15 SE (good) and +0.46 +- 1.23 SE (poor).
+    diff, mw, _, mean = compare(weights, 40, seed=21)
     assert abs(diff) < 0.05 and mw > 0.01, (diff, mw)
     assert mean == pytest.approx(level, abs=0.05)
 
@@ -184,8 +187,8 @@ def test_fitness_agrees_quick(weights: np.ndarray, level: float) -> None:
 def test_fitness_agrees_at_200_evaluations(weights: np.ndarray) -> None:
     # The mean within 3 standard errors of the batch engine's (and 0.02), the distributions
     # not told apart at 1 % (KS): a chance failure in ~1.3 % of seeds, where two tests at 5 %
-    # failed one seed in ten. Measured: good +0.009 (+1.4 SE, KS p 0.05), poor +0.002
-    # (+1.6 SE, 0.47); over seeds 31-36 the PyBullet-minus-batch differences were -0.008 to
+    # failed one seed in ten. Measured: good +0.001 (+0.2 SE, KS p 0.23), poor +0.002
+    # (+1.6 SE, 0.82); over seeds 31-36 the PyBullet-minus-batch differences were -0.008 to
     # +0.009 (good) and -0.002 to +0.002 (poor), and 1,200 evaluations (seeds 40-43) gave
     # good 0.6966 +- 0.0022 against 0.6997 +- 0.0010, poor 0.2668 +- 0.0006 against
     # 0.2677 +- 0.0003. ~20 s each.
