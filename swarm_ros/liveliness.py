@@ -53,6 +53,10 @@ __all__ = ["WINDOW", "WINDOW_VARIABLE", "Liveliness", "LivelinessWatch", "WatchB
 
 _CAP = 10.0  # s: the longest `others_alive` waits for discovery
 WINDOW = 3.5  # s: the probes' default discovery window (`others_alive`)
+# s: a writer the graph shows whose liveliness has not come this long after it was first seen
+# is a dead one that lingers in the graph (a live one asserts it every LIVELINESS_LEASE,
+# 0.5 s): a node restarted after a crash waited the whole cap for its predecessor (10 s).
+_LINGER = 3.0
 WINDOW_VARIABLE = "SWARM_DISCOVERY_WINDOW"
 
 
@@ -268,12 +272,13 @@ def _others_alive_here(domain: int, topic: str, window: float) -> tuple[int, lis
         # others are found alongside, more slowly on a loaded machine (other processes get
         # less time). So the wait goes on `window`, or three times as long as finding this
         # node took if that is longer; and while the graph shows a writer whose liveliness
-        # has not come yet (a fresh participant does not discover dead ones), up to the cap
-        # of `_CAP` s in all.
+        # has not come yet, until `_LINGER` s after the graph first showed it (a writer of a
+        # killed process lingers there: its liveliness never comes); `_CAP` s in all.
         start = time.monotonic()
         cap = start + _CAP
         deadline = cap
         most = 0
+        lingering: float | None = None  # since when the graph shows a writer not alive
         while time.monotonic() < min(deadline, cap):
             watch.poll(force=True)
             most = max(most, watch.state[0].alive)
@@ -282,8 +287,9 @@ def _others_alive_here(domain: int, topic: str, window: float) -> tuple[int, lis
             now = time.monotonic()
             if most and deadline == cap:  # this node found: the window starts
                 deadline = now + max(window, 3.0 * (now - start))
-            if most and _watchable(probe, topic) > most:
-                deadline = cap  # a writer discovered whose liveliness is on its way
+            if most and _watchable(probe, topic) > most:  # its liveliness on its way, or dead
+                lingering = now if lingering is None else lingering
+                deadline = max(deadline, lingering + _LINGER)
             time.sleep(0.02)
         names: list[str] = []
         named_by = time.monotonic() + 1.0  # node names arrive a little after the endpoints
