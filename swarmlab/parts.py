@@ -225,9 +225,12 @@ class LostWatch:
         # An agent of this part just (re)started is not judged before it could have started:
         # until its first command its robot is lost. Its own watchdog bounds its start-up
         # stage (`startup` = its watchdog_timeout), which begins once the interpreter is up,
-        # its modules are imported and its settings are read: START_ALLOWANCE more.
+        # its modules are imported and its settings are read: START_ALLOWANCE more. Once
+        # its robot has been seen driven (not lost) since that start, the grace is over: an
+        # agent that froze after it came up is judged by lost_timeout alone.
         self.startup = startup + START_ALLOWANCE
         self.since: dict[int, float] = {}  # robot -> when it was first seen lost, while it is
+        self.driven: dict[int, float] = {}  # robot -> the start of the agent seen driving it
 
     def lost(self) -> set[int]:
         text = self.monitor.status.get("lost", "none")
@@ -238,7 +241,11 @@ class LostWatch:
         if not self.timeout:
             return ""
         now = time.monotonic()
-        lost = {r for r in self.lost() if not self.monitor.robot_complete(r)}
+        reported = self.lost()
+        for robot, start in self.crew.spawned_at.items():
+            if robot not in reported:
+                self.driven[robot] = start
+        lost = {r for r in reported if not self.monitor.robot_complete(r)}
         for robot in set(self.since) - lost:
             del self.since[robot]
         for robot in sorted(lost - set(self.since)):
@@ -247,7 +254,7 @@ class LostWatch:
                      f"to lost_timeout = {self.timeout:g} s for it to come back")
         for robot, since in sorted(self.since.items()):
             spawned = self.crew.spawned_at.get(robot)
-            if spawned is not None:
+            if spawned is not None and self.driven.get(robot) != spawned:  # still starting
                 since = max(since, spawned + self.startup)
             if now - since < self.timeout:
                 continue
