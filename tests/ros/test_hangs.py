@@ -184,7 +184,7 @@ def test_overlapping_robot_ids_are_refused_and_every_part_ends(rival_window: Non
     with DomainLease() as lease:
         lease.share()
         where = ["--domain", str(lease.domain), "--discovery", "localhost"]
-        common = [*PART, "--robots", "3", *where, "--world-set", "startup_timeout=40"]
+        common = [*PART, "--robots", "3", *where, "--world-set", "startup_timeout=30"]
         with swarm_run(tmp_path / "world", [*common, "--part", "world"]) as world, \
                 swarm_run(tmp_path / "a", [*common, "--part", "agents",
                                            "--robot-ids", "0,1"]) as a:
@@ -203,7 +203,7 @@ def test_overlapping_robot_ids_are_refused_and_every_part_ends(rival_window: Non
     assert code_w == 1 and "robots [2]" in said_w, said_w
     # While it waited, the world part said for what and why, naming the deadline.
     assert ("still waiting for the world to start stepping because robots [2] have no "
-            "command publisher yet") in said_w and "startup_timeout = 40 s" in said_w, said_w
+            "command publisher yet") in said_w and "startup_timeout = 30 s" in said_w, said_w
     assert code_a == 1 and "world went away" in said_a, said_a
 
 

@@ -45,7 +45,12 @@ from tests.ros.netns import (
 )
 from tests.ros.runs import alive as _alive
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros,
+              # Hosts find each other over the subnet more slowly than processes of one host:
+              # the nodes start with the default discovery window (tests/conftest.py), as a
+              # user's do. With 1 s, a restarted agent on host b once finished its last
+              # evaluations before the monitor on host a had discovered its publisher.
+              pytest.mark.usefixtures("rival_window")]
 
 ROBOTS = 4
 # Every host's command but for --part, --robot-ids, --out (and --domain, --discovery):
