@@ -114,7 +114,6 @@ class RobotLink:
 
     def __init__(self, node: Node, robot: int, *, namespaced: bool = False,
                  on_refused: Callable[[str], None] | None = None) -> None:
-        self.robot = robot
         self.gate = ScanGate(robot)
         names = ((PROXIMITY_RELATIVE, WHEELS_RELATIVE, ALIVE_RELATIVE) if namespaced
                  else (proximity_topic(robot), wheels_topic(robot), alive_topic(robot)))
@@ -130,7 +129,6 @@ class RobotLink:
         self.last_command: bytes | WheelSpeeds | None = None
         self.newest: Scan | None = None  # the newest new scan not yet taken
         self.latest: Scan | None = None  # the newest new scan, taken or not
-        self.repeats = 0  # repeated scans answered again
 
     def reset(self) -> None:
         """A new world on the same topics: forget the old one's steps and commands."""
@@ -173,4 +171,3 @@ class RobotLink:
         """The last command again (the world repeats a step it has not heard answered)."""
         if self.last_command is not None:
             self.publisher.publish(self.last_command)
-            self.repeats += 1

@@ -51,15 +51,19 @@ def _run_until_killed(watch: LostWatch, crew: Crew, clock: list[float], end: flo
     return float("inf")
 
 
+def _seen(watch: LostWatch, monitor: Any, clock: list[float], at: float, lost: str) -> None:
+    """At `at` the world's status says robots `lost` ("none", or ids) are lost; a check."""
+    monitor.status = {"lost": lost}
+    clock[0] = at
+    watch.check()
+
+
 def test_an_agent_that_drove_its_robot_and_froze_is_killed_after_lost_timeout(
         clock: list[float]) -> None:
     crew = Crew({0: 1000.0, 1: 1000.0})
     watch, monitor = _watch(crew)
-    monitor.status = {"lost": "none"}
-    clock[0] = 1005.0
-    watch.check()  # both robots driven by the agents started at 1000
-    monitor.status = {"lost": "1"}  # robot 1's agent froze at 1006
-    clock[0] = 1006.0
+    _seen(watch, monitor, clock, 1005.0, "none")  # both driven by the agents started at 1000
+    _seen(watch, monitor, clock, 1006.0, "1")  # robot 1's agent froze at 1006
     killed = _run_until_killed(watch, crew, clock, 1100.0)
     assert killed == 1006.0 + LOST_TIMEOUT  # not the start-up grace: it had come up
     assert crew.killed[0][0] == 1 and "frozen or hung" in crew.killed[0][1]
@@ -69,12 +73,9 @@ def test_a_restarted_agent_gets_its_start_up_before_its_lost_robot_counts(
         clock: list[float]) -> None:
     crew = Crew({0: 1000.0, 1: 1000.0})
     watch, monitor = _watch(crew)
-    monitor.status = {"lost": "none"}
-    clock[0] = 1005.0
-    watch.check()
-    monitor.status = {"lost": "1"}  # robot 1's agent died; a new one starts at 1010
-    crew.spawned_at[1] = 1010.0
-    clock[0] = 1010.0
+    _seen(watch, monitor, clock, 1005.0, "none")
+    crew.spawned_at[1] = 1010.0  # robot 1's agent died; a new one starts at 1010
+    _seen(watch, monitor, clock, 1010.0, "1")
     killed = _run_until_killed(watch, crew, clock, 1200.0)
     # Lost from before its start: judged only from its start-up's end on.
     assert killed == 1010.0 + WATCHDOG + START_ALLOWANCE + LOST_TIMEOUT
@@ -84,12 +85,7 @@ def test_a_restarted_agent_that_came_up_and_froze_is_judged_by_lost_timeout_alon
         clock: list[float]) -> None:
     crew = Crew({0: 1000.0, 1: 1010.0})
     watch, monitor = _watch(crew)
-    monitor.status = {"lost": "1"}
-    clock[0] = 1011.0
-    watch.check()  # starting: lost, within its grace
-    monitor.status = {"lost": "none"}
-    clock[0] = 1014.0
-    watch.check()  # it drives its robot
-    monitor.status = {"lost": "1"}
-    clock[0] = 1020.0
+    _seen(watch, monitor, clock, 1011.0, "1")  # starting: lost, within its grace
+    _seen(watch, monitor, clock, 1014.0, "none")  # it drives its robot
+    _seen(watch, monitor, clock, 1020.0, "1")
     assert _run_until_killed(watch, crew, clock, 1200.0) == 1020.0 + LOST_TIMEOUT

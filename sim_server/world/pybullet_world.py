@@ -106,7 +106,6 @@ class PyBulletWorld:
         self._separation = KHEPERA.wheel_separation
         self._dt = config.control_period / config.physics_substeps
         self._angles = KHEPERA.sensor_angles  # (9,)
-        self._step_count = 0
         # Ground truth (robots, 3), refreshed once per control step from Bullet.
         self._poses = self._model.poses()[0]
         self._sensor_units = np.exp(1j * self._angles)  # (9,)
@@ -201,12 +200,12 @@ class PyBulletWorld:
     @property
     def time(self) -> float:
         """Simulated time in seconds since the world was made (step_count * control_period)."""
-        return self._step_count * self.config.control_period
+        return self._model.step_count * self.config.control_period
 
     @property
     def step_count(self) -> int:
         """Number of control periods stepped."""
-        return self._step_count
+        return self._model.step_count  # the model's drive counts every step
 
     def poses(self) -> np.ndarray:
         """Ground truth, a new float64 array (robots, 3): x, y (m), heading in (-pi, pi]."""
@@ -314,7 +313,6 @@ class PyBulletWorld:
                     body, (chord * cos(heading), chord * sin(heading), 0.0), (0.0, 0.0, om), cid
                 )
             step_simulation(cid)
-        self._step_count += 1
         self._read_poses()
 
     def realised_speed(self) -> np.ndarray:
