@@ -31,6 +31,7 @@ from sim_server.settings import ServerConfig
 from sim_server.world.config import WorldConfig
 from swarm_common.config import ConfigError, to_mapping
 from swarm_common.params import OneLineParser, contradictions, parse_overrides, strict_int
+from swarm_ros.liveliness import discovery_window
 from swarmlab import toolchain
 from swarmlab.procs import DOMAIN_IDS
 
@@ -276,7 +277,9 @@ def _own_keys(args: argparse.Namespace) -> None:
 def check(spec: RunSpec) -> dict[str, Any]:
     """Parse every node's settings as the nodes will; the full configuration, or ConfigError
     naming the flag that set the bad value (`RunSpec.labels`). Settings that each node takes
-    but that cannot work in this run are refused too (`_run_checks`)."""
+    but that cannot work in this run are refused too (`_run_checks`), and so is what the
+    nodes read from the environment (`SWARM_DISCOVERY_WINDOW`)."""
+    discovery_window()
     try:
         world, server, _ = parse_world_settings(spec.world_argv())
     except ConfigError as exc:

@@ -162,6 +162,17 @@ def test_settings_that_cannot_work_are_refused_naming_the_flag(capsys, tmp_path,
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("text", ["fast", "0.1"])
+def test_a_bad_discovery_window_in_the_environment_starts_nothing(
+        capsys, tmp_path, monkeypatch, text) -> None:
+    """Every node reads SWARM_DISCOVERY_WINDOW; the run refuses a bad one before it spawns
+    the world (it once started the world, which then exited 2)."""
+    monkeypatch.setenv("SWARM_DISCOVERY_WINDOW", text)
+    line = _run(capsys, tmp_path / "run", [], f"SWARM_DISCOVERY_WINDOW = {text!r}")
+    assert "expected seconds in [0.5, 30]" in line
+    assert not (tmp_path / "run").exists()
+
+
 def test_the_control_period_with_an_evaluation_length_is_accepted() -> None:
     """A period other than 32 ms goes with --evaluation-steps (tests/ros/test_control_period):
     accepted, as the run's own check sees it."""

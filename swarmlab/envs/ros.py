@@ -39,7 +39,6 @@ waits for one on the domain).
 from __future__ import annotations
 
 import contextlib
-import functools
 import os
 import shutil
 import signal
@@ -48,7 +47,7 @@ import threading
 import time
 import warnings
 import weakref
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, NoReturn
@@ -197,10 +196,28 @@ class _Resources:
             self.temp_dir = None
 
 
-def _refused(robot: int, what: str) -> None:
-    """A scan refused at robot `robot`'s gate (not the world's): never taken."""
-    warnings.warn(f"robot {robot}: refused {what} (a publisher other than the world?)",
-                  RuntimeWarning, stacklevel=2)
+class RefusalWarning:
+    """Robot `robot`'s refused scans (not the world's: never taken), counted, and told as a
+    RuntimeWarning at most once every `PERIOD` s with the count so far (a stray publisher
+    at the control rate would otherwise warn 60 times a second: each text names its step,
+    so Python's once-per-text filter does not hold it back)."""
+
+    PERIOD = 2.0
+
+    def __init__(self, robot: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self.robot = robot
+        self.count = 0
+        self._clock = clock
+        self._last = -float("inf")
+
+    def __call__(self, what: str) -> None:
+        self.count += 1
+        now = self._clock()
+        if now - self._last < self.PERIOD:
+            return
+        self._last = now
+        warnings.warn(f"robot {self.robot}: refused {what} ({self.count} so far; a publisher "
+                      f"other than the world?)", RuntimeWarning, stacklevel=2)
 
 
 def _init_context(domain: int, discovery: str | None) -> Context:
@@ -299,8 +316,7 @@ class RosArena:
         res.node = node
         # It drives every robot, as their agents would (the same client: the world watches
         # each robot's liveliness, a refused scan is never taken).
-        self._links = [RobotLink(node, i, on_refused=functools.partial(_refused, i))
-                       for i in range(n)]
+        self._links = [RobotLink(node, i, on_refused=RefusalWarning(i)) for i in range(n)]
         res.waiter = Waiter(node, [link.subscription for link in self._links], services=[])
         # After the waiter, so that its reader stays out of the lean wait set.
         self._watch = (LivelinessWatch(node, {"world": WORLD_ALIVE})

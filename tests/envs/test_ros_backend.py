@@ -22,7 +22,7 @@ from gymnasium.utils.env_checker import check_env
 from sim_server.world.khepera import KHEPERA
 from swarmlab.envs import ENV_ID
 from swarmlab.envs.parallel import parallel_env
-from swarmlab.envs.ros import RosArena, WorldServerError
+from swarmlab.envs.ros import RefusalWarning, RosArena, WorldServerError
 from swarmlab.envs.single import ObstacleAvoidanceEnv
 from swarmlab.procs import DomainLease, ProcessGroup, ros_environment
 from tests.world.test_agreement import GOOD, braitenberg
@@ -196,3 +196,18 @@ def test_attaches_to_a_running_world_and_notices_when_it_stops(tmp_path) -> None
                 env.close()
         finally:
             group.stop()
+
+
+def test_refused_scans_warn_at_most_every_two_seconds_with_their_count() -> None:
+    clock = [100.0]
+    warn = RefusalWarning(3, clock=lambda: clock[0])
+    with pytest.warns(RuntimeWarning) as caught:
+        for step in range(129):  # two seconds of a stray publisher at 64 Hz, and one more
+            clock[0] = 100.0 + step / 64
+            warn(f"a scan of step {step}")
+    texts = [str(w.message) for w in caught]
+    assert texts == ["robot 3: refused a scan of step 0 (1 so far; a publisher other than the "
+                     "world?)",
+                     "robot 3: refused a scan of step 128 (129 so far; a publisher other "
+                     "than the world?)"]
+    assert warn.count == 129
