@@ -167,6 +167,7 @@ class AgentProgram(NodeProgram):
         world = WorldWatch(node, config.world_timeout)
         while node.waiter.ok():  # rclpy.ok(), cheaper
             node.waiter.wait(0.5)
+            node.tell_held_warning()
             scan = node.link.take()  # the newest: a rejoining agent finds a backlog, done
             if scan is not None:
                 node.respond(scan)
@@ -190,6 +191,7 @@ class AgentProgram(NodeProgram):
 
         from swarm_ros.process import release_writers
 
+        node.tell_held_warning(force=True)
         late = node.flush() if rclpy.ok() else []
         if late:
             node.get_logger().warning(f"not every subscriber acknowledged the last messages "

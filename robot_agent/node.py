@@ -89,6 +89,8 @@ class AgentNode(Node):
             else {"dimension": getattr(params, "dimensions", None)})
         self.rejected_bests = 0  # bests heard that were malformed, dropped
         self._best_warned = -float("inf")  # monotonic time of the last warning about one
+        # A warning held back until the graph names its sender: (due, topic, info, problem).
+        self._held_warning: tuple[float, str, Any, str] | None = None
         if self.sharing is not None:
             for j in self.sharing.owned_channels():
                 self.best_pubs[j] = self.create_publisher(ParticleBest, particle_topic(j), QOS)
@@ -155,10 +157,29 @@ class AgentNode(Node):
         now = time.monotonic()
         if now - self._best_warned >= 2.0:
             self._best_warned = now
-            topic = particle_topic(channel)
-            self.get_logger().warning(
-                f"dropped a malformed best on {topic} from {self._sender(topic, info)}: "
-                f"{problem} ({self.rejected_bests} dropped so far)")
+            self._held_warning = (now + self.NAMES_GRACE, particle_topic(channel), info,
+                                  problem)
+            self.tell_held_warning()
+
+    # Wall s a warning about a malformed best waits for the ROS graph to name its sender:
+    # node names reach the graph a little after the endpoints (a publisher seen for the
+    # first time is "_NODE_NAME_UNKNOWN_" for a moment).
+    NAMES_GRACE = 1.0
+
+    def tell_held_warning(self, force: bool = False) -> None:
+        """Log the held warning about a malformed best once the graph names its sender, or
+        its `NAMES_GRACE` is over, or with `force` (the serving loop calls this every turn,
+        and once more on the way out)."""
+        if self._held_warning is None:
+            return
+        due, topic, info, problem = self._held_warning
+        sender = self._sender(topic, info)
+        if "_UNKNOWN_" in sender and time.monotonic() < due and not force:
+            return
+        self._held_warning = None
+        self.get_logger().warning(
+            f"dropped a malformed best on {topic} from {sender}: {problem} "
+            f"({self.rejected_bests} dropped so far)")
 
     def _sender(self, topic: str, info: Any) -> str:
         """Who published on `topic`: the node of the message's publisher gid, if rclpy gives

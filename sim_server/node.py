@@ -57,6 +57,7 @@ from swarm_msgs.msg import AppliedCommands, Incident, ProximityScan, WheelSpeeds
 
 from sim_server.commands import CommandGate
 from sim_server.configure import ros_settings
+from sim_server.incidents import Incidents
 from sim_server.pacing import RecorderPace
 from sim_server.settings import NODE_NAME, ServerConfig
 from sim_server.world.config import WorldConfig
@@ -83,7 +84,7 @@ from swarm_ros.topics import (
 )
 from swarm_ros.waiter import Waiter
 
-__all__ = ["Incidents", "RobotLost", "WorldServer"]
+__all__ = ["RobotLost", "WorldServer"]
 
 # Where a removed robot waits for its agent: far outside the arena, one metre apart.
 _OUTSIDE = (5.0, 5.0)
@@ -127,7 +128,9 @@ class WorldServer(Node):
         self.status_pub = self.create_publisher(DiagnosticStatus, STATUS, 10)
         self.applied_pub = self.create_publisher(AppliedCommands, APPLIED, QOS)
         self.applied = AppliedCommands()
-        self.incidents = Incidents(self, self.create_publisher(Incident, INCIDENTS, QOS))
+        self.incidents = Incidents(self.create_publisher(Incident, INCIDENTS, QOS),
+                                   self.get_logger(), lambda: self.world.step_count,
+                                   self._stamp)
         # The latest accepted command of each robot: (step, left, right), as float32.
         self.accepted_at: list[tuple[int, float, float] | None] = [None] * n
         self.intruders: set[tuple[str, str, str]] = set()  # (topic, node, gid) seen
@@ -591,41 +594,3 @@ class WorldServer(Node):
                   if self.pace.holds else "")
         return (f"stopped at step {self.world.step_count} (t = {self.world.time:.2f} s); "
                 f"misses {self.misses.tolist()}; rejected commands: {rejected}{lost}{waited}")
-
-
-class Incidents:
-    """Incidents on /world/incidents: the first of each (topic, reason) at once, the rest
-    counted and published at most once a second (`flush`); `totals` by reason."""
-
-    def __init__(self, node: WorldServer, pub: Any) -> None:
-        self.node, self.pub = node, pub
-        self.totals: dict[str, int] = {}
-        self._pending: dict[tuple[str, str], list[Any]] = {}  # -> [count, sender, detail]
-        self._seen: set[tuple[str, str]] = set()
-
-    def note(self, topic: str, reason: str, detail: str, sender: str = "",
-             warn: bool = False) -> None:
-        self.totals[reason] = self.totals.get(reason, 0) + 1
-        key = (topic, reason)
-        if key not in self._seen:
-            self._seen.add(key)
-            self._publish(topic, reason, detail, sender, 1)
-            if warn:
-                self.node.get_logger().warning(f"incident ({reason}) on {topic}: {detail}")
-            return
-        pending = self._pending.setdefault(key, [0, sender, detail])
-        pending[0] += 1
-        pending[1:] = sender or pending[1], detail
-
-    def flush(self) -> None:
-        for (topic, reason), (count, sender, detail) in self._pending.items():
-            self._publish(topic, reason, detail, sender, count)
-        self._pending.clear()
-
-    def _publish(self, topic: str, reason: str, detail: str, sender: str, count: int) -> None:
-        if not self.pub.get_subscription_count():
-            return
-        msg = Incident(topic=topic, sender=sender, reason=reason, detail=detail[:500],
-                       count=count, step=self.node.world.step_count)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = self.node._stamp()
-        self.pub.publish(msg)

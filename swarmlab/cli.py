@@ -56,7 +56,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from swarmlab.run import demo
+    from swarmlab.demo import demo
 
     return demo(args)
 
@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(p)
     p.set_defaults(handler=_cmd_run)
 
-    from swarmlab.run import DEMO_EPISODES, DEMO_ROBOTS, DEMO_SEED
+    from swarmlab.demo import DEMO_EPISODES, DEMO_ROBOTS, DEMO_SEED
 
     p = sub.add_parser("demo", help="a short recorded 4-robot table Q-learning run that "
                        "learns, with its pictures (the README's main job)")

@@ -38,39 +38,41 @@ waits for one on the domain).
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
 import signal
 import tempfile
 import threading
 import time
-import warnings
 import weakref
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
 import rclpy
-import yaml
-from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
 
 from robot_agent.core import qtable
 from robot_agent.core.controller import PROXIMITY_SENSORS, warm_up
 from sim_server.settings import NODE_NAME as WORLD_NODE
 from sim_server.world.config import WorldConfig
-from swarm_common.config import ConfigError, check_range, from_mapping
 from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.lockstep import RobotLink
 from swarm_ros.topics import WORLD_ALIVE
 from swarm_ros.waiter import Waiter
 from swarmlab.envs import kernels
+from swarmlab.envs.ros_resources import (
+    RefusalWarning,
+    Resources,
+    RosOptions,
+    StartedWorld,
+    WorldServerError,
+    init_context,
+    last_line,
+    ros_options,
+    yaml_value,
+)
 from swarmlab.envs.task import TaskConfig, check_poses, fill_commands
-from swarmlab.procs import DomainLease, ProcessGroup, Spawned, exit_cause, ros_environment
+from swarmlab.procs import DomainLease, ProcessGroup, exit_cause, ros_environment
 
 __all__ = ["RosArena", "RosOptions", "WorldServerError", "ros_options"]
 
@@ -79,165 +81,6 @@ _MAX_SEED = 2**63 - 1  # the world's seed range
 # The world waits this long (wall s) for a command before it steps without it; its maximum,
 # so that a learner that thinks for a while between steps never costs a robot a step.
 _COMMAND_TIMEOUT = 3600.0
-_STOP_GRACE = 5.0  # s: SIGINT, then SIGTERM (2 s), then SIGKILL (procs.ProcessGroup.stop)
-
-
-class WorldServerError(RuntimeError):
-    """The world server is gone, or did not answer in time (a one-line message)."""
-
-
-@dataclass(frozen=True)
-class RosOptions:
-    """How the ROS backend gets its world and how long it waits for it."""
-
-    # None: lease a free ROS domain and start a world on it; N: attach to the lockstep world
-    # already serving ROS domain N (its seed and settings decide).
-    domain: int | None = None
-    # "localhost" or "subnet" (ROS_AUTOMATIC_DISCOVERY_RANGE of this process's participant
-    # and of a started world); None: localhost for a started world, the caller's
-    # environment when attaching.
-    discovery: str | None = None
-    # Wall seconds to wait for the world's scans after a command (a step or a reset).
-    timeout: float = 30.0
-    # Wall seconds to wait for a world to start (or, attached, to answer) and publish scans.
-    startup_timeout: float = 60.0
-    # Keep the started worlds' logs here (world.<k>.log); None: a temporary folder, removed
-    # at close.
-    log_dir: str | None = None
-
-    def __post_init__(self) -> None:
-        name = type(self).__name__
-        if self.domain is not None:
-            check_range(name, "domain", self.domain, 0, 232)
-        if self.discovery not in (None, "localhost", "subnet"):
-            raise ConfigError(f"{name}.discovery = {self.discovery!r}: expected 'localhost', "
-                              "'subnet' or None")
-        check_range(name, "timeout", self.timeout, 0.0, 86400.0, low_open=True)
-        check_range(name, "startup_timeout", self.startup_timeout, 0.0, 86400.0, low_open=True)
-
-
-def ros_options(value: RosOptions | Mapping[str, Any] | None) -> RosOptions:
-    """`RosOptions` of an environment's ``ros=`` argument (None: the defaults)."""
-    if value is None:
-        return RosOptions()
-    if isinstance(value, RosOptions):
-        return value
-    if isinstance(value, Mapping):
-        return from_mapping(RosOptions, value)
-    raise ConfigError(f"ros = {value!r}: expected a RosOptions or a mapping of its settings "
-                      f"({', '.join(f.name for f in fields(RosOptions))})")
-
-
-def _yaml(value: Any) -> str:
-    """`value` as the YAML that `--set KEY=VALUE` parses back to it exactly (floats by repr)."""
-    return yaml.safe_dump(value, default_flow_style=True).removesuffix("\n...\n").strip()
-
-
-def _last_line(path: Path | None) -> str:
-    """The last non-empty line of a log (its last 4 kB), on one line, at most 300 chars."""
-    if path is None:
-        return ""
-    try:
-        with open(path, "rb") as f:
-            f.seek(0, os.SEEK_END)
-            f.seek(max(0, f.tell() - 4096))
-            tail = f.read().decode(errors="replace")
-    except OSError:
-        return ""
-    lines = [" ".join(line.split()) for line in tail.splitlines() if line.strip()]
-    return lines[-1][:300] if lines else ""
-
-
-@dataclass
-class _World:
-    """One started world process and the start-up settings it was given."""
-
-    member: Spawned
-    seed: int
-    poses: tuple[float, ...] | None  # its initial_poses (randomise_poses off), or None
-    randomise: bool  # its randomise_poses: a new evaluation id re-poses a robot
-    fresh: bool = True  # not yet sent a command: still at its step 0
-
-
-class _Resources:
-    """What a `RosArena` holds outside Python: released by `close()`, or when the arena is
-    collected (or the interpreter exits) without it."""
-
-    def __init__(self) -> None:
-        self.context: Context | None = None
-        self.node: Node | None = None
-        self.waiter: Waiter | None = None
-        self.group: ProcessGroup | None = None
-        self.lease: DomainLease | None = None
-        self.temp_dir: str | None = None
-
-    def stop_worlds(self) -> None:
-        if self.group is not None:
-            self.group.stop(grace=_STOP_GRACE)
-
-    def close(self) -> None:
-        self.stop_worlds()  # first: the lease must outlive every world on its domain
-        if self.waiter is not None:
-            with contextlib.suppress(Exception):
-                self.waiter.close()
-            self.waiter = None
-        if self.node is not None:
-            with contextlib.suppress(Exception):
-                self.node.destroy_node()
-            self.node = None
-        if self.context is not None:
-            rclpy.try_shutdown(context=self.context)
-            self.context = None
-        if self.lease is not None:
-            self.lease.release()
-            self.lease = None
-        if self.temp_dir is not None:
-            shutil.rmtree(self.temp_dir, ignore_errors=True)
-            self.temp_dir = None
-
-
-class RefusalWarning:
-    """Robot `robot`'s refused scans (not the world's: never taken), counted, and told as a
-    RuntimeWarning at most once every `PERIOD` s with the count so far (a stray publisher
-    at the control rate would otherwise warn 60 times a second: each text names its step,
-    so Python's once-per-text filter does not hold it back)."""
-
-    PERIOD = 2.0
-
-    def __init__(self, robot: int, clock: Callable[[], float] = time.monotonic) -> None:
-        self.robot = robot
-        self.count = 0
-        self._clock = clock
-        self._last = -float("inf")
-
-    def __call__(self, what: str) -> None:
-        self.count += 1
-        now = self._clock()
-        if now - self._last < self.PERIOD:
-            return
-        self._last = now
-        warnings.warn(f"robot {self.robot}: refused {what} ({self.count} so far; a publisher "
-                      f"other than the world?)", RuntimeWarning, stacklevel=2)
-
-
-def _init_context(domain: int, discovery: str | None) -> Context:
-    """A fresh rclpy context on `domain` without signal handlers (Ctrl-C stays the
-    caller's); with `discovery`, ROS_AUTOMATIC_DISCOVERY_RANGE is set while rcl reads it."""
-    context = Context()
-    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                            "ROS_LOCALHOST_ONLY")}
-    try:
-        if discovery is not None:
-            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
-            os.environ.pop("ROS_LOCALHOST_ONLY", None)
-        rclpy.init(context=context, domain_id=domain)
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-    return context
 
 
 class RosArena:
@@ -259,10 +102,10 @@ class RosArena:
             warm_up()  # the avoiders' compiled controller, before the world waits on it
         self.steps = 0  # actions taken in the current episode
         n = config.robots
-        self._res = _Resources()
+        self._res = Resources()
         self._finalizer = weakref.finalize(self, self._res.close)
         self._links: list[RobotLink] = []  # every robot's lockstep client (made at _join)
-        self._world: _World | None = None  # the started world (None: none yet, or attached)
+        self._world: StartedWorld | None = None  # the started world (None: none yet, or attached)
         self._worlds: list[int] = []  # the pid of every world started
         self._seed: int | None = None  # the environment's seed (the last `seed`)
         self._generation = 0  # worlds started since that seed, for their seeds
@@ -310,7 +153,7 @@ class RosArena:
                                      log_dir=Path(opts.log_dir or res.temp_dir or "."),
                                      lease=res.lease)
         self.domain = domain
-        res.context = _init_context(domain, discovery)
+        res.context = init_context(domain, discovery)
         node = rclpy.create_node("swarmlab_env", context=res.context,
                                  start_parameter_services=False, enable_rosout=False)
         res.node = node
@@ -526,7 +369,7 @@ class RosArena:
             if code is not None:
                 text = (f"the world server (pid {world.member.pid}) {exit_cause(code)} "
                         f"while this environment waited for its answer to {what}")
-                last = _last_line(world.member.log_path) if code >= 0 else ""
+                last = last_line(world.member.log_path) if code >= 0 else ""
                 if last:
                     text += f" (its last line: {last})"
                 self._fail(f"{text}; reset() starts a new world")
@@ -563,7 +406,7 @@ class RosArena:
         argv = ["sim_server", "--robots", str(cfg.robots), "--seed", str(seed),
                 "--clock", "lockstep"]
         for key, value in values.items():
-            argv += ["--set", f"{key}={_yaml(value)}"]
+            argv += ["--set", f"{key}={yaml_value(value)}"]
         return argv
 
     def _start_world(self, seed: int, poses: tuple[float, ...] | None, randomise: bool) -> None:
@@ -585,7 +428,7 @@ class RosArena:
         member = res.group.spawn("world", self._world_argv(seed, poses, randomise),
                                  log_name=f"world.{len(self._worlds)}")
         self._worlds.append(member.pid)
-        self._world = _World(member, seed, poses, randomise)
+        self._world = StartedWorld(member, seed, poses, randomise)
         self._answered = False
         self._await(0, self.options.startup_timeout, "its start (step 0)")
         self._hold_scans()

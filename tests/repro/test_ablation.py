@@ -13,6 +13,7 @@ import pytest
 from robot_agent.core import qnet, qtable
 from sim_server.world.config import WorldConfig
 from swarm_batch.q_batch import run_q_batch
+from swarm_batch.q_reference import run_stepwise
 from swarm_batch.rows import ROW_BY_KEY, Settings
 from swarm_common.rng import generator
 from swarmlab.repro import add_repro_arguments, repro_main
@@ -41,8 +42,8 @@ def test_compiled_episodes_equal_the_step_by_step_loop(learner: str, params: obj
     config = WorldConfig(robots=4)
     fast = run_q_batch(learner, config, 9, 3, generator(5, "t"), 7,  # type: ignore[arg-type]
                        params=params, episode_steps=30)  # type: ignore[arg-type]
-    slow = run_q_batch(learner, config, 9, 3, generator(5, "t"), 7,  # type: ignore[arg-type]
-                       params=params, episode_steps=30, stepwise=True)  # type: ignore[arg-type]
+    slow = run_stepwise(learner, config, 9, 3, generator(5, "t"), 7,  # type: ignore[arg-type]
+                        params=params, episode_steps=30)  # type: ignore[arg-type]
     np.testing.assert_array_equal(fast.reward, slow.reward)
     np.testing.assert_array_equal(fast.f_i, slow.f_i)
     default = qtable.QTableParams() if learner == "qlearn-table" else qnet.QNetParams(

@@ -10,6 +10,7 @@ from robot_agent.core.q_agent import q_agent
 from sim_server.world.batch import BatchWorld
 from sim_server.world.config import WorldConfig
 from swarm_batch.q_batch import Block, q_steps, run_q_batch, run_q_blocks
+from swarm_batch.q_reference import run_stepwise
 from swarm_common.rng import generator
 
 
@@ -101,8 +102,8 @@ def test_compiled_episodes_equal_the_step_by_step_loop(learner: str, config: Wor
     fast = run_q_batch(*args, params=params, episode_steps=40,  # type: ignore[arg-type]
                        reward_speeds=speeds)
     args = (learner, config, runs, 3, generator(5, "t"), 7)
-    slow = run_q_batch(*args, params=params, episode_steps=40,  # type: ignore[arg-type]
-                       stepwise=True, reward_speeds=speeds)
+    slow = run_stepwise(*args, params=params, episode_steps=40,  # type: ignore[arg-type]
+                        reward_speeds=speeds)
     for name in ("reward", "f_v", "f_i", "episode_time"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
     assert fast.robot_steps == slow.robot_steps

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from swarmlab.cli import build_parser
-from swarmlab.run import DEMO_EPISODES, demo_report, run_demo
+from swarmlab.demo import DEMO_EPISODES, demo_report, run_demo
 
 pytestmark = pytest.mark.ros
 

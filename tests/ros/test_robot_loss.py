@@ -399,9 +399,13 @@ def test_an_agent_that_is_done_is_never_counted_a_miss(processes, probe) -> None
 
 
 # --- 4: a killed agent rejoins from its checkpoint ---------------------------------------------
-REJOIN = {  # long enough for the healthy robot to outlast the restart of the other
-    "pso": ["--particles", "4", "--iterations", "100", "--set", "final_evaluations=2"],
-    "qlearn-table": ["--episodes", "600"],  # a restart takes 4-8 s (start-up checks)
+# Long enough for the healthy robot to outlast the restart of the other: a restart takes
+# 3-4 s on a quiet machine and was measured at 13 s under load (the rival probe waits three
+# times as long as finding its own node took), while a robot alone in lockstep ran 1,100
+# steps (36 evaluations) a second; 100 PSO iterations (402 evaluations) were once too few.
+REJOIN = {
+    "pso": ["--particles", "4", "--iterations", "150", "--set", "final_evaluations=2"],
+    "qlearn-table": ["--episodes", "600"],
     "qlearn-nn": ["--episodes", "600"],
 }
 
