@@ -88,9 +88,6 @@ class AgentProgram(NodeProgram):
     """One robot's agent process: its learner behind its node, until done or stopped."""
 
     prog = "robot_agent"
-    # Wall s an agent told to exit when done waits at the end for a reader of its
-    # Evaluations, if none has matched yet (`AgentNode.flush`).
-    READER_GRACE = 5.0
 
     def __init__(self) -> None:
         self.config: AgentConfig | None = None
@@ -195,15 +192,10 @@ class AgentProgram(NodeProgram):
         from swarm_ros.process import release_writers
 
         node.tell_held_warning(force=True)
-        # An agent told to exit when done is part of a run whose monitor reads its
-        # Evaluations: once done, they wait for a reader (`READER_GRACE`); an agent started
-        # by hand, or stopped by a signal, does not wait.
-        grace = self.READER_GRACE if node.config.exit_when_done and node.learner.done else 0.0
-        late = node.flush(reader_grace=grace) if rclpy.ok() else []
+        late = node.flush() if rclpy.ok() else []
         if late:
-            none_came = f" (or none came within {grace:g} s)" if grace else ""
             node.get_logger().warning(f"not every subscriber acknowledged the last messages "
-                                      f"on {', '.join(late)} within 3 s{none_came}")
+                                      f"on {', '.join(late)} within 3 s")
         node.waiter.close()
         release_writers(node)
         rclpy.try_shutdown()

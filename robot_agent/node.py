@@ -318,16 +318,9 @@ class AgentNode(Node):
         self._saved_label = label
         self.checkpoints += 1
 
-    def flush(self, timeout: float = 3.0, reader_grace: float = 0.0) -> list[str]:
+    def flush(self, timeout: float = 3.0) -> list[str]:
         """Before exiting: make sure the last command and Evaluation reached their readers
-        (bounded); the topics still unacknowledged after `timeout` wall seconds (and, if no
-        reader of the Evaluations came within `reader_grace`, their topic).
-
-        With `reader_grace`, Evaluations that no reader has matched yet are held up to that
-        long for one: an agent restarted on another host may finish its share before the
-        run's monitor there has discovered its new publisher, and what it sent before the
-        match would be lost (DDS keeps a writer's history for late readers only while the
-        writer lives).
+        (bounded); the topics still unacknowledged after `timeout` wall seconds.
 
         The command publisher is acknowledged at once (it is busy), then destroyed with the
         liveliness writer the world watches (`/robot_<i>/alive`), so the world sees this robot
@@ -340,11 +333,6 @@ class AgentNode(Node):
         late = wait_acked([link.publisher], min(0.5, timeout))
         self.destroy_publisher(link.publisher)
         self.destroy_publisher(link.alive)
-        deadline = time.monotonic() + reader_grace
-        while not self.eval_pub.get_subscription_count():
-            if time.monotonic() >= deadline:
-                return [*late, self.eval_pub.topic_name] if reader_grace else late
-            time.sleep(0.05)  # matching happens in DDS's own threads: nothing to spin
         return late + wait_acked([self.eval_pub], timeout)
 
     @property

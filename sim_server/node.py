@@ -417,8 +417,11 @@ class WorldServer(Node):
         self.get_logger().info(f"robot {i} is back at step {self.world.step_count}")
 
     def all_gone(self) -> bool:
-        """Every robot's agent has come and gone (done or lost)."""
-        return all(self.watch.state[i].gone for i in range(self.config.robots))
+        """Every robot's agent has come and left (done). An agent whose liveliness lapsed is
+        lost but may come back (a slow moment of a loaded machine, a restart): once, a
+        healthy agent lapsed for a moment while the other robot's agent had been killed,
+        and the world exited under both."""
+        return all(self.watch.state[i].left for i in range(self.config.robots))
 
     # --- stepping -------------------------------------------------------------------------
     def advance(self) -> None:

@@ -65,7 +65,8 @@ class ServerConfig:
         "park: it stands still where it is, an obstacle; remove: it leaves the arena until its "
         "agent returns; stop: the world ends the run (exit code 4) when an agent is lost.")
     exit_when_done: bool = setting(
-        False, "Exit (code 0) once every robot's agent has come and gone (done or lost).")
+        False, "Exit (code 0) once every robot's agent has come and left (done); an agent whose "
+        "liveliness lapsed may come back and is waited for (see lost_timeout).")
     lost_after_misses: int = setting(
         5,
         "Lockstep: a robot whose live agent sent no valid command for this many steps in a row is "

@@ -121,7 +121,15 @@ class Liveliness:
 
     @property
     def gone(self) -> bool:
+        """No writer alive any more: they left, or their leases lapsed."""
         return self.seen and self.alive == 0
+
+    @property
+    def left(self) -> bool:
+        """Every writer left (destroyed its writer, as a process that ends does): gone, and
+        none of them lapsed, i.e. none may come back (DDS drops a lapsed writer only when
+        its participant's lease runs out)."""
+        return self.gone and self.not_alive == 0
 
 
 def announce(node: Node, topic: str) -> Publisher:

@@ -422,7 +422,8 @@ class RosArena:
         self._broken = None
         # The kernel's parent-death signal follows the spawning *thread*: only the main
         # thread's lasts as long as the work. A world started elsewhere still ends with this
-        # process: it runs with exit_when_done, so it exits once our writers are gone.
+        # process: it runs with exit_when_done, so it exits once our writers are gone (when
+        # DDS drops the dead participant's writers, or after its lost_timeout).
         res.group.death_signal = (signal.SIGTERM if threading.current_thread()
                                   is threading.main_thread() else None)
         member = res.group.spawn("world", self._world_argv(seed, poses, randomise),

@@ -16,7 +16,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from swarm_msgs.msg import Evaluation, ParticleBest
 
-from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic, wheels_topic
+from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic
 from swarmlab import toolchain
 from swarmlab.procs import ProcessGroup, Spawned
 from tests.ros.probe import Probe
@@ -155,29 +155,3 @@ def test_an_evaluation_spanning_a_freeze_is_run_again(processes: ProcessGroup,
     assert all(e.steps == steps and e.last_step - e.first_step + 1 == steps for e in got), [
         (e.evaluation, e.steps, e.first_step, e.last_step) for e in got]
     assert "steps missed" in _log(frozen)
-
-
-# --- 4: a done agent's Evaluations wait for a reader that comes late ---------------------------
-def test_a_done_agents_evaluations_reach_a_reader_that_matches_after_it_finished(
-        processes: ProcessGroup, probe: Probe) -> None:
-    # As for an agent restarted on another host, which may finish its share before the run's
-    # monitor there has discovered it: nobody reads robot 0's Evaluations while it runs.
-    world = processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "4"])
-    agent = processes.spawn("agent", [
-        "robot_agent", "--robot", "0", "--robots", "1", "--algorithm", "qlearn-table",
-        "--seed", "4", "--episodes", "3", "--set", "evaluation_steps=20", "--exit-when-done"])
-    wheels = wheels_topic(0)
-    probe.spin_until(lambda: probe.node.count_publishers(wheels) == 1
-                     or agent.popen.poll() is not None, 60, "the agent's command publisher")
-    # Done, it destroys its command publisher, and then waits for a reader (5 s at most).
-    probe.spin_until(lambda: probe.node.count_publishers(wheels) == 0
-                     or agent.popen.poll() is not None, 60, "the agent to finish its episodes")
-    assert "done after" in _log(agent) and agent.popen.poll() is None, _log(agent)
-    evaluations = probe.collect(Evaluation, evaluation_topic(0), QOS)
-    assert _wait_exit(probe, agent, 30) == 0, _log(agent)
-    probe.spin_until(lambda: len(evaluations) >= 3, 10, "the Evaluations sent before the match")
-    assert [e.evaluation for e in evaluations] == [1, 2, 3]
-    said = [x for x in _log(agent).splitlines() if "acknowledged" in x]
-    assert not [x for x in said if evaluation_topic(0) in x], said  # they were acknowledged
-    os.kill(world.pid, signal.SIGINT)
-    _wait_exit(probe, world, 30)

@@ -45,11 +45,12 @@ from tests.ros.netns import (
 )
 from tests.ros.runs import alive as _alive
 
-# The nodes start with the suite's 1 s discovery window (tests/conftest.py). A restarted
-# agent on host b may then finish its last evaluations before the monitor on host a has
-# discovered its publisher: done, an agent of a run holds its Evaluations for a reader
-# (`AgentProgram.READER_GRACE`), which once failed this file when it did not.
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros,
+              # Hosts find each other over the subnet more slowly than processes of one host:
+              # the nodes start with the default discovery window (tests/conftest.py), as a
+              # user's do. With 1 s, a restarted agent on host b once finished its last
+              # evaluations before the monitor on host a had discovered its publisher.
+              pytest.mark.usefixtures("rival_window")]
 
 ROBOTS = 4
 # Every host's command but for --part, --robot-ids, --out (and --domain, --discovery):

@@ -222,11 +222,15 @@ def test_params_files_reach_the_world_and_agents(processes, probe, tmp_path) -> 
     ros = _params_file(tmp_path / "ros.yaml", {"/world_server": {"command_expiry": 0.75}})
     agents = _params_file(tmp_path / "agents.yaml", {"/**": {"inertia": 0.7,
                                                              "neighbour_timeout": 4.0}})
+    scans = probe.collect(ProximityScan, "/robot_0/proximity", QOS)
     processes.spawn("world", ["sim_server", "--robots", "1", "--params-file", ours,
                               "--set", "poses_every=5", "--ros-args", "--params-file", ros,
                               "-p", "startup_timeout:=90.0"])
     processes.spawn("agent", ["robot_agent", "--robot", "0", "--robots", "1",
                               "--params-file", agents])
+    # Mid-run, as ANSWER says: a node in its start-up (the rival probe, up to 10 s on a
+    # loaded machine) has parameter services that are found but not yet served.
+    probe.spin_until(lambda: len(scans) > 5, 60, "lockstep stepping")
     _check_services(probe, WORLD, {
         "command_timeout": 1.25,  # /** section
         "poses_every": 3,  # the node's own section wins over --set

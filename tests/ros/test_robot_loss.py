@@ -353,6 +353,26 @@ def _end_step(evaluation: Evaluation) -> int:
 
 
 # --- 5: a swarm that is done ends on its own ---------------------------------------------------
+def test_a_world_that_exits_when_done_waits_for_a_lapsed_agent(processes, probe) -> None:
+    # Once, under load, a healthy agent's liveliness lapsed for a moment just as the other
+    # robot's agent had been killed for a restart, and the world exited under both.
+    sw = ScriptedWorld(processes, probe, 2, ["--set", "exit_when_done=true"])
+    sw.wait_stepping()
+    os.kill(sw.agents[0].pid, signal.SIGSTOP)
+    try:
+        _kill(sw.agents[1])
+        probe.spin_until(lambda: all(f"robot {i} lost" in _log(sw.world) for i in (0, 1))
+                         or sw.world.popen.poll() is not None, 30, "both robots lost")
+    finally:
+        os.kill(sw.agents[0].pid, signal.SIGCONT)
+    probe.spin_until(lambda: "robot 0 is back" in _log(sw.world)
+                     or sw.world.popen.poll() is not None, 30, "robot 0 back")
+    assert sw.world.popen.poll() is None, _log(sw.world)
+    assert "exiting" not in _log(sw.world), _log(sw.world)
+    os.kill(sw.world.pid, signal.SIGINT)
+    assert _wait_exit(probe, sw.world, 30) == 0, _log(sw.world)
+
+
 def test_the_world_exits_once_every_agent_is_done_and_every_evaluation_arrived(
         processes, probe) -> None:
     robots, particles, iterations, finals = 3, 7, 2, 2
