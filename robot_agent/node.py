@@ -89,8 +89,10 @@ class AgentNode(Node):
             else {"dimension": getattr(params, "dimensions", None)})
         self.rejected_bests = 0  # bests heard that were malformed, dropped
         self._best_warned = -float("inf")  # monotonic time of the last warning about one
-        # A warning held back until the graph names its sender: (due, topic, info, problem).
+        # A warning held back until the graph names its sender: (due, topic, info, problem),
+        # and when the graph may be asked again (not on every step of the serving loop).
         self._held_warning: tuple[float, str, Any, str] | None = None
+        self._next_name_look = 0.0
         if self.sharing is not None:
             for j in self.sharing.owned_channels():
                 self.best_pubs[j] = self.create_publisher(ParticleBest, particle_topic(j), QOS)
@@ -165,6 +167,7 @@ class AgentNode(Node):
     # node names reach the graph a little after the endpoints (a publisher seen for the
     # first time is "_NODE_NAME_UNKNOWN_" for a moment).
     NAMES_GRACE = 1.0
+    NAMES_LOOK_EVERY = 0.1  # s between the graph queries for the name meanwhile
 
     def tell_held_warning(self, force: bool = False) -> None:
         """Log the held warning about a malformed best once the graph names its sender, or
@@ -172,9 +175,13 @@ class AgentNode(Node):
         and once more on the way out)."""
         if self._held_warning is None:
             return
+        now = time.monotonic()
+        if now < self._next_name_look and not force:
+            return
+        self._next_name_look = now + self.NAMES_LOOK_EVERY
         due, topic, info, problem = self._held_warning
         sender = self._sender(topic, info)
-        if "_UNKNOWN_" in sender and time.monotonic() < due and not force:
+        if "_UNKNOWN_" in sender and now < due and not force:
             return
         self._held_warning = None
         self.get_logger().warning(
