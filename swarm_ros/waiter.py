@@ -18,13 +18,24 @@ wait here, and a node has 7 of them: the parameter services and the type descrip
 wait without them lasts at most `SERVICE_LATENCY`, and the next wait then has them, so a
 request is answered within about `SERVICE_PERIOD` while messages flow and within
 `SERVICE_LATENCY` when the node waits long.
+
+A response Fast DDS would not deliver is sent again. Its service's response writer waits
+only `max_blocking_time` (100 ms) for a new client's response reader to be discovered, and
+otherwise drops the response with a warning, "failed to send response (timeout)"
+(ros2/rmw_fastrtps#842). A loaded machine is slow to discover, and the client, a ROS tool
+included, then waits for an answer that never comes: seen on CI, where an agent
+did not answer `list_parameters` mid-run. So such a response is kept and sent again on later
+waits, every `RESEND_EVERY` for up to `RESEND_FOR`; after that it is given up with a
+warning naming the service.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Iterable
 from contextlib import ExitStack
+from dataclasses import dataclass
 from typing import Any
 
 from rclpy.executors import ExternalShutdownException
@@ -33,7 +44,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
 
-__all__ = ["SERVICE_LATENCY", "SERVICE_PERIOD", "Waiter"]
+__all__ = ["RESEND_EVERY", "RESEND_FOR", "SERVICE_LATENCY", "SERVICE_PERIOD", "Waiter"]
 
 # As rclpy's executors do: a callback taking two arguments gets the message and its
 # MessageInfo (Jazzy's: source and reception timestamps and sequence numbers; no publisher
@@ -42,6 +53,19 @@ _WITH_INFO = Subscription.CallbackType.WithMessageInfo
 
 SERVICE_PERIOD = 0.01  # s: how often a busy node's waits include its services
 SERVICE_LATENCY = 0.05  # s: the longest wait without them
+RESEND_EVERY = 0.1  # s: how often an undelivered response is sent again
+RESEND_FOR = 10.0  # s: how long it is sent again before it is given up
+# rclpy's warning when rmw_send_response times out (the client's reader is not yet matched).
+_UNDELIVERED = "failed to send response (timeout)"
+
+
+@dataclass
+class _Unsent:
+    """A response the middleware did not deliver: sent again until `give_up` (monotonic)."""
+    service: Any
+    response: Any
+    header: Any
+    give_up: float
 
 
 class Waiter:
@@ -73,6 +97,8 @@ class Waiter:
         self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, len(self.services), 0,
                                         self.context.handle)
         self._services_due = 0.0  # monotonic time from which the next wait includes them
+        self._unsent: list[_Unsent] = []
+        self._resend_due = 0.0
 
     def ok(self) -> bool:
         """The node's context is not shut down (`rclpy.ok()` for it, in a fifth of the time)."""
@@ -118,6 +144,8 @@ class Waiter:
             if serve:
                 for pointer in ws.get_ready_entities("service"):
                     self._serve(self._services_by_pointer[pointer])
+                if self._unsent:
+                    self._resend()
         except RuntimeError:
             if not self.context.ok():  # a signal shut the context down under the take
                 raise ExternalShutdownException from None
@@ -133,11 +161,59 @@ class Waiter:
                 return
             try:
                 response = srv.callback(request, srv.srv_type.Response())
-                srv.send_response(response, header)
+                if not self._send(srv, response, header):
+                    self._unsent.append(_Unsent(srv, response, header,
+                                                time.monotonic() + RESEND_FOR))
             except Exception as exc:  # see the docstring
                 self.node.get_logger().error(
                     f"service {srv.srv_name}: request not answered ({type(exc).__name__}: "
                     f"{exc})", throttle_duration_sec=2.0)
+
+    @staticmethod
+    def _send(srv: Any, response: Any, header: Any) -> bool:
+        """Send `response`; False if the middleware timed out on it (not delivered). Any
+        other warning is passed on."""
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            srv.send_response(response, header)
+        undelivered = False
+        for w in caught:
+            if _UNDELIVERED in str(w.message):
+                undelivered = True
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return not undelivered
+
+    def _resend(self) -> None:
+        """Send the undelivered responses again (at most every `RESEND_EVERY`); give up on
+        those past their `RESEND_FOR`, with a warning."""
+        now = time.monotonic()
+        if now < self._resend_due:
+            return
+        self._resend_due = now + RESEND_EVERY
+        kept: list[_Unsent] = []
+        for unsent in self._unsent:
+            try:
+                if self._send(unsent.service, unsent.response, unsent.header):
+                    continue
+            except Exception as exc:  # the client went away or the node is closing
+                self.node.get_logger().warning(
+                    f"service {unsent.service.srv_name}: response not sent again "
+                    f"({type(exc).__name__}: {exc})")
+                continue
+            if now < unsent.give_up:
+                kept.append(unsent)
+            else:
+                self.node.get_logger().warning(
+                    f"service {unsent.service.srv_name}: a response was not delivered in "
+                    f"{RESEND_FOR:g} s (the middleware never matched the client's reader); "
+                    f"given up")
+        self._unsent = kept
+
+    @property
+    def unsent(self) -> int:
+        """Responses not yet delivered (being sent again)."""
+        return len(self._unsent)
 
     def close(self) -> None:
         self._stack.close()
