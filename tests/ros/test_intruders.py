@@ -51,6 +51,10 @@ def _run(out: Path, answer: Callable[[ProximityScan], WheelSpeeds] | None,
     with DomainLease() as lease:
         lease.share()
         args = [*RUN, "--domain", str(lease.domain), "--discovery", "localhost"]
+        if answer is not None:
+            # The world steps once the intruder reads every scan topic too, as the recorder
+            # does: the run is a few seconds, which a loaded machine's discovery once outlasted.
+            args += ["--world-set", "extra_subscribers=2"]
         probe = Probe(lease.domain)
         try:
             if rival:  # a node, not a world: it publishes no /clock
@@ -60,6 +64,7 @@ def _run(out: Path, answer: Callable[[ProximityScan], WheelSpeeds] | None,
                 pub = probe.publisher(WheelSpeeds, wheels_topic(1), FOREIGN)
                 probe.node.create_subscription(ProximityScan, proximity_topic(1),
                                                lambda scan: pub.publish(answer(scan)), QOS_LIVE)
+                probe.collect(ProximityScan, proximity_topic(0), QOS_LIVE)  # for the count
             with swarm_run(out, args) as runner:
                 probe.spin_until(lambda: runner.poll() is not None, 240, "the run to end")
                 _, err = runner.communicate()
