@@ -3,6 +3,7 @@ own and its children's (the nodes, runs and pools it starts, once reaped).
 
     ./swarm bench suite_cpu            # runs the suite as ./swarm test does, then the table
     ./swarm bench suite_cpu -- tests/ros -x   # or these pytest arguments
+    ./swarm bench suite_cpu --tests -- tests/ros/test_hangs.py   # a row per test
 
 It runs pytest with this module as a plugin (`pytest_runtest_protocol` below: getrusage of
 the process and of its reaped children around each test; one line per test in a file per
@@ -51,8 +52,8 @@ def pytest_runtest_protocol(item: Any, nextitem: Any) -> Iterator[None]:
         f.write(f"{item.nodeid}\t{wall:.3f}\t{own:.3f}\t{children:.3f}\n")
 
 
-def table(folder: Path, top: int = 30) -> str:
-    """The per-file table of the lines in `folder`."""
+def table(folder: Path, top: int = 30, by_test: bool = False) -> str:
+    """The per-file (or, `by_test`, per-test) table of the lines in `folder`."""
     sums: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0.0, 0.0, 0.0])
     for path in sorted(folder.glob("*.tsv")):
         for line in path.read_text().splitlines():
@@ -63,12 +64,20 @@ def table(folder: Path, top: int = 30) -> str:
             row[1] += own
             row[2] += children
             row[3] += max(0.0, wall - own - children)
+    if by_test:
+        sums = collections.defaultdict(lambda: [0.0, 0.0, 0.0, 0.0])
+        for path in sorted(folder.glob("*.tsv")):
+            for line in path.read_text().splitlines():
+                nodeid, *values = line.split("\t")
+                wall, own, children = map(float, values)
+                sums[nodeid] = [wall, own, children, max(0.0, wall - own - children)]
     total = [sum(r[k] for r in sums.values()) for k in range(4)]
     lines = [f"{'wall s':>8} {'own CPU':>8} {'children':>8} {'waiting':>8}  file"]
     for name, row in sorted(sums.items(), key=lambda kv: -(kv[1][1] + kv[1][2]))[:top]:
         lines.append(f"{row[0]:8.1f} {row[1]:8.1f} {row[2]:8.1f} {row[3]:8.1f}  {name}")
+    what = "tests" if by_test else "files"
     lines.append(f"{total[0]:8.1f} {total[1]:8.1f} {total[2]:8.1f} {total[3]:8.1f}  "
-                 f"all {len(sums)} files (CPU {total[1] + total[2]:.0f} s)")
+                 f"all {len(sums)} {what} (CPU {total[1] + total[2]:.0f} s)")
     return "\n".join(lines)
 
 
@@ -77,6 +86,7 @@ def main() -> int:
     parser.add_argument("pytest_args", nargs="*", help="pytest arguments (default: the suite "
                         "on 2 workers, as ./swarm test)")
     parser.add_argument("--top", type=int, default=30, help="files listed (default 30)")
+    parser.add_argument("--tests", action="store_true", help="a row per test, not per file")
     args = parser.parse_args()
     given = args.pytest_args or ["-n", "2", "--dist", "loadfile"]
     with tempfile.TemporaryDirectory(prefix="swarm-suite-cpu-") as tmp:
@@ -85,7 +95,7 @@ def main() -> int:
         done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                                "-p", "benchmarks.suite_cpu", *given], env=env, check=False)
         wall = time.monotonic() - start
-        print(table(Path(tmp), args.top))
+        print(table(Path(tmp), args.top, args.tests))
     print(f"pytest exited {done.returncode} after {wall:.0f} s of wall time")
     return done.returncode
 

@@ -8,7 +8,9 @@ answers the newest scan, and giving up when there is no world.
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -164,6 +166,8 @@ class AgentProgram(NodeProgram):
         config, learner = node.config, node.learner  # with the ROS parameters applied
         log = node.get_logger()
         announced = False
+        readers_by = math.inf  # done: when to exit though `exit_readers` are not all seen
+        next_look = 0.0
         world = WorldWatch(node, config.world_timeout)
         while node.waiter.ok():  # rclpy.ok(), cheaper
             node.waiter.wait(0.5)
@@ -174,7 +178,15 @@ class AgentProgram(NodeProgram):
             if learner.done and not announced:
                 log.info(f"done after {node.answered} steps")
                 announced = True
-                if config.exit_when_done:
+                readers_by = time.monotonic() + node.READERS_WAIT
+            if announced and config.exit_when_done and time.monotonic() >= next_look:
+                next_look = time.monotonic() + 0.1  # a graph query is not free
+                missing = node.readers_missing()
+                if not missing:
+                    break
+                if time.monotonic() > readers_by:
+                    log.warning(f"exiting without {', '.join(missing)} reading this agent's "
+                                f"Evaluations: not seen in {node.READERS_WAIT:g} s")
                     break
             if node.link.newest is not None or world.heard(node.last_step):
                 continue

@@ -325,6 +325,33 @@ class AgentNode(Node):
         self._saved_label = label
         self.checkpoints += 1
 
+    # Wall s a done agent with `exit_readers` waits for them before it exits all the same.
+    READERS_WAIT = 10.0
+
+    def readers_missing(self) -> list[str]:
+        """Of `exit_readers`, those the graph does not show reading this agent's Evaluations
+        (one entry per missing reader, as many times as it is missing), and "matching" while
+        the publisher is matched with fewer readers than the graph shows.
+
+        A reader that matches after the publisher is gone never gets what it published: a
+        restarted agent's part's monitor, on another host or merely slow to discover it,
+        missed the Evaluations of an agent that was done within 3 s (transient-local history
+        lives as long as its writer)."""
+        wanted = list(self.config.exit_readers)
+        if not wanted:
+            return []
+        try:
+            infos = self.get_subscriptions_info_by_topic(self.eval_pub.topic_name)
+        except Exception:  # the graph is not there (shutting down)
+            return wanted
+        seen = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+        for name in seen:
+            if name in wanted:
+                wanted.remove(name)
+        if not wanted and self.eval_pub.get_subscription_count() < len(seen):
+            wanted.append("matching")
+        return wanted
+
     def flush(self, timeout: float = 3.0) -> list[str]:
         """Before exiting: make sure the last command and Evaluation reached their readers
         (bounded); the topics still unacknowledged after `timeout` wall seconds.

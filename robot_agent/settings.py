@@ -30,6 +30,10 @@ class AgentConfig:
         10.0, "wall s to wait for a neighbour's best before going on", low=0.0, high=3600.0,
         low_open=True)
     exit_when_done: bool = setting(False, "exit at the end instead of standing still until stopped")
+    exit_readers: tuple[str, ...] = setting(
+        (), "With exit_when_done: the nodes that must read this agent's Evaluations before it "
+        "exits, one full name per reader (e.g. [/run_monitor, /recorder]); done, it answers "
+        "scans until the graph shows them all, for up to 10 s.")
     checkpoint_dir: str = setting(
         "", "Write the learner's checkpoint into this folder at every safe point (empty: never).")
     world_timeout: float = setting(

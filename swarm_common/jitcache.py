@@ -60,6 +60,13 @@ def imported_files(path: str, root: Path = ROOT,
     in it: under TYPE_CHECKING and in functions too), with the packages they pass through
     (``import a.b.c`` runs a/__init__.py and a/b/__init__.py). Also what the layering test
     reads the project's import graph with."""
+    return set(_imported_files(os.path.realpath(path), root, packages))
+
+
+@cache
+def _imported_files(path: str, root: Path, packages: tuple[str, ...]) -> frozenset[str]:
+    """`imported_files`, parsed once per process: the closures of a process's kernel files
+    overlap (an agent's 29 cached functions in 6 files walked 14 files 54 times)."""
     tree = ast.parse(Path(path).read_bytes(), filename=path)
     here = Path(path).resolve().relative_to(root).with_suffix("").parts
     names: list[str] = []
@@ -82,7 +89,7 @@ def imported_files(path: str, root: Path = ROOT,
             file = _module_file(".".join(parts[:k]), root)
             if file is not None:
                 files.add(file)
-    return files
+    return frozenset(files)
 
 
 def project_imports(path: str, root: Path = ROOT,

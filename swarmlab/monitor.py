@@ -118,6 +118,14 @@ class Monitor:
         every Evaluation it publishes reaches this monitor, even if it dies right after)."""
         return all(self._evaluation_subs[i].get_publisher_count() > 0 for i in robots)
 
+    def evaluation_readers(self, robot: int) -> list[str]:
+        """The nodes (full names, one per reader, this monitor's own included) that the graph
+        shows reading `robot`'s Evaluations: on a part's host, the run's other monitor and
+        recorder too, once discovered."""
+        infos = self.node.get_subscriptions_info_by_topic(evaluation_topic(robot))
+        names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+        return sorted(n for n in names if "_UNKNOWN_" not in n)
+
     def has_all_up_to(self, robot: int, evaluation: int, skipped: int = 0) -> bool:
         """Whether every one of `robot`'s evaluations with ids 1..`evaluation` is in, but for
         `skipped` ids that were never reported (an interrupted evaluation runs again under a

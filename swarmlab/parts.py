@@ -68,6 +68,12 @@ class LocalAgents:
                 "--checkpoint-dir", str(self.checkpoints)]
         if self.part.name == "agents":  # this host's part ends when its agents are done
             argv.append("--exit-when-done")
+            # Done, an agent exits only once the readers of its Evaluations that this host
+            # sees now (this part's monitor, the world part's monitor and recorder) read its
+            # own: a restarted agent can be done before they discover it.
+            readers = self.monitor.evaluation_readers(robot)
+            if readers:
+                argv += ["--set", f"exit_readers=[{','.join(readers)}]"]
         return argv + (["--resume", str(resume)] if resume is not None else [])
 
     def start(self, robots: list[int]) -> None:

@@ -246,7 +246,8 @@ def _view_ports(args: argparse.Namespace) -> tuple[int, int] | None:
 # Agent settings that ./swarm run decides for every agent itself.
 _RUN_DECIDES = {"robot": "gives each agent its robot (0 to --robots - 1)",
                 "checkpoint_dir": "checkpoints every agent into RUN/checkpoints",
-                "exit_when_done": "tells the agents when to exit (--part agents)"}
+                "exit_when_done": "tells the agents when to exit (--part agents)",
+                "exit_readers": "tells the agents whom to wait for at exit (--part agents)"}
 
 
 def _own_keys(args: argparse.Namespace) -> None:

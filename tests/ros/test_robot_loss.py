@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from std_msgs.msg import Empty
@@ -416,6 +417,35 @@ def test_an_agent_that_is_done_is_never_counted_a_miss(processes, probe) -> None
     assert [len(e) for e in evaluations] == [3, 3]
     final = _last(status)
     assert [final["misses_robot_0"], final["misses_robot_1"]] == ["0", "0"], _log(world)
+
+
+def test_a_done_agent_waits_for_its_exit_readers_before_it_exits(processes, probe) -> None:
+    # As an agents part's restarted agent: a reader of its Evaluations that the part saw
+    # (the world part's monitor) discovers it only after it is done. It answers scans
+    # meanwhile, and exits once that reader is matched and has every Evaluation.
+    evaluations = _collect_evaluations(probe, 1)
+    scans = probe.collect(ProximityScan, proximity_topic(0), QOS_LIVE)
+    world, agents = _spawn_swarm(
+        processes, probe, ["sim_server", "--robots", "1", "--seed", "4",
+                           "--set", "exit_when_done=true"],
+        [_agent_argv(0, 1, "qlearn-table", ["--episodes", "3"],
+                     ["--set", "exit_readers=[/late_reader]"])])
+    agent = agents[0]
+    probe.spin_until(lambda: len(evaluations[0]) == 3 or agent.popen.poll() is not None, 120,
+                     "the agent's 3 Evaluations")
+    done_at = len(scans)
+    probe.spin_until(lambda: len(scans) > done_at + 100 or agent.popen.poll() is not None, 60,
+                     "100 scans answered after the agent was done")
+    assert agent.popen.poll() is None, f"the agent exited before its reader came: {_log(agent)}"
+    late_node = rclpy.create_node("late_reader", context=probe.context)
+    probe.executor.add_node(late_node)
+    late: list[Evaluation] = []
+    late_node.create_subscription(Evaluation, evaluation_topic(0), late.append, QOS)
+    assert _wait_exit(probe, agent, 30) == 0, _log(agent)
+    probe.spin_until(lambda: len(late) == 3, 10, "the late reader's 3 Evaluations")
+    assert [e.evaluation for e in late] == [e.evaluation for e in evaluations[0]]
+    assert "exiting without" not in _log(agent)
+    assert _wait_exit(probe, world, 30) == 0, _log(world)
 
 
 # --- 4: a killed agent rejoins from its checkpoint ---------------------------------------------
