@@ -38,6 +38,15 @@ def _cmd_test(args: argparse.Namespace) -> int:
         # (a file's tests share fixtures and names, e.g. the multi-host test's namespaces).
         # The 15 slowest tests are listed at the end: where the suite's time goes.
         extra = ["-n", str(workers), "--dist", "loadfile", "--durations", "15"]
+    if not args.pytest_args:
+        # The whole suite: every kernel compiled once, before its processes start (with a
+        # cold cache each of them would compile what it needs itself: `swarmlab.jitwarm`).
+        from swarmlab.jitwarm import warm
+
+        try:
+            warm()
+        except RuntimeError as exc:  # the tests that need the kernel will say what is wrong
+            print(f"swarm test: {exc}; the tests compile as they go", file=sys.stderr)
     argv = [sys.executable, "-m", "pytest", *extra]
     os.execv(sys.executable, argv)
     return 0

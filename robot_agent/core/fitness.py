@@ -25,7 +25,7 @@ from swarm_common import jitcache
 jitcache.install()  # its cached kernels go stale with every project file it imports
 
 __all__ = ["FitnessAccumulator", "forward_speed_term", "proximity_term", "speed_term",
-           "step_fitness", "step_reward"]
+           "step_fitness", "step_reward", "warm_up"]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -83,6 +83,13 @@ def step_fitness(proximity: np.ndarray, wheels: np.ndarray) -> np.ndarray:
     out = np.empty(p.shape[0])
     _step_rewards(p, w, out)
     return out.reshape(shape)
+
+
+def warm_up() -> None:
+    """Compile (or load) what one agent's `FitnessAccumulator.add` calls now: the terms, from
+    Python, for one robot's floats and scan (a PSO agent calls this before it joins a run,
+    so that its first step does not wait for the compiler)."""
+    FitnessAccumulator().add(np.zeros(9), np.zeros(2))
 
 
 class FitnessAccumulator:

@@ -39,6 +39,7 @@ from robot_agent.core.controller import (
     warm_up,
 )
 from robot_agent.core.fitness import FitnessAccumulator
+from robot_agent.core.fitness import warm_up as warm_up_fitness
 from robot_agent.core.learner import (
     AgentContext,
     EvaluationResult,
@@ -92,6 +93,7 @@ class PsoAgent:
         self.robot, self.robots, self.params, self.control = robot, robots, params, control
         kernel_control(control)  # a bad discretisation: one clear error, now
         warm_up()  # the compiled controller: the first command must not wait for it
+        warm_up_fitness()  # nor its first fitness term
         self.rng = rng
         self.evaluation_steps = evaluation_steps
         self.final_evaluations = final_evaluations

@@ -58,8 +58,11 @@ def warm_up(algorithm: Algorithm) -> None:
     scratch = np.random.default_rng(0)  # a throwaway stream: the agent's is untouched
     scan = np.zeros(PROXIMITY_SENSORS)
     if algorithm == "qlearn-table":
-        table = qtable.init(qtable.QTableParams())
-        qtable.act(scratch, table, qtable.encode_state(scan))
+        table_params = qtable.QTableParams()
+        table = qtable.init(table_params)
+        state = int(qtable.encode_state(scan))
+        qtable.act(scratch, table, state)
+        qtable.update(table, table_params, state, 0, 0.0, state)  # its first learning step
     else:
         params = qnet.QNetParams()
         net = qnet.init(scratch, params)
