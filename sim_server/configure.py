@@ -34,7 +34,7 @@ __all__ = ["LIVE", "build_parser", "build_world", "check_settings", "describe",
            "parse_settings", "ros_settings"]
 
 # Settings the running world reads live, so a ROS `set_parameters` may change them.
-LIVE = ("command_timeout", "recorder_timeout", "command_expiry", "poses_every")
+LIVE = ("command_timeout", "recorder_timeout", "command_expiry", "poses_every", "step_rate")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -150,6 +150,7 @@ class WorldServer(Node):
         self.pose_array = PoseArray()
         self.pose_array.header.frame_id = "arena"
         self.pose_array.poses = [Pose() for _ in range(n)]
+        self._step_due = 0.0  # monotonic: when the next step may be published (step_rate)
         self.waiter = Waiter(self)  # the lockstep loop's lean wait on the command topics
         # Made after the waiter: its own readers stay out of the lean wait set.
         self.watch = LivelinessWatch(self, {i: alive_topic(i) for i in range(n)})
@@ -487,12 +488,14 @@ class WorldServer(Node):
                                    f"{f' ({rejected})' if rejected else ''}")
         max_steps = self.server.max_steps
         poll = self.watch.interval
+        self._step_due = time.monotonic()
         while self.waiter.ok():  # rclpy.ok(), cheaper
             self.advance()
             if max_steps and self.world.step_count >= max_steps:
                 break
             self.received.fill(False)
             self.expected_step = self.world.step_count
+            self.pace_steps()
             self.publish_step()
             self.publish_status()  # (at most once a second) while the agents work
             if self.world.step_count % PACE_WINDOW == 0:  # keep within reach of the recorder
@@ -519,6 +522,22 @@ class WorldServer(Node):
                 if self.received.any():
                     break
                 self.publish_step()  # a returning agent answers the current step
+
+    def pace_steps(self) -> None:
+        """`step_rate` (live): wait, serving requests and messages, until this step's turn.
+        A world that fell behind (slow agents) steps on from now, without a burst."""
+        rate = self.server.step_rate
+        now = time.monotonic()
+        if rate <= 0:
+            self._step_due = now
+            return
+        period = 1.0 / rate
+        due = self._step_due + period
+        while now < due:
+            self.waiter.wait(min(due - now, self.watch.interval))
+            self.check_agents()
+            now = time.monotonic()
+        self._step_due = due if now - due < period else now
 
     def _count_misses(self) -> None:
         self._last_status = -math.inf  # report every miss at once: the run's result counts them

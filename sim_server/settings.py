@@ -48,6 +48,11 @@ class ServerConfig:
         "Publish /world/snapshot (poses and scans of one step, for viewers) at most this many "
         "times a wall second, while some reader subscribes (0: never).",
         low=0.0, high=1000.0)
+    step_rate: float = setting(
+        0.0,
+        "Lockstep: step at most this many times a wall second (0: as fast as the agents "
+        "answer). The numbers do not change; e.g. 31.25 shows a run in real time.",
+        low=0.0, high=1e6)
     max_steps: int = setting(
         0, "Stop after this many steps (0: run until stopped).", low=0, high=2**62)
     extra_subscribers: int = setting(

@@ -5,6 +5,7 @@ It lives in an rclpy context of its own, so every test gets a fresh one.
 
 from __future__ import annotations
 
+import faulthandler
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -13,6 +14,8 @@ from typing import Any
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+
+CLOSE_TIMEOUT = 60.0  # s
 
 
 class Probe:
@@ -47,6 +50,15 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.05)
 
     def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        """Tear the probe down, within `CLOSE_TIMEOUT` s: a teardown was once seen to wait
+        forever inside Fast DDS (its event thread on a shared-memory port's lock, after other
+        tests had killed processes), which would hang the whole suite. Past the deadline
+        faulthandler writes every thread's stack to stderr and ends this worker (its test
+        fails, naming the hang), as the nodes' watchdog does."""
+        faulthandler.dump_traceback_later(CLOSE_TIMEOUT, exit=True)
+        try:
+            self.executor.shutdown()
+            self.node.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+        finally:
+            faulthandler.cancel_dump_traceback_later()

@@ -26,6 +26,7 @@ from swarm_msgs.msg import Evaluation, WheelSpeeds
 from swarm_ros.topics import (
     PACE_WINDOW,
     QOS,
+    RECORDER_PROGRESS,
     evaluation_topic,
     proximity_topic,
     wheels_topic,
@@ -68,6 +69,7 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
                               "--algorithm", "qlearn-table", "--episodes", "100",
                               "--set", "evaluation_steps=50"])
     clocks = probe.collect(Clock, "/clock", WATCHER)
+    progress = probe.collect(Clock, RECORDER_PROGRESS, WATCHER)
     seen = {"n": 0, "at": time.monotonic()}
 
     def step() -> int:
@@ -89,11 +91,13 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
         probe.spin_until(lambda: bool(clocks) and step() >= 20, 120, "the run stepping")
         client = AsyncParameterClient(probe.node, "/world_server")
         probe.spin_until(client.services_are_ready, 30, "the world's parameter services")
-        at = step()
         held = stop_recorder()
         # It held at the first pace point past what the recorder had (the stop may land
-        # while the recorder is up to one pace behind).
-        assert held <= at + 2 * PACE_WINDOW and held < steps, (at, held)
+        # while the recorder is up to one pace behind). What it had is its last progress
+        # (the probe's own view of the clock lags under load: it takes a message a turn).
+        last = progress[-1].clock
+        had = round((last.sec + last.nanosec * 1e-9) / PERIOD)
+        assert had <= held <= had + 2 * PACE_WINDOW and held < steps, (had, held)
         assert world.popen.poll() is None
         # A held world still answers the ROS tools: its parameters, mid-hold.
         answer = client.get_parameters(["recorder_timeout"])

@@ -21,6 +21,8 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Empty
 from swarm_msgs.msg import Evaluation, ParticleBest, ProximityScan, WheelSpeeds
 
@@ -451,13 +453,29 @@ def test_a_done_agent_waits_for_its_exit_readers_before_it_exits(processes, prob
 # --- 4: a killed agent rejoins from its checkpoint ---------------------------------------------
 # Long enough for the healthy robot to outlast the restart of the other: a restart takes
 # 3-4 s on a quiet machine and was measured at 13 s under load (the rival probe waits three
-# times as long as finding its own node took), while a robot alone in lockstep ran 1,100
-# steps (36 evaluations) a second; 100 PSO iterations (402 evaluations) were once too few.
+# times as long as finding its own node took). Alone in lockstep a robot ran 1,100 steps (36
+# evaluations) a second, so while the other restarts the world is slowed to `RESTART_RATE`
+# steps a second (`step_rate`, set live): 60 s of the healthy robot's evaluations alone.
+RESTART_RATE = 100.0
 REJOIN = {
-    "pso": ["--particles", "4", "--iterations", "150", "--set", "final_evaluations=2"],
-    "qlearn-table": ["--episodes", "600"],
-    "qlearn-nn": ["--episodes", "600"],
+    "pso": ["--particles", "4", "--iterations", "50", "--set", "final_evaluations=2"],
+    "qlearn-table": ["--episodes", "200"],
+    "qlearn-nn": ["--episodes", "200"],
 }
+
+
+def _world_parameters(probe: Probe) -> AsyncParameterClient:
+    client = AsyncParameterClient(probe.node, "/world_server")
+    probe.spin_until(client.services_are_ready, 30, "the world's parameter services")
+    return client
+
+
+def _set_step_rate(probe: Probe, client: AsyncParameterClient, rate: float) -> None:
+    """The world's live `step_rate`, set as `ros2 param set` would."""
+    future = client.set_parameters([Parameter("step_rate", value=rate)])
+    probe.spin_until(future.done, 30, f"step_rate = {rate} set")
+    (result,) = future.result().results
+    assert result.successful, result.reason
 
 
 def _checkpoint(path: Path) -> tuple[dict[str, int], int]:
@@ -501,14 +519,17 @@ def test_a_killed_agent_rejoins_from_its_checkpoint(processes, probe, tmp_path,
             ready.append(True)
         return bool(ready) or any(a.popen.poll() is not None for a in agents)
 
+    world_parameters = _world_parameters(probe)  # ready before the kill
     probe.spin_until(ready_or_failed, 120, "an Evaluation after a checkpoint past the first")
     assert ready, [_log(a) for a in agents]
     _kill(agents[victim])
+    _set_step_rate(probe, world_parameters, RESTART_RATE)
     label, reported = _checkpoint(path)
     (what, k), = label.items()
     again = processes.spawn(f"agent_{victim}_again", [*argv[victim], "--resume", str(checkpoints)])
     probe.spin_until(lambda: _last(status).get(f"returned_robot_{victim}") == "1", 60,
                      f"robot {victim} back")
+    _set_step_rate(probe, world_parameters, 0.0)
     assert agents[0].popen.poll() is None, "robot 0 finished before robot 1 was back: " \
         "make the run longer"
     healthy = agents[0]

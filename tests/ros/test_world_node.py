@@ -48,6 +48,34 @@ def test_scripted_agent_drives_into_the_wall_and_stops(processes, probe) -> None
     assert np.ptp(x[-20:]) < 1e-3  # and stopped there
 
 
+def test_step_rate_paces_a_lockstep_run_and_is_set_live(processes, probe) -> None:
+    # 20 steps a wall second: 40 steps take 2 s at least, whatever the load. Set to 0 while
+    # the world runs (as `ros2 param set` does), it steps as fast as the agent answers: the
+    # next 200 steps in well under the 10 s they would take at 20.
+    import time
+
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    stamps: list[float] = []
+    probe.node.create_subscription(ProximityScan, "/robot_0/proximity",
+                                   lambda _m: stamps.append(time.monotonic()), QOS_LIVE)
+    processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "1", *QUIET,
+                              "--set", "step_rate=20.0", "--set", "extra_subscribers=1"])
+    processes.spawn("agent", ["robot_agent.scripted", "--robot", "0", "--left", "0.2",
+                              "--right", "-0.2"])
+    client = AsyncParameterClient(probe.node, "/world_server")
+    probe.spin_until(client.services_are_ready, 60, "the world's parameter services")
+    probe.spin_until(lambda: len(stamps) >= 45, 60, "45 steps")
+    # Published 1.95 s apart; received later by each message's delay (0.5 s allowed).
+    assert stamps[44] - stamps[5] >= 39 / 20.0 - 0.5, np.diff(stamps[5:45])
+    future = client.set_parameters([Parameter("step_rate", value=0.0)])
+    probe.spin_until(future.done, 30, "step_rate = 0 set")
+    assert future.result().results[0].successful
+    start = len(stamps)
+    probe.spin_until(lambda: len(stamps) >= start + 200, 8, "200 unpaced steps")
+
+
 def test_twist_turns_a_robot_in_realtime(processes, probe) -> None:
     processes.spawn("world", ["sim_server", "--robots", "1", "--clock", "realtime", *QUIET,
                               "--set", "initial_poses=[0.0, 0.0, 0.0]"])
