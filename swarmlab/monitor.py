@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from collections import defaultdict
 from collections.abc import Sequence
 from functools import partial
@@ -62,6 +63,7 @@ class Monitor:
         self.restart_floor: dict[int, int] = {}
         self.bests: dict[int, dict[int, float]] = defaultdict(dict)  # iteration -> particle
         self.status: dict[str, str] = {}
+        self.statuses = 0  # world statuses received
         self._evaluation_subs = {
             i: self.node.create_subscription(Evaluation, evaluation_topic(i),
                                              partial(self._on_evaluation, i), QOS)
@@ -99,12 +101,22 @@ class Monitor:
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         self.status = {kv.key: kv.value for kv in msg.values}
+        self.statuses += 1
 
     def spin(self, seconds: float) -> None:
         """Wait up to `seconds` for messages, then take whatever else is ready."""
         self.executor.spin_once(timeout_sec=seconds)
         for _ in range(100):
             self.executor.spin_once(timeout_sec=0)
+
+    def next_status(self, timeout: float) -> bool:
+        """Wait (up to `timeout` wall s) for a status of the world published from now on
+        (it publishes one a second while it steps): its counts then hold everything the
+        world did so far. Whether one came."""
+        seen, deadline = self.statuses, time.monotonic() + timeout
+        while self.statuses == seen and time.monotonic() < deadline:
+            self.spin(min(0.1, max(0.0, deadline - time.monotonic())))
+        return self.statuses > seen
 
     def complete(self) -> bool:
         """Every followed robot has its expected evaluations (each counted once)."""

@@ -253,7 +253,10 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
                 bar.done(monitor.progress_line(wall))
                 log.write(monitor.progress_line(wall))
                 if not report and interrupted is None:
-                    monitor.spin(0.2)  # the last status of the world
+                    # A status from now on: its counts (rejected commands, conflicts) cover
+                    # the run's last steps; the last one before completion may be 1 s old,
+                    # most of a short run (an intruder's 412 refused commands were missed).
+                    monitor.next_status(2.5)
             finally:
                 # Also on an unexpected error; it propagates once every child is gone.
                 codes = group.stop()

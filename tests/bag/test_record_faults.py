@@ -18,7 +18,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from swarm_msgs.msg import ParticleBest, ProximityScan
 
-from swarm_ros.topics import QOS, particle_topic
+from swarm_ros.topics import QOS, QOS_LIVE, particle_topic
 from swarmlab.bag.reader import open_bag
 from swarmlab.bag.record import check_record, recording_report
 from swarmlab.cli import main as swarm
@@ -88,11 +88,15 @@ WATCHER = QoSProfile(depth=10000, reliability=ReliabilityPolicy.BEST_EFFORT,
 def test_a_frozen_recorder_notes_the_steps_it_lost(processes, probe, tmp_path: Path,
                                                    capsys) -> None:
     bag, steps = tmp_path / "bag", 1500
+    # The world steps once this probe reads the scans too, as the recorder does: the run is
+    # 3 s, which a loaded machine's discovery of the probe once outlasted.
+    probe.node.create_subscription(ProximityScan, "/robot_0/proximity", lambda _m: None,
+                                   QOS_LIVE)
     recorder = processes.spawn("recorder", ["swarmlab.recorder", "--bag", str(bag),
                                             "--robots", "1", "--record", "all"])
     world = processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "1",
                                       "--set", f"max_steps={steps}",
-                                      "--set", "extra_subscribers=1",
+                                      "--set", "extra_subscribers=2",
                                       "--set", "recorder_timeout=1"])
     processes.spawn("agent", ["robot_agent", "--robots", "1", "--robot", "0",
                               "--algorithm", "qlearn-table", "--episodes", "100",

@@ -64,7 +64,11 @@ def _run(out: Path, answer: Callable[[ProximityScan], WheelSpeeds] | None,
                 pub = probe.publisher(WheelSpeeds, wheels_topic(1), FOREIGN)
                 probe.node.create_subscription(ProximityScan, proximity_topic(1),
                                                lambda scan: pub.publish(answer(scan)), QOS_LIVE)
-                probe.collect(ProximityScan, proximity_topic(0), QOS_LIVE)  # for the count
+                # Counted by the world, never taken: a node of its own, not spun (the
+                # probe's executor takes one message a turn, and the intruder must keep up).
+                reader = rclpy.create_node("intruder_reader", context=probe.context)
+                reader.create_subscription(ProximityScan, proximity_topic(0),
+                                           lambda _m: None, QOS_LIVE)
             with swarm_run(out, args) as runner:
                 probe.spin_until(lambda: runner.poll() is not None, 240, "the run to end")
                 _, err = runner.communicate()
