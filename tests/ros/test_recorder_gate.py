@@ -83,7 +83,10 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
 
     def stop_recorder() -> int:
         os.kill(recorder.pid, signal.SIGSTOP)
-        probe.spin_until(lambda: quiet(1.0), 60, "the world holding for the stopped recorder")
+        # Holding: quiet at a pace point (a loaded machine also stalls a world for a second
+        # now and then, at any step).
+        probe.spin_until(lambda: quiet(1.0) and step() % PACE_WINDOW == 0, 60,
+                         "the world holding for the stopped recorder")
         return step()
 
     assert world.log_path is not None
