@@ -21,16 +21,11 @@ import time
 from pathlib import Path
 
 from swarmlab import toolchain
+from swarmlab.jitwarm import JOBS
 
-JOB = """
-from robot_agent.core.controller import warm_up
-from swarm_batch.rows import ROW_BY_KEY, Settings
-from swarm_batch.tasks import run_row
-warm_up()
-settings = Settings(seed=1, runs=1, scale=0.002, evaluation_steps=5, final_evaluations=1)
-for key in ("pso-cc-1", "qtable-1", "qnet-1"):
-    run_row(ROW_BY_KEY[key], settings)
-"""
+# The controller and the batch rows, as before `swarmlab.jitwarm` existed (its first job).
+JOB = ("from robot_agent.core.controller import warm_up\nwarm_up()\n"
+       + JOBS["batch engine and its learners"])
 SOURCES = ("swarm_common", "swarm_ros", "sim_server", "robot_agent", "swarm_batch", "swarmlab",
            "requirements", "pyproject.toml")
 

@@ -57,7 +57,13 @@ from swarm_common.config import ConfigError
 from swarm_ros.liveliness import LivelinessWatch, announce
 from swarm_ros.lockstep import RobotLink, Scan
 from swarm_ros.process import wait_acked
-from swarm_ros.topics import EVALUATION_RELATIVE, QOS, channel_alive_topic, particle_topic
+from swarm_ros.topics import (
+    EVALUATION_RELATIVE,
+    QOS,
+    channel_alive_topic,
+    endpoint_node,
+    particle_topic,
+)
 from swarm_ros.waiter import Waiter
 
 __all__ = ["AgentNode"]
@@ -198,7 +204,7 @@ class AgentNode(Node):
             found = self.get_publishers_info_by_topic(topic)
         except Exception:  # the graph is not there (shutting down)
             found = []
-        names = {bytes(e.endpoint_gid): f"{e.node_namespace.rstrip('/')}/{e.node_name}"
+        names = {bytes(e.endpoint_gid): endpoint_node(e)
                  for e in found}
         if data is not None:
             key = bytes(data)
@@ -344,7 +350,7 @@ class AgentNode(Node):
             infos = self.get_subscriptions_info_by_topic(self.eval_pub.topic_name)
         except Exception:  # the graph is not there (shutting down)
             return wanted
-        seen = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+        seen = [endpoint_node(i) for i in infos]
         for name in seen:
             if name in wanted:
                 wanted.remove(name)

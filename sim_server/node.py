@@ -79,6 +79,7 @@ from swarm_ros.topics import (
     WORLD_ALIVE,
     alive_topic,
     cmd_vel_topic,
+    endpoint_node,
     proximity_topic,
     wheels_topic,
 )
@@ -228,7 +229,7 @@ class WorldServer(Node):
         for i in range(self.config.robots):
             topic = wheels_topic(i)
             for info in self.get_publishers_info_by_topic(topic):
-                node = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                node = endpoint_node(info)
                 if node == f"/robot_{i}/agent" or "_UNKNOWN_" in node:
                     continue  # its agent, or a name not known yet (asked again next time)
                 key = (topic, node, bytes(info.endpoint_gid).hex())

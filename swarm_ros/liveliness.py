@@ -46,7 +46,7 @@ from rclpy.publisher import Publisher
 from std_msgs.msg import Empty
 
 from swarm_common.config import ConfigError
-from swarm_ros.topics import QOS_ALIVE, QOS_WATCH, WATCH_LEASE
+from swarm_ros.topics import QOS_ALIVE, QOS_WATCH, WATCH_LEASE, endpoint_node
 
 __all__ = ["WINDOW", "WINDOW_VARIABLE", "Liveliness", "LivelinessWatch", "WatchBroken",
            "announce", "discovery_window", "live_writers", "others_alive"]
@@ -229,7 +229,7 @@ def _live_writers_here(domain: int, topics: Sequence[str],
         for key, topic in enumerate(topics):
             if watch.state[key].alive:
                 infos = probe.get_publishers_info_by_topic(topic)
-                found[topic] = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
+                found[topic] = [endpoint_node(i) for i in infos
                                 ] or ["a node"]
     except BaseException:
         rclpy.try_shutdown(context=context)
@@ -303,7 +303,7 @@ def _others_alive_here(domain: int, topic: str, window: float) -> tuple[int, lis
         named_by = time.monotonic() + 1.0  # node names arrive a little after the endpoints
         while most > 1:
             infos = probe.get_publishers_info_by_topic(topic)
-            names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
+            names = [endpoint_node(i) for i in infos
                      if "_UNKNOWN_" not in i.node_name + i.node_namespace]
             if len(names) == len(infos) or time.monotonic() > named_by:
                 break

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rclpy.duration import Duration
 from rclpy.qos import (
     DurabilityPolicy,
@@ -103,3 +105,9 @@ def alive_topic(robot: int) -> str:
 def channel_alive_topic(channel: int) -> str:
     """The liveliness-only topic of the owner of shared channel `channel` (a PSO particle)."""
     return CHANNEL_ALIVE.format(channel)
+
+
+def endpoint_node(info: Any) -> str:
+    """The full name (/namespace/name) of the node of an endpoint the graph lists
+    (`get_publishers_info_by_topic`, `get_subscriptions_info_by_topic`)."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"

@@ -37,17 +37,19 @@ for key in ("pso-cc-1", "qtable-1", "qnet-1"):
 import numpy as np
 from robot_agent.core import q_agent
 from robot_agent.core.controller import warm_up
+from robot_agent.core import fitness
 from robot_agent.core.fitness import FitnessAccumulator, step_fitness
 warm_up()
+fitness.warm_up()
 q_agent.warm_up("qlearn-table")
 q_agent.warm_up("qlearn-nn")
-FitnessAccumulator().add(np.zeros(9), np.zeros(2))
 FitnessAccumulator((2,)).add(np.zeros((2, 9)), np.zeros((2, 2)))
 step_fitness(np.zeros((3, 9)), np.zeros((3, 2)))
 import gymnasium
 import swarmlab.envs  # noqa: F401  (registers the environments)
 env = gymnasium.make("swarmlab/ObstacleAvoidance-v0", robots=2)
 env.reset(seed=1)
+env.action_space.seed(1)
 for _ in range(3):
     env.step(env.action_space.sample())
 env.close()

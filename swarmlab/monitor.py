@@ -34,7 +34,7 @@ from rclpy.executors import SingleThreadedExecutor
 from swarm_msgs.msg import Evaluation, ParticleBest
 
 from robot_agent.core.learner import SharedBest, best_limits, best_problem, learner
-from swarm_ros.topics import QOS, STATUS, evaluation_topic, particle_topic
+from swarm_ros.topics import QOS, STATUS, endpoint_node, evaluation_topic, particle_topic
 from swarmlab.bag.series import skipped_ids
 
 __all__ = ["Monitor", "Progress"]
@@ -135,7 +135,7 @@ class Monitor:
         shows reading `robot`'s Evaluations: on a part's host, the run's other monitor and
         recorder too, once discovered."""
         infos = self.node.get_subscriptions_info_by_topic(evaluation_topic(robot))
-        names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+        names = [endpoint_node(i) for i in infos]
         return sorted(n for n in names if "_UNKNOWN_" not in n)
 
     def has_all_up_to(self, robot: int, evaluation: int, skipped: int = 0) -> bool:
