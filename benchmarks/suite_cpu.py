@@ -87,6 +87,8 @@ def main() -> int:
                         "on 2 workers, as ./swarm test)")
     parser.add_argument("--top", type=int, default=30, help="files listed (default 30)")
     parser.add_argument("--tests", action="store_true", help="a row per test, not per file")
+    parser.add_argument("--keep", metavar="DIR", help="keep the per-worker lines (one .tsv "
+                        "per worker: test, wall, own CPU, children CPU) in DIR")
     args = parser.parse_args()
     given = args.pytest_args or ["-n", "2", "--dist", "loadfile"]
     with tempfile.TemporaryDirectory(prefix="swarm-suite-cpu-") as tmp:
@@ -96,6 +98,10 @@ def main() -> int:
                                "-p", "benchmarks.suite_cpu", *given], env=env, check=False)
         wall = time.monotonic() - start
         print(table(Path(tmp), args.top, args.tests))
+        if args.keep:
+            Path(args.keep).mkdir(parents=True, exist_ok=True)
+            for path in Path(tmp).glob("*.tsv"):
+                (Path(args.keep) / path.name).write_text(path.read_text())
     print(f"pytest exited {done.returncode} after {wall:.0f} s of wall time")
     return done.returncode
 

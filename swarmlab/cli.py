@@ -125,8 +125,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from swarmlab.run import add_run_arguments
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with `command`, that subcommand's arguments only (the others
+    are listed, without theirs): each subcommand's arguments import its modules (`repro`'s
+    SciPy, `run`'s numba kernels, ...), seconds of CPU that every `./swarm` call, a run's
+    parts and the suite's hundreds of them, would pay for commands it does not run."""
+
+    def wanted(name: str) -> bool:
+        return command is None or command == name
 
     parser = argparse.ArgumentParser(
         prog="./swarm",
@@ -146,19 +152,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_lint)
 
     p = sub.add_parser("run", help="a learning run: the world, one agent per robot, a recorder")
-    add_run_arguments(p)
-    p.set_defaults(handler=_cmd_run)
+    if wanted("run"):
+        from swarmlab.run import add_run_arguments
 
-    from swarmlab.demo import DEMO_EPISODES, DEMO_ROBOTS, DEMO_SEED
+        add_run_arguments(p)
+    p.set_defaults(handler=_cmd_run)
 
     p = sub.add_parser("demo", help="a short recorded 4-robot table Q-learning run that "
                        "learns, with its pictures (the README's main job)")
-    p.add_argument("--out", default=None, help="run folder (default runs/demo-<time>)")
-    p.add_argument("--seed", type=int, default=DEMO_SEED, help=f"run seed (default {DEMO_SEED})")
-    p.add_argument("--episodes", type=int, default=DEMO_EPISODES,
-                   help=f"episodes of 20 s (default {DEMO_EPISODES}; it learns in about 12)")
-    p.add_argument("--robots", type=int, default=DEMO_ROBOTS,
-                   help=f"robots (default {DEMO_ROBOTS})")
+    if wanted("demo"):
+        from swarmlab.demo import DEMO_EPISODES, DEMO_ROBOTS, DEMO_SEED
+
+        p.add_argument("--out", default=None, help="run folder (default runs/demo-<time>)")
+        p.add_argument("--seed", type=int, default=DEMO_SEED,
+                       help=f"run seed (default {DEMO_SEED})")
+        p.add_argument("--episodes", type=int, default=DEMO_EPISODES,
+                       help=f"episodes of 20 s (default {DEMO_EPISODES}; it learns in about "
+                       "12)")
+        p.add_argument("--robots", type=int, default=DEMO_ROBOTS,
+                       help=f"robots (default {DEMO_ROBOTS})")
     p.set_defaults(handler=_cmd_demo)
 
     p = sub.add_parser("topics", help="list the topics and types on a ROS domain")
@@ -166,18 +178,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait", type=float, default=2.0, help="seconds of discovery (default 2)")
     p.set_defaults(handler=_cmd_topics)
 
-    from swarmlab.view.node import add_view_arguments
-
     p = sub.add_parser("view", help="stream a running world to a browser (a page of ours, "
                        "and Foxglove over its WebSocket protocol)")
-    add_view_arguments(p)
-    p.set_defaults(handler=_cmd_view)
+    if wanted("view"):
+        from swarmlab.view.node import add_view_arguments
 
-    from swarmlab.teleop import add_teleop_arguments
+        add_view_arguments(p)
+    p.set_defaults(handler=_cmd_view)
 
     p = sub.add_parser("teleop", help="drive a robot by hand from the keyboard (real-time "
                        "world; Twist on /robot_<i>/cmd_vel)")
-    add_teleop_arguments(p)
+    if wanted("teleop"):
+        from swarmlab.teleop import add_teleop_arguments
+
+        add_teleop_arguments(p)
     p.set_defaults(handler=_cmd_teleop)
 
     p = sub.add_parser("learners", help="the installed learners (plug-ins), with their "
@@ -195,15 +209,18 @@ def build_parser() -> argparse.ArgumentParser:
                        "protocol violation (exit 1), as Gymnasium's check_env")
     p.set_defaults(handler=_cmd_learners)
 
-    from swarmlab.bag.cli import add_bag_arguments
-    from swarmlab.repro import add_repro_arguments
-
     p = sub.add_parser("bag", help="inspect, plot, export, re-score or repair a run's bag")
-    add_bag_arguments(p)
+    if wanted("bag"):
+        from swarmlab.bag.cli import add_bag_arguments
+
+        add_bag_arguments(p)
     p.set_defaults(handler=_cmd_bag)
 
     p = sub.add_parser("repro", help="reproduce the paper's Table IV on the batch engine")
-    add_repro_arguments(p)
+    if wanted("repro"):
+        from swarmlab.repro import add_repro_arguments
+
+        add_repro_arguments(p)
     p.set_defaults(handler=_cmd_repro)
 
     p = sub.add_parser("bench", help="run a benchmark from benchmarks/ (e.g. lockstep)")
@@ -218,7 +235,7 @@ def main(argv: list[str]) -> int:
         return _cmd_test(argparse.Namespace(pytest_args=argv[1:]))
     if argv[:1] == ["bench"] and len(argv) > 1 and not argv[1].startswith("-"):
         return _cmd_bench(argparse.Namespace(name=argv[1], bench_args=argv[2:]))
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    command = argv[0] if argv and not argv[0].startswith("-") else None
+    args = build_parser(command).parse_args(argv)
     handler: Handler = args.handler
     return handler(args)

@@ -61,6 +61,15 @@ def jit_cache_dir() -> Path:
     return base / "swarm-lab" / "numba" / key[:16]
 
 
+def pycache_dir(env: Mapping[str, str] | None = None) -> Path:
+    """Where the lab's processes keep Python's bytecode (`PYTHONPYCACHEPREFIX`): under the
+    user's cache, a tree mirroring the sources' absolute paths, so the source tree stays
+    clean and every checkout has its own entries."""
+    env = os.environ if env is None else env
+    base = Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "swarm-lab" / "pycache"
+
+
 def workspace_dir() -> Path:
     return ROOT / "ros2_ws"
 
@@ -324,4 +333,10 @@ def environment(base: dict[str, str] | None = None) -> dict[str, str]:
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
     env["SWARM_JIT_CACHE"] = str(jit_cache_dir())
+    # Bytecode is written to the lab's cache even where PYTHONDONTWRITEBYTECODE is set (as
+    # on this project's CI machines): otherwise every process compiles each of the lab's
+    # modules from source again, ~0.2 CPU s of every node's start, and a run or the suite
+    # starts hundreds. A user's own PYTHONPYCACHEPREFIX is kept.
+    env.setdefault("PYTHONPYCACHEPREFIX", str(pycache_dir(env)))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     return env

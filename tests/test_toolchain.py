@@ -86,3 +86,20 @@ def test_env_prints_a_sourceable_environment() -> None:
                            env={"PATH": os.environ["PATH"], "HOME": os.environ.get("HOME", "/")})
     assert check.returncode == 0, check.stderr
     assert sys.version_info[:2] >= (3, 10)
+
+
+def test_the_labs_processes_keep_bytecode_in_the_cache_not_the_tree(tmp_path) -> None:
+    # Where PYTHONDONTWRITEBYTECODE is set (CI's machines), a process of the lab still keeps
+    # the bytecode of what it imports, in the lab's cache: the next start does not compile.
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "some_module.py").write_text("VALUE = 3\n")
+    base = {k: v for k, v in os.environ.items() if k != "PYTHONPYCACHEPREFIX"}
+    base.update(PYTHONDONTWRITEBYTECODE="1", XDG_CACHE_HOME=str(tmp_path / "cache"))
+    env = toolchain.environment(base)
+    assert "PYTHONDONTWRITEBYTECODE" not in env
+    done = subprocess.run([sys.executable, "-c", "import some_module"], cwd=tmp_path / "src",
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    mirror = tmp_path / "cache" / "swarm-lab" / "pycache" / str(tmp_path / "src").lstrip("/")
+    assert [p.name for p in mirror.glob("some_module.*.pyc")], list(tmp_path.rglob("*.pyc"))
+    assert not (tmp_path / "src" / "__pycache__").exists()

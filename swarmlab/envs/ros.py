@@ -55,6 +55,7 @@ from robot_agent.core import qtable
 from robot_agent.core.controller import PROXIMITY_SENSORS, warm_up
 from sim_server.settings import NODE_NAME as WORLD_NODE
 from sim_server.world.config import WorldConfig
+from swarm_ros.ask import ask
 from swarm_ros.liveliness import LivelinessWatch
 from swarm_ros.lockstep import RobotLink
 from swarm_ros.topics import WORLD_ALIVE
@@ -476,10 +477,9 @@ class RosArena:
                     self._fail(f"no world server on ROS domain {self.domain} (no "
                                f"/{WORLD_NODE} parameter services within {timeout:g} s)")
                 executor.spin_once(timeout_sec=0.05)
-            future = client.get_parameters(names)
-            executor.spin_until_future_complete(
-                future, timeout_sec=max(0.0, deadline - time.monotonic()))
-            result = future.result() if future.done() else None
+            result, _ = ask(lambda: client.get_parameters(names),
+                            lambda s: executor.spin_once(timeout_sec=s),
+                            max(0.0, deadline - time.monotonic()))
             if result is None or len(result.values) != len(names):
                 self._fail(f"the world server on ROS domain {self.domain} did not tell its "
                            f"settings within {timeout:g} s")

@@ -15,6 +15,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
+from swarm_ros import ask
+
 CLOSE_TIMEOUT = 60.0  # s
 
 
@@ -48,6 +50,14 @@ class Probe:
             if time.monotonic() > deadline:
                 raise AssertionError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.05)
+
+    def ask(self, send: Callable[[], Any], timeout: float, what: str) -> Any:
+        """The answer to the service request `send()` makes, asked again each second until
+        answered (`swarm_ros.ask`); fail the test after `timeout` wall seconds."""
+        answer, made = ask.ask(send, lambda s: self.executor.spin_once(timeout_sec=s), timeout)
+        if answer is None:
+            raise AssertionError(f"no answer to {what} within {timeout} s ({made} requests)")
+        return answer
 
     def close(self) -> None:
         """Tear the probe down, within `CLOSE_TIMEOUT` s: a teardown was once seen to wait

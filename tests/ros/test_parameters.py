@@ -44,9 +44,10 @@ AGENT = "/robot_0/agent"
 
 
 # --- helpers ---------------------------------------------------------------------------------
-def _answer(probe, future, what: str) -> Any:
-    probe.spin_until(future.done, ANSWER, what)
-    return future.result()
+def _answer(probe, send: Callable[[], Any], what: str) -> Any:
+    """The answer to `send()`'s request within ANSWER s (asked again each second: a request
+    written before DDS matched the client with the service reaches no one; `swarm_ros.ask`)."""
+    return probe.ask(send, ANSWER, what)
 
 
 def _client(probe, node: str) -> AsyncParameterClient:
@@ -56,14 +57,14 @@ def _client(probe, node: str) -> AsyncParameterClient:
 
 
 def _get(probe, client: AsyncParameterClient, *names: str) -> list[Any]:
-    values = _answer(probe, client.get_parameters(list(names)), f"get {names}").values
+    values = _answer(probe, lambda: client.get_parameters(list(names)), f"get {names}").values
     assert len(values) == len(names)
     python = [parameter_value_to_python(v) for v in values]
     return [v.tolist() if hasattr(v, "tolist") else v for v in python]
 
 
 def _set(probe, client: AsyncParameterClient, name: str, value: Any) -> Any:
-    result = _answer(probe, client.set_parameters([Parameter(name, value=value)]),
+    result = _answer(probe, lambda: client.set_parameters([Parameter(name, value=value)]),
                      f"set {name}")
     return result.results[0]
 
@@ -77,13 +78,14 @@ def _count_grows(probe, box: list[Any], by: int, what: str) -> Callable[[], None
 def _check_services(probe, node: str, some: dict[str, Any]) -> AsyncParameterClient:
     """list / get / describe / get_types on `node` are answered and agree with `some`."""
     client = _client(probe, node)
-    names = _answer(probe, client.list_parameters(), f"list {node}").result.names
+    names = _answer(probe, client.list_parameters, f"list {node}").result.names
     assert set(some) <= set(names)
     assert _get(probe, client, *some) == list(some.values())
-    descriptors = _answer(probe, client.describe_parameters(list(some)),
+    descriptors = _answer(probe, lambda: client.describe_parameters(list(some)),
                           f"describe {node}").descriptors
     assert [d.name for d in descriptors] == list(some)
-    types = _answer(probe, client.get_parameter_types(list(some)), f"types {node}").types
+    types = _answer(probe, lambda: client.get_parameter_types(list(some)),
+                    f"types {node}").types
     assert all(t != ParameterType.PARAMETER_NOT_SET for t in types)
     return client
 
@@ -101,7 +103,7 @@ def _type_description(probe, node: str, topic: str, type_name: str) -> None:
     request = GetTypeDescription.Request(type_name=type_name,
                                          type_hash=str(infos[0].topic_type_hash),
                                          include_type_sources=False)
-    response = _answer(probe, client.call_async(request), f"{node}'s type description")
+    response = _answer(probe, lambda: client.call_async(request), f"{node}'s type description")
     assert response.successful, response.failure_reason
     assert response.type_description.type_description.type_name == type_name
 

@@ -103,9 +103,9 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
         assert had <= held <= had + 2 * PACE_WINDOW and held < steps, (had, held)
         assert world.popen.poll() is None
         # A held world still answers the ROS tools: its parameters, mid-hold.
-        answer = client.get_parameters(["recorder_timeout"])
-        probe.spin_until(answer.done, 3, "the held world answering get_parameters")
-        assert parameter_value_to_python(answer.result().values[0]) == timeout
+        answer = probe.ask(lambda: client.get_parameters(["recorder_timeout"]), 3,
+                           "the held world answering get_parameters")
+        assert parameter_value_to_python(answer.values[0]) == timeout
         assert step() == held and quiet(1.0), "the answer came from a world still holding"
         os.kill(recorder.pid, signal.SIGCONT)
         probe.spin_until(lambda: step() > held + 3 * PACE_WINDOW, 60, "the run going on")

@@ -472,9 +472,9 @@ def _world_parameters(probe: Probe) -> AsyncParameterClient:
 
 def _set_step_rate(probe: Probe, client: AsyncParameterClient, rate: float) -> None:
     """The world's live `step_rate`, set as `ros2 param set` would."""
-    future = client.set_parameters([Parameter("step_rate", value=rate)])
-    probe.spin_until(future.done, 30, f"step_rate = {rate} set")
-    (result,) = future.result().results
+    answer = probe.ask(lambda: client.set_parameters([Parameter("step_rate", value=rate)]), 30,
+                       f"step_rate = {rate} set")
+    (result,) = answer.results
     assert result.successful, result.reason
 
 

@@ -69,9 +69,9 @@ def test_step_rate_paces_a_lockstep_run_and_is_set_live(processes, probe) -> Non
     probe.spin_until(lambda: len(stamps) >= 45, 60, "45 steps")
     # Published 1.95 s apart; received later by each message's delay (0.5 s allowed).
     assert stamps[44] - stamps[5] >= 39 / 20.0 - 0.5, np.diff(stamps[5:45])
-    future = client.set_parameters([Parameter("step_rate", value=0.0)])
-    probe.spin_until(future.done, 30, "step_rate = 0 set")
-    assert future.result().results[0].successful
+    answer = probe.ask(lambda: client.set_parameters([Parameter("step_rate", value=0.0)]), 30,
+                       "step_rate = 0 set")
+    assert answer.results[0].successful
     start = len(stamps)
     probe.spin_until(lambda: len(stamps) >= start + 200, 8, "200 unpaced steps")
 

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.logger import Logger
 
 from swarm_common.config import ConfigError, check_ranges, setting
 
@@ -220,10 +221,14 @@ def make_model(settings: Settings, env: gymnasium.Env[Any, Any], seed: int,
     (made and updated within them: call its other methods within ``randomness.torch()``)."""
     torch.set_num_threads(TORCH_THREADS)
     if randomness is None:
-        return _make(settings, env, seed, episode_steps)
-    with randomness.all():
         model = _make(settings, env, seed, episode_steps)
-    model.randomness = randomness  # type: ignore[attr-defined]
+    else:
+        with randomness.all():
+            model = _make(settings, env, seed, episode_steps)
+        model.randomness = randomness  # type: ignore[attr-defined]
+    # A logger that writes nowhere: SB3's own (verbose=0) makes an empty folder in /tmp on
+    # every learn(), a thousand of them in a day of tests.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     return model
 
 

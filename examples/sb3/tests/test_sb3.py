@@ -106,7 +106,7 @@ def test_the_labs_learner_check_passes(spec) -> None:
 
 
 @pytest.mark.parametrize("settings", [PPO_SMALL, SAC_SMALL], ids=["ppo", "sac"])
-def test_on_board_it_is_sb3s_own_loop(settings) -> None:
+def test_on_board_it_is_sb3s_own_loop(settings, tmp_path: Path) -> None:
     # Drive the on-board learner with the Gymnasium environment as its world (a settling
     # step's new id = reset, a command = step), and SB3's plain model.learn() on an identical
     # environment with the same seed: the same actions and the same network, bit for bit.
@@ -156,6 +156,9 @@ def test_on_board_it_is_sb3s_own_loop(settings) -> None:
     assert len(plain_env.actions) == settings.episodes * STEPS
     for a, b in zip(agent.model.policy.parameters(), plain.policy.parameters(), strict=True):
         assert torch.equal(a, b)
+    # The lab's models log nowhere: SB3's default logger would have made its folder
+    # (SB3_LOGDIR, set by conftest.py to tmp_path / "sb3-logs"; /tmp on a user's machine).
+    assert not (tmp_path / "sb3-logs").exists()
 
 
 def test_same_seed_same_numbers_whatever_runs_between() -> None:
