@@ -29,6 +29,8 @@ from typing import Any
 
 import pytest
 
+from swarmlab.cli import test_workers
+
 _OUT = "SWARM_SUITE_CPU_DIR"
 
 
@@ -84,13 +86,13 @@ def table(folder: Path, top: int = 30, by_test: bool = False) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(prog="./swarm bench suite_cpu")
     parser.add_argument("pytest_args", nargs="*", help="pytest arguments (default: the suite "
-                        "on 2 workers, as ./swarm test)")
+                        "on the workers ./swarm test uses)")
     parser.add_argument("--top", type=int, default=30, help="files listed (default 30)")
     parser.add_argument("--tests", action="store_true", help="a row per test, not per file")
     parser.add_argument("--keep", metavar="DIR", help="keep the per-worker lines (one .tsv "
                         "per worker: test, wall, own CPU, children CPU) in DIR")
     args = parser.parse_args()
-    given = args.pytest_args or ["-n", "2", "--dist", "loadfile"]
+    given = args.pytest_args or ["-n", str(test_workers()), "--dist", "loadfile"]
     with tempfile.TemporaryDirectory(prefix="swarm-suite-cpu-") as tmp:
         env = {**os.environ, _OUT: tmp}
         start = time.monotonic()

@@ -64,6 +64,7 @@ class Monitor:
         self.bests: dict[int, dict[int, float]] = defaultdict(dict)  # iteration -> particle
         self.status: dict[str, str] = {}
         self.statuses = 0  # world statuses received
+        self.taken = 0  # messages taken by the callbacks below (`spin`)
         self._evaluation_subs = {
             i: self.node.create_subscription(Evaluation, evaluation_topic(i),
                                              partial(self._on_evaluation, i), QOS)
@@ -76,6 +77,7 @@ class Monitor:
         self.node.create_subscription(DiagnosticStatus, STATUS, self._on_status, 10)
 
     def _on_evaluation(self, robot: int, msg: Evaluation) -> None:
+        self.taken += 1
         records = self.evaluations[robot]
         k = int(msg.evaluation)
         floor = self.restart_floor.pop(robot, None)  # the first report since a restart
@@ -91,6 +93,7 @@ class Monitor:
         records.append(msg)
 
     def _on_best(self, channel: int, msg: ParticleBest) -> None:
+        self.taken += 1
         best = SharedBest(int(msg.particle), int(msg.iteration),
                           np.asarray(msg.position, dtype=np.float64), float(msg.fitness),
                           int(msg.evaluations))
@@ -100,14 +103,21 @@ class Monitor:
         self.bests[msg.iteration][msg.particle] = msg.fitness
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
+        self.taken += 1
         self.status = {kv.key: kv.value for kv in msg.values}
         self.statuses += 1
 
     def spin(self, seconds: float) -> None:
-        """Wait up to `seconds` for messages, then take whatever else is ready."""
+        """Wait up to `seconds` for messages, then take whatever else is ready: turns of the
+        executor while the last one took a message (at most 100), not 100 turns whatever
+        came (each turn builds a wait set: 500 empty turns a second were a tenth of a core
+        for the whole of a run)."""
         self.executor.spin_once(timeout_sec=seconds)
         for _ in range(100):
+            taken = self.taken
             self.executor.spin_once(timeout_sec=0)
+            if self.taken == taken:
+                break
 
     def next_status(self, timeout: float) -> bool:
         """Wait (up to `timeout` wall s) for a status of the world published from now on

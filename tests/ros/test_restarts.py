@@ -179,6 +179,7 @@ def _offline_monitor(robots: int, expected: int) -> Monitor:
     m.evaluations = [[] for _ in range(robots)]
     m.restart_floor = {}
     m.redone = [0] * robots
+    m.taken = 0
     return m
 
 
