@@ -333,10 +333,11 @@ def environment(base: dict[str, str] | None = None) -> dict[str, str]:
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
     env["SWARM_JIT_CACHE"] = str(jit_cache_dir())
-    # Bytecode is written to the lab's cache even where PYTHONDONTWRITEBYTECODE is set (as
-    # on this project's CI machines): otherwise every process compiles each of the lab's
-    # modules from source again, ~0.2 CPU s of every node's start, and a run or the suite
-    # starts hundreds. A user's own PYTHONPYCACHEPREFIX is kept.
-    env.setdefault("PYTHONPYCACHEPREFIX", str(pycache_dir(env)))
-    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    # Where PYTHONDONTWRITEBYTECODE is set (as on this project's CI machines), bytecode is
+    # written to the lab's cache instead of nowhere: otherwise every process compiles each
+    # of the lab's modules from source again, ~0.2 CPU s of every node's start, and a run or
+    # the suite starts hundreds. Elsewhere (the Docker image: compiled at build) Python's
+    # own __pycache__ folders serve. A user's own PYTHONPYCACHEPREFIX is kept.
+    if env.pop("PYTHONDONTWRITEBYTECODE", None) is not None:
+        env.setdefault("PYTHONPYCACHEPREFIX", str(pycache_dir(env)))
     return env

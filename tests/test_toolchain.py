@@ -103,3 +103,6 @@ def test_the_labs_processes_keep_bytecode_in_the_cache_not_the_tree(tmp_path) ->
     mirror = tmp_path / "cache" / "swarm-lab" / "pycache" / str(tmp_path / "src").lstrip("/")
     assert [p.name for p in mirror.glob("some_module.*.pyc")], list(tmp_path.rglob("*.pyc"))
     assert not (tmp_path / "src" / "__pycache__").exists()
+    # Elsewhere (the Docker image, compiled at build) Python's own __pycache__ serves.
+    base.pop("PYTHONDONTWRITEBYTECODE")
+    assert "PYTHONPYCACHEPREFIX" not in toolchain.environment(base)
