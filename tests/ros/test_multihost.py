@@ -340,8 +340,10 @@ def test_an_agent_killed_on_host_b_is_restarted_and_the_run_completes(
     assert world["restarts"] == [] and world["max_restarts"] == 1
     assert world["robots_lost"][1] >= 1 and world["robots_returned"][1] >= 1, \
         f"lost {world['robots_lost']}, returned {world['robots_returned']}"
-    # What the dead agent had reported after its checkpoint came again, counted once.
-    assert world["evaluations_redone"] == restart["evaluations_redone"]
+    # What the dead agent had reported after its checkpoint came again, counted once; the
+    # world's host counts at most what host b dropped (an Evaluation published just before
+    # the SIGKILL may reach b's monitor and not the world's: tests/ros/test_parts.py).
+    assert world["evaluations_redone"] <= restart["evaluations_redone"]
 
 
 # A talker (wall time as Float64, 20 Hz) or a listener (prints each one), best effort: what

@@ -109,7 +109,10 @@ def test_an_agents_part_restarts_its_agent_and_the_world_part_completes(tmp_path
     result = json.loads((world_out / "result.json").read_text())
     assert result["status"] == "completed" and result["restarts"] == []
     assert result["evaluations_received"] == result["evaluations_expected"]  # each once
-    assert result["evaluations_redone"] == restart["evaluations_redone"]
+    # The world part, told of no restart, knows a re-run by its id. It can count at most what
+    # the agents part dropped: an Evaluation the killed agent published just before SIGKILL
+    # may reach one part's monitor and not the other's (seen on CI: 1 dropped, 0 re-run).
+    assert result["evaluations_redone"] <= restart["evaluations_redone"]
     assert result["robots_lost"][1] >= 1 and result["robots_returned"][1] >= 1
     for pid in seen:
         assert not alive(pid), f"pid {pid} left behind"
