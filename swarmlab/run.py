@@ -72,6 +72,7 @@ __all__ = ["LocalAgents", "RunFailed", "RunFolderError", "RunInterrupted", "RunL
 
 # An agents part whose evaluations are all in: how long its agents may take to exit.
 _EXIT_GRACE = 15.0  # s
+STATUS_WAIT = 2.5  # s after completion for a fresh world status (its final counts)
 
 
 class RunFailed(RuntimeError):
@@ -256,7 +257,9 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
                     # A status from now on: its counts (rejected commands, conflicts) cover
                     # the run's last steps; the last one before completion may be 1 s old,
                     # most of a short run (an intruder's 412 refused commands were missed).
-                    monitor.next_status(2.5)
+                    if not monitor.next_status(STATUS_WAIT):
+                        log.write(f"no world status within {STATUS_WAIT:g} s after completion: "
+                                  "the world's counts are from its last one before")
             finally:
                 # Also on an unexpected error; it propagates once every child is gone.
                 codes = group.stop()

@@ -55,19 +55,21 @@ def jit_cache_dir() -> Path:
     given = os.environ.get("SWARM_JIT_CACHE")
     if given:
         return Path(given).resolve()
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     numba = next(iter(sorted(_site_packages(venv_dir()).glob("numba-*.dist-info"))), None)
     key = _digest([_lock_file()], extra=f"{sys.version} {numba.name if numba else ''}")
-    return base / "swarm-lab" / "numba" / key[:16]
+    return _cache_home(os.environ) / "swarm-lab" / "numba" / key[:16]
 
 
 def pycache_dir(env: Mapping[str, str] | None = None) -> Path:
     """Where the lab's processes keep Python's bytecode (`PYTHONPYCACHEPREFIX`): under the
     user's cache, a tree mirroring the sources' absolute paths, so the source tree stays
     clean and every checkout has its own entries."""
-    env = os.environ if env is None else env
-    base = Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "swarm-lab" / "pycache"
+    return _cache_home(os.environ if env is None else env) / "swarm-lab" / "pycache"
+
+
+def _cache_home(env: Mapping[str, str]) -> Path:
+    """The user's cache folder: `$XDG_CACHE_HOME`, else ~/.cache."""
+    return Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache")
 
 
 def workspace_dir() -> Path:

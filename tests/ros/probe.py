@@ -59,6 +59,15 @@ class Probe:
             raise AssertionError(f"no answer to {what} within {timeout} s ({made} requests)")
         return answer
 
+    def parameter_client(self, node: str, timeout: float = 30) -> Any:
+        """An `AsyncParameterClient` of `node` (e.g. "/world_server") once its parameter
+        services are in the graph (ask with `ask`: the first request may still be lost)."""
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, node)
+        self.spin_until(client.services_are_ready, timeout, f"{node}'s parameter services")
+        return client
+
     def close(self) -> None:
         """Tear the probe down, within `CLOSE_TIMEOUT` s: a teardown was once seen to wait
         forever inside Fast DDS (its event thread on a shared-memory port's lock, after other

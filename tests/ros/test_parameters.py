@@ -50,12 +50,6 @@ def _answer(probe, send: Callable[[], Any], what: str) -> Any:
     return probe.ask(send, ANSWER, what)
 
 
-def _client(probe, node: str) -> AsyncParameterClient:
-    client = AsyncParameterClient(probe.node, node)
-    probe.spin_until(lambda: client.services_are_ready(), 30, f"{node}'s parameter services")
-    return client
-
-
 def _get(probe, client: AsyncParameterClient, *names: str) -> list[Any]:
     values = _answer(probe, lambda: client.get_parameters(list(names)), f"get {names}").values
     assert len(values) == len(names)
@@ -77,7 +71,7 @@ def _count_grows(probe, box: list[Any], by: int, what: str) -> Callable[[], None
 
 def _check_services(probe, node: str, some: dict[str, Any]) -> AsyncParameterClient:
     """list / get / describe / get_types on `node` are answered and agree with `some`."""
-    client = _client(probe, node)
+    client = probe.parameter_client(node)
     names = _answer(probe, client.list_parameters, f"list {node}").result.names
     assert set(some) <= set(names)
     assert _get(probe, client, *some) == list(some.values())

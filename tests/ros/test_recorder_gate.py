@@ -18,7 +18,6 @@ from pathlib import Path
 
 import pytest
 from rclpy.parameter import parameter_value_to_python
-from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from swarm_msgs.msg import Evaluation, WheelSpeeds
@@ -92,8 +91,7 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
     assert world.log_path is not None
     try:
         probe.spin_until(lambda: bool(clocks) and step() >= 20, 120, "the run stepping")
-        client = AsyncParameterClient(probe.node, "/world_server")
-        probe.spin_until(client.services_are_ready, 30, "the world's parameter services")
+        client = probe.parameter_client("/world_server")
         held = stop_recorder()
         # It held at the first pace point past what the recorder had (the stop may land
         # while the recorder is up to one pace behind). What it had is its last progress

@@ -464,12 +464,6 @@ REJOIN = {
 }
 
 
-def _world_parameters(probe: Probe) -> AsyncParameterClient:
-    client = AsyncParameterClient(probe.node, "/world_server")
-    probe.spin_until(client.services_are_ready, 30, "the world's parameter services")
-    return client
-
-
 def _set_step_rate(probe: Probe, client: AsyncParameterClient, rate: float) -> None:
     """The world's live `step_rate`, set as `ros2 param set` would."""
     answer = probe.ask(lambda: client.set_parameters([Parameter("step_rate", value=rate)]), 30,
@@ -519,7 +513,7 @@ def test_a_killed_agent_rejoins_from_its_checkpoint(processes, probe, tmp_path,
             ready.append(True)
         return bool(ready) or any(a.popen.poll() is not None for a in agents)
 
-    world_parameters = _world_parameters(probe)  # ready before the kill
+    world_parameters = probe.parameter_client("/world_server")  # ready before the kill
     probe.spin_until(ready_or_failed, 120, "an Evaluation after a checkpoint past the first")
     assert ready, [_log(a) for a in agents]
     _kill(agents[victim])

@@ -55,7 +55,6 @@ def test_step_rate_paces_a_lockstep_run_and_is_set_live(processes, probe) -> Non
     import time
 
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
 
     stamps: list[float] = []
     probe.node.create_subscription(ProximityScan, "/robot_0/proximity",
@@ -64,8 +63,7 @@ def test_step_rate_paces_a_lockstep_run_and_is_set_live(processes, probe) -> Non
                               "--set", "step_rate=20.0", "--set", "extra_subscribers=1"])
     processes.spawn("agent", ["robot_agent.scripted", "--robot", "0", "--left", "0.2",
                               "--right", "-0.2"])
-    client = AsyncParameterClient(probe.node, "/world_server")
-    probe.spin_until(client.services_are_ready, 60, "the world's parameter services")
+    client = probe.parameter_client("/world_server", 60)
     probe.spin_until(lambda: len(stamps) >= 45, 60, "45 steps")
     # Published 1.95 s apart; received later by each message's delay (0.5 s allowed).
     assert stamps[44] - stamps[5] >= 39 / 20.0 - 0.5, np.diff(stamps[5:45])
