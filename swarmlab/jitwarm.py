@@ -99,3 +99,11 @@ def warm(say: bool = True) -> float:
     if say:
         print(f"[swarm] kernels ready in {wall:.0f} s", file=sys.stderr, flush=True)
     return wall
+
+
+if __name__ == "__main__":  # ./swarm exec python -m swarmlab.jitwarm: the kernels, ahead
+    try:
+        warm()
+    except RuntimeError as exc:
+        print(f"jitwarm: {exc}", file=sys.stderr)
+        sys.exit(1)

@@ -20,7 +20,6 @@ the script changes). `SWARM_DOCKER_BASE=IMAGE` names another.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import re
@@ -36,21 +35,14 @@ import pytest
 import yaml
 
 from swarmlab.spec import add_run_arguments, check, part_from_args, run_key, spec_from_args
+from tests.docker_build import DOCKER, IMAGE, build, choose_base, copy_working_tree, docker, tail
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCKERFILE = ROOT / "docker" / "Dockerfile"
 COMPOSE = ROOT / "docker" / "compose.yaml"
-BASE_SCRIPT = ROOT / "docker" / "base-from-debian.sh"
 HADOLINT = Path(sys.executable).parent / "hadolint"
 
-DOCKER = shutil.which("docker")
 REQUIRED = os.environ.get("SWARM_REQUIRE_DOCKER") == "1"
-OFFICIAL_BASE = "python:3.11-slim-bookworm"
-DEBIAN_BASE = "swarm-lab-base:bookworm"
-BASE_LABEL = "org.swarm-lab.base-script"  # the script's digest, set by the script
-IMAGE = "swarm-lab-test"
-BUILD_TIMEOUT = 3600.0  # s, a first build: ~1 GB of wheels, the colcon build (6-12 min here)
-BASE_TIMEOUT = 1800.0  # s, debootstrap (3-4 min here)
 # The compose run: its parts end by themselves within the lab's own deadlines (startup_timeout
 # 120 s, lost_timeout 30 s, ...); 40-70 s on 2 loaded cores.
 RUN_DEADLINE = 480.0  # s
@@ -160,30 +152,9 @@ def test_compose_is_the_parts_of_one_run() -> None:
 
 # --- the image and the compose project, with a Docker daemon ---------------------------------
 
-def _tail(out: subprocess.CompletedProcess[str], lines: int = 15) -> str:
-    text = (out.stdout or "") + (out.stderr or "")
-    return "\n".join(text.strip().splitlines()[-lines:])
-
-
-def _docker(args: list[str], what: str, timeout: float = 120.0, check: bool = True,
-            env: dict[str, str] | None = None, cmd: list[str] | None = None,
-            ) -> subprocess.CompletedProcess[str]:
-    """`docker ARGS` (or `cmd ARGS`), waited for up to `timeout` s; with `check`, an
-    AssertionError naming `what` if it fails or outlives the timeout (then it is killed)."""
-    argv = [*([str(DOCKER)] if cmd is None else cmd), *args]
-    try:
-        out = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env)
-    except subprocess.TimeoutExpired:
-        raise AssertionError(f"{what}: `{' '.join(argv[:3])} ...` did not end within "
-                             f"{timeout:.0f} s") from None
-    if check and out.returncode != 0:
-        raise AssertionError(f"{what} failed (exit {out.returncode}):\n{_tail(out)}")
-    return out
-
-
 def _compose_command() -> list[str] | None:
     """`docker compose` (the plugin), else Compose v1's `docker-compose` (Debian bookworm)."""
-    if _docker(["compose", "version"], "", check=False).returncode == 0:
+    if docker(["compose", "version"], "", check=False).returncode == 0:
         return [str(DOCKER), "compose"]
     v1 = shutil.which("docker-compose")
     return [v1] if v1 else None
@@ -198,9 +169,9 @@ def compose() -> list[str]:
     if DOCKER is None:
         reason = "no docker command"
     else:
-        info = _docker(["info", "--format", "{{.ServerVersion}}"], "", check=False)
+        info = docker(["info", "--format", "{{.ServerVersion}}"], "", check=False)
         if info.returncode != 0:
-            reason = f"no Docker daemon answers: {_tail(info, 1)}"
+            reason = f"no Docker daemon answers: {tail(info, 1)}"
         else:
             command = _compose_command()
             if command is None:
@@ -215,43 +186,8 @@ def compose() -> list[str]:
 
 @pytest.fixture(scope="module")
 def base(compose: list[str]) -> str:
-    """The BASE build argument: the official Python image, else the Debian-made one."""
-    named = os.environ.get("SWARM_DOCKER_BASE")
-    if named:
-        return named
-    if _docker(["image", "inspect", OFFICIAL_BASE], "", check=False).returncode == 0:
-        return OFFICIAL_BASE
-    if _docker(["pull", "-q", OFFICIAL_BASE], "", timeout=600, check=False).returncode == 0:
-        return OFFICIAL_BASE
-    digest = hashlib.sha256(BASE_SCRIPT.read_bytes()).hexdigest()[:16]
-    have = _docker(["image", "inspect", "-f", f'{{{{index .Config.Labels "{BASE_LABEL}"}}}}',
-                    DEBIAN_BASE], "", check=False)
-    if have.returncode != 0 or have.stdout.strip() != digest:
-        _docker([DEBIAN_BASE], f"{OFFICIAL_BASE} cannot be pulled; docker/base-from-debian.sh",
-                timeout=BASE_TIMEOUT, cmd=[str(BASE_SCRIPT)])
-    return DEBIAN_BASE
-
-
-def _copy_working_tree(dest: Path) -> None:
-    """This checkout as a user's working tree has it, without what git ignores, nor venvs
-    of other names (folders with a pyvenv.cfg: never sources, maybe GBs; .dockerignore's
-    `.venv*` and `venv*`, tested with the leftovers)."""
-    listed = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z", "--cached", "--others",
-                             "--exclude-standard"], capture_output=True)
-    assert listed.returncode == 0, f"git ls-files in {ROOT} failed: {listed.stderr.decode()}"
-    names = sorted(set(listed.stdout.decode().split("\0")) - {""})
-    venvs = tuple(f"{Path(n).parent}/" for n in names if Path(n).name == "pyvenv.cfg")
-    for name in names:
-        if name.startswith(venvs):
-            continue
-        src, target = ROOT / name, dest / name
-        if not src.is_symlink() and not src.is_file():
-            continue  # deleted in the working tree (or a submodule)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if src.is_symlink():
-            target.symlink_to(os.readlink(src))
-        else:
-            shutil.copy2(src, target)
+    """The BASE build argument (`docker_build.choose_base`)."""
+    return choose_base()
 
 
 def _plant_leftovers(tree: Path) -> None:
@@ -264,24 +200,17 @@ def _plant_leftovers(tree: Path) -> None:
             path.write_text(text)
 
 
-def _build(context: Path, tag: str, base: str) -> str:
-    _docker(["build", "-f", str(context / "docker" / "Dockerfile"), "--build-arg",
-             f"BASE={base}", "-t", tag, str(context)], f"docker build of {tag}",
-            timeout=BUILD_TIMEOUT)
-    return _docker(["image", "inspect", "-f", "{{.Id}}", tag], "").stdout.strip()
-
-
 @pytest.fixture(scope="module")
 def image(base: str, tmp_path_factory: pytest.TempPathFactory) -> str:
     """The image built from a copy of the working tree, and again with a host's leftovers
     in that copy: the same image (the .dockerignore leaves them out). Its tag."""
     tree = tmp_path_factory.mktemp("checkout")
-    _copy_working_tree(tree)
+    copy_working_tree(tree)
     t0 = time.monotonic()
-    clean = _build(tree, f"{IMAGE}:clean", base)
+    clean = build(tree, f"{IMAGE}:clean", base)
     t1 = time.monotonic()
     _plant_leftovers(tree)
-    dirty = _build(tree, f"{IMAGE}:dirty", base)
+    dirty = build(tree, f"{IMAGE}:dirty", base)
     print(f"\nbuilds: {t1 - t0:.0f} s clean, {time.monotonic() - t1:.0f} s with leftovers")
     assert dirty == clean, ("a checkout with a .venv, builds and runs/ gave another image "
                             "than a clean one: something of them got into the context")
@@ -289,12 +218,12 @@ def image(base: str, tmp_path_factory: pytest.TempPathFactory) -> str:
 
 
 def test_the_image_is_set_up_small_and_not_root(image: str) -> None:
-    size = int(_docker(["image", "inspect", "-f", "{{.Size}}", image], "").stdout)
+    size = int(docker(["image", "inspect", "-f", "{{.Size}}", image], "").stdout)
     print(f"\n{image}: {size / 1e9:.2f} GB")
     assert size < MAX_IMAGE_BYTES, f"{image} is {size / 1e9:.2f} GB"
-    setup = _docker(["run", "--rm", image, "setup"], "./swarm setup in the image")
-    assert "everything is up to date" in setup.stdout + setup.stderr, _tail(setup)
-    out = _docker(["run", "--rm", "--entrypoint", "/bin/sh", image, "-c",
+    setup = docker(["run", "--rm", image, "setup"], "./swarm setup in the image")
+    assert "everything is up to date" in setup.stdout + setup.stderr, tail(setup)
+    out = docker(["run", "--rm", "--entrypoint", "/bin/sh", image, "-c",
                    "id -u; command -v gcc cc c++ make"], "a shell in the image", check=False)
     lines = out.stdout.split()
     assert lines[0] != "0", "the image runs as root"
@@ -304,7 +233,7 @@ def test_the_image_is_set_up_small_and_not_root(image: str) -> None:
              "left.items() if (os.readlink(n) == t if os.path.islink(n) else os.path.isfile(n) "
              "and t is not None and open(n, errors='replace').read() == t)))")
     planted = {n: PLANTED_LINK if t is None else t for n, t in LEFTOVERS.items()}
-    found = _docker(["run", "--rm", "--entrypoint", "python3", image, "-c", probe,
+    found = docker(["run", "--rm", "--entrypoint", "python3", image, "-c", probe,
                      json.dumps(planted)], "python3 in the image").stdout.split()
     assert found == [], f"the image has the host's {found}"
 
@@ -326,10 +255,10 @@ def _wait(containers: list[str], what: str, logs: list[str]) -> list[int]:
     """Exit codes of `containers` once every one has ended (`docker wait`); AssertionError
     after RUN_DEADLINE s, with the last lines that `logs` (a command) prints."""
     try:
-        out = _docker(["wait", *containers], what, timeout=RUN_DEADLINE)
+        out = docker(["wait", *containers], what, timeout=RUN_DEADLINE)
     except AssertionError as exc:
-        shown = _docker(logs, "", check=False, cmd=[])
-        raise AssertionError(f"{exc}\n{_tail(shown, 40)}") from None
+        shown = docker(logs, "", check=False, cmd=[])
+        raise AssertionError(f"{exc}\n{tail(shown, 40)}") from None
     return [int(c) for c in out.stdout.split()]
 
 
@@ -343,7 +272,7 @@ def project(compose: list[str], image: str) -> Iterator[tuple[str, list[str], di
     try:
         yield name, command, env
     finally:
-        _docker(["down", "-v", "--remove-orphans", "--timeout", "20"], f"compose down {name}",
+        docker(["down", "-v", "--remove-orphans", "--timeout", "20"], f"compose down {name}",
                 timeout=180, env=env, cmd=command)
 
 
@@ -352,28 +281,28 @@ def test_compose_parts_give_the_numbers_of_one_host(
     name, command, env = project
     services = _compose()["services"]
     t0 = time.monotonic()
-    _docker(["up", "-d", "--no-build"], "compose up", timeout=300, env=env, cmd=command)
-    ids = _docker(["ps", "-q"], "compose ps", env=env, cmd=command).stdout.split()
+    docker(["up", "-d", "--no-build"], "compose up", timeout=300, env=env, cmd=command)
+    ids = docker(["ps", "-q"], "compose ps", env=env, cmd=command).stdout.split()
     label = '{{index .Config.Labels "com.docker.compose.service"}}'
-    names = [_docker(["inspect", "-f", label, c], "").stdout.strip() for c in ids]
+    names = [docker(["inspect", "-f", label, c], "").stdout.strip() for c in ids]
     assert sorted(names) == sorted(services), f"containers of services {names}"
     codes = dict(zip(names, _wait(ids, "the compose run",
                                   [*command, "logs", "--no-color", "--tail", "10"]),
                      strict=True))
     t1 = time.monotonic()
     world_id = ids[names.index("world")]
-    _docker(["cp", f"{world_id}:/lab/runs/compose", str(tmp_path / "compose")], "docker cp")
+    docker(["cp", f"{world_id}:/lab/runs/compose", str(tmp_path / "compose")], "docker cp")
 
     # The reference: the same command with --part all, in one container of the image.
     reference = f"{name}-all"
     argv = _without(services["world"]["command"], {"--part", "--out", "--domain"})
     try:
-        _docker(["run", "-d", "--name", reference, image, *argv, "--out", "runs/all"],
+        docker(["run", "-d", "--name", reference, image, *argv, "--out", "runs/all"],
                 "docker run of the --part all reference")
         (code,) = _wait([reference], "the --part all run", [str(DOCKER), "logs", reference])
-        _docker(["cp", f"{reference}:/lab/runs/all", str(tmp_path / "all")], "docker cp")
+        docker(["cp", f"{reference}:/lab/runs/all", str(tmp_path / "all")], "docker cp")
     finally:
-        _docker(["rm", "-f", reference], f"docker rm {reference}", check=False)
+        docker(["rm", "-f", reference], f"docker rm {reference}", check=False)
     print(f"\ncompose run {t1 - t0:.0f} s, --part all run {time.monotonic() - t1:.0f} s")
 
     out = tmp_path / "compose"

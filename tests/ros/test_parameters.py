@@ -39,6 +39,10 @@ pytestmark = pytest.mark.ros
 
 CONFIGS = (WorldConfig, ServerConfig, AgentConfig, PsoParams, QTableParams, QNetParams)
 ANSWER = 5.0  # s: every request must be answered this fast, mid-run
+# s: the first answer from a node, which also waits for DDS to match the node's reply writer
+# with the client's reply reader: an agent in the middle of its start-up on a loaded machine
+# (CI: the Docker test's build beside three workers) answered none of 5 requests in 5 s.
+FIRST_ANSWER = 30.0
 WORLD = "/world_server"
 AGENT = "/robot_0/agent"
 
@@ -72,7 +76,7 @@ def _count_grows(probe, box: list[Any], by: int, what: str) -> Callable[[], None
 def _check_services(probe, node: str, some: dict[str, Any]) -> AsyncParameterClient:
     """list / get / describe / get_types on `node` are answered and agree with `some`."""
     client = probe.parameter_client(node)
-    names = _answer(probe, client.list_parameters, f"list {node}").result.names
+    names = probe.ask(client.list_parameters, FIRST_ANSWER, f"list {node}").result.names
     assert set(some) <= set(names)
     assert _get(probe, client, *some) == list(some.values())
     descriptors = _answer(probe, lambda: client.describe_parameters(list(some)),
