@@ -306,6 +306,11 @@ class ProcessGroup:
                     m.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
+        # What killed members, or their rival probes' children, left in /dev/shm (imported
+        # here: the swarm_ros package imports rclpy, which not every user of this needs).
+        from swarm_ros.shm import remove_zombie_segments
+
+        remove_zombie_segments()
         return {m.name: m.popen.returncode for m in self.members}
 
     def __enter__(self) -> ProcessGroup:
