@@ -23,29 +23,37 @@ from swarm_ros.shm import SHM_DIR, remove_zombie_segments
 pytestmark = pytest.mark.ros
 
 PARTICIPANT = """
-import os, sys, rclpy
+import sys, rclpy
 from std_msgs.msg import Empty
 rclpy.init()
 node = rclpy.create_node("shm_check")
 node.create_publisher(Empty, "/shm_check", 1)
-maps = open(f"/proc/{os.getpid()}/maps").read().splitlines()
-print(" ".join(sorted({l.split()[-1] for l in maps if "/dev/shm/fastrtps_" in l
-                       and "_port" not in l})), flush=True)
+print("up", flush=True)
 sys.stdin.read()
 """
 SILENT_PARTICIPANT = PARTICIPANT.replace("sys.stdin.read()", "__import__('signal').pause()")
 
 
+def _own_segments(pid: int) -> set[Path]:
+    """The Fast DDS segments that process `pid` owns: those whose lock file it holds
+    (/proc/locks names the holder's pid and the file's inode)."""
+    inodes = {int(f[5].rsplit(":", 1)[1]) for f in
+              (line.split() for line in Path("/proc/locks").read_text().splitlines())
+              if f[1] == "FLOCK" and f[4] == str(pid)}
+    return {SHM_DIR / p.name[:-3] for p in SHM_DIR.glob("fastrtps_*_el")
+            if "_port" not in p.name and p.stat().st_ino in inodes}
+
+
 def _participant(env: dict[str, str]) -> tuple[subprocess.Popen[str], set[Path]]:
-    """A live participant and the segments it has mapped (its own: nobody else is on the
-    test's domain)."""
+    """A live participant and the segments it owns."""
     proc = subprocess.Popen([sys.executable, "-c", PARTICIPANT], env=env, text=True,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE)
     assert proc.stdout is not None
     line = proc.stdout.readline()  # "" if it failed: the assert below names its exit code
-    mapped = {Path(p) for p in line.split()}
-    assert mapped, f"the participant mapped no segment (exit {proc.poll()})"
-    return proc, mapped
+    assert line == "up\n", f"the participant did not start (exit {proc.poll()})"
+    own = _own_segments(proc.pid)
+    assert own, "the participant owns no segment in /dev/shm"
+    return proc, own
 
 
 def _end(proc: subprocess.Popen[str]) -> None:
@@ -58,7 +66,6 @@ def test_a_killed_participants_segment_is_removed_and_a_live_ones_kept(ros_env) 
     killed, theirs = _participant(ros_env)
     live, ours = _participant(ros_env)
     try:
-        assert not theirs & ours
         os.kill(killed.pid, signal.SIGKILL)
         killed.wait(timeout=30)
         assert all(p.exists() for p in theirs), "nothing was left: no leak to clean"
@@ -77,9 +84,9 @@ def test_a_killed_participants_segment_is_removed_and_a_live_ones_kept(ros_env) 
 def test_a_stopped_process_group_removes_what_its_killed_member_left(processes) -> None:
     member = processes.spawn("participant", [sys.executable, "-c", SILENT_PARTICIPANT],
                              python_module=False, capture=True)
-    line = member.popen.stdout.readline()
-    segments = {Path(p) for p in line.decode().split()}
-    assert segments and all(p.parent == SHM_DIR for p in segments)
+    assert member.popen.stdout.readline() == b"up\n"
+    segments = _own_segments(member.pid)
+    assert segments
     for path in segments:  # as old as a run's: past MIN_AGE
         os.utime(f"{path}_el", (time.time() - 3600,) * 2)
     os.kill(member.pid, signal.SIGKILL)
