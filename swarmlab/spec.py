@@ -361,9 +361,13 @@ def _run_checks(spec: RunSpec, world: Any, server: Any, agent: Any,
 
 
 def _expected(agent: Any, params: Any) -> int:
+    """How many evaluations the agent's learner will run: from a learner built cold (its
+    kernels not warmed up: nothing of it runs here; `robot_agent.core.warming`)."""
     from robot_agent.configure import build_learner
+    from robot_agent.core.warming import cold
 
-    return int(build_learner(agent, params).total_evaluations)
+    with cold():
+        return int(build_learner(agent, params).total_evaluations)
 
 
 def default_out(spec: RunSpec, part: RunPart | None = None) -> Path:

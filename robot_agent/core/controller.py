@@ -28,6 +28,7 @@ from typing import Literal, get_args
 import numba
 import numpy as np
 
+from robot_agent.core.warming import warming
 from swarm_common import jitcache
 
 jitcache.install()  # its cached kernels go stale with every project file it imports
@@ -192,7 +193,9 @@ def warm_up() -> None:
     this before it joins a run, so that its first command does not wait for the compiler
     (a second or two in a fresh checkout, which a lockstep world counts as a miss). Every
     call of `braitenberg` passes the kernel the same array types (`_plain`), so this one
-    compilation serves them all."""
+    compilation serves them all. Nothing inside `warming.cold()`."""
+    if not warming():
+        return
     braitenberg(np.zeros(WEIGHTS), np.zeros(PROXIMITY_SENSORS))
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from robot_agent.core.warming import warming
 from swarm_common import jitcache
 
 jitcache.install()  # its cached kernels go stale with every project file it imports
@@ -88,7 +89,9 @@ def step_fitness(proximity: np.ndarray, wheels: np.ndarray) -> np.ndarray:
 def warm_up() -> None:
     """Compile (or load) what one agent's `FitnessAccumulator.add` calls now: the terms, from
     Python, for one robot's floats and scan (a PSO agent calls this before it joins a run,
-    so that its first step does not wait for the compiler)."""
+    so that its first step does not wait for the compiler). Nothing inside `warming.cold()`."""
+    if not warming():
+        return
     FitnessAccumulator().add(np.zeros(9), np.zeros(2))
 
 

@@ -30,6 +30,7 @@ from robot_agent.core.learner import (
     StepOutput,
 )
 from robot_agent.core.softmax import float_max
+from robot_agent.core.warming import warming
 from swarm_common.config import check_ranges, setting
 from swarm_common.paper import EVALUATION_STEPS
 
@@ -54,7 +55,9 @@ def final_window(algorithm: str, episodes: int) -> tuple[int, int]:
 def warm_up(algorithm: Algorithm) -> None:
     """Compile the learner's kernels (or load them from numba's cache) now, on a throwaway
     learner: the first control step must not wait seconds for the compiler (it would miss
-    the world's command timeout)."""
+    the world's command timeout). Nothing inside `warming.cold()`."""
+    if not warming():
+        return
     scratch = np.random.default_rng(0)  # a throwaway stream: the agent's is untouched
     scan = np.zeros(PROXIMITY_SENSORS)
     if algorithm == "qlearn-table":

@@ -5,6 +5,9 @@ seconds per kernel)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numba.core.registry
 import numpy as np
 import pytest
@@ -46,3 +49,33 @@ def test_a_pso_agents_steps_compile_nothing_after_its_warm_up() -> None:
     _drive(agent, 60)
     assert agent.done
     assert _compiled() == before
+
+
+# In a fresh interpreter: what a run's spec check compiles (nothing) against what building the
+# same learners does outside `cold()` (the warm-up: the check can fail).
+SPEC_CHECK = """
+import argparse, sys
+from robot_agent.configure import build_learner
+from robot_agent.main import parse_arguments
+from swarmlab.spec import add_run_arguments, check, spec_from_args
+from tests.agent.test_warm_up import _compiled
+parser = argparse.ArgumentParser()
+add_run_arguments(parser)
+for algorithm in ("pso", "qlearn-table", "qlearn-nn"):
+    check(spec_from_args(parser.parse_args(["--algorithm", algorithm, "--robots", "2"])))
+print(sum(_compiled().values()), "scipy.linalg" in sys.modules)
+if sys.argv[1] == "warm":
+    for algorithm in ("pso", "qlearn-table", "qlearn-nn"):
+        build_learner(*parse_arguments(["--robot", "0", "--robots", "2", "--algorithm",
+                                        algorithm])[:2])
+    print(sum(_compiled().values()))
+"""
+
+
+def test_a_runs_spec_check_builds_its_learners_cold() -> None:
+    out = subprocess.run([sys.executable, "-c", SPEC_CHECK, "warm"], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    checked, built = out.stdout.splitlines()
+    assert checked == "0 False"  # no kernel compiled or loaded, numba's BLAS probe not made
+    assert int(built) > 0
