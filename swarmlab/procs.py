@@ -165,22 +165,13 @@ class DomainBusy(RuntimeError):
 _ANY_RUN = "*"
 
 
-# Fast DDS's profile of localhost discovery over UDP only, and the variables that name a
-# profile file (a user's own is kept).
-LOCALHOST_PROFILE = toolchain.ROOT / "swarm_ros" / "fastdds_localhost.xml"
-PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-
-
 def ros_environment(domain: int | None, localhost_only: bool = True,
                     base: dict[str, str] | None = None, *,
                     discovery: str | None = None) -> dict[str, str]:
     """The lab's environment for a ROS process on `domain` (None: keep the caller's).
 
     Discovery: `discovery` "localhost" or "subnet" sets ROS_AUTOMATIC_DISCOVERY_RANGE to
-    LOCALHOST or SUBNET; without it, LOCALHOST if `localhost_only`, else the caller's.
-    Localhost on Fast DDS is SYSTEM_DEFAULT with `LOCALHOST_PROFILE` (UDP on the loopback,
-    no shared memory) unless the caller names a profile file; `in_process_range` is the
-    range for this process's own participants."""
+    LOCALHOST or SUBNET; without it, LOCALHOST if `localhost_only`, else the caller's."""
     if discovery not in (None, "localhost", "subnet"):
         raise ValueError(f"discovery = {discovery!r}: expected 'localhost' or 'subnet'")
     env = toolchain.environment(base)
@@ -191,25 +182,7 @@ def ros_environment(domain: int | None, localhost_only: bool = True,
     if discovery is not None:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
         env.pop("ROS_LOCALHOST_ONLY", None)
-    if discovery == "localhost" and env.get("RMW_IMPLEMENTATION") == "rmw_fastrtps_cpp" and \
-            not any(env.get(k) for k in PROFILE_VARIABLES):
-        # Localhost discovery over UDP only (swarm_ros/fastdds_localhost.xml): a process
-        # killed on Fast DDS's shared memory leaves its segment in /dev/shm and can leave a
-        # port's lock taken, after which others on the machine stop receiving. A user's own
-        # Fast DDS profile is kept, with rmw's LOCALHOST range.
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(LOCALHOST_PROFILE)
     return env
-
-
-def in_process_range(env: dict[str, str]) -> str:
-    """The ROS_AUTOMATIC_DISCOVERY_RANGE for this process's own participants beside the
-    processes started with `env`: LOCALHOST where `env` gives them the UDP-only localhost
-    profile (Fast DDS reads a profile file once per process, at its first participant, so
-    this process keeps rmw's LOCALHOST range, which reaches them over UDP)."""
-    if env.get("FASTRTPS_DEFAULT_PROFILES_FILE") == str(LOCALHOST_PROFILE):
-        return "LOCALHOST"
-    return env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")
 
 
 def exit_cause(code: int | None) -> str:

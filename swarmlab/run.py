@@ -51,7 +51,7 @@ from swarmlab.parts import (
     start_part,
     write_pids,
 )
-from swarmlab.procs import DomainBusy, DomainLease, in_process_range, ros_environment
+from swarmlab.procs import DomainBusy, DomainLease, ros_environment
 from swarmlab.spec import (
     RunPart,
     RunSpec,
@@ -188,8 +188,8 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
             (out / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
             (out / "run_info.yaml").write_text(yaml.safe_dump(info, sort_keys=False))
             env = ros_environment(lease.domain, discovery=part.discovery)
-            os.environ.update({"ROS_DOMAIN_ID": env["ROS_DOMAIN_ID"],
-                               "ROS_AUTOMATIC_DISCOVERY_RANGE": in_process_range(env)})
+            os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID",
+                                                   "ROS_AUTOMATIC_DISCOVERY_RANGE")})
             group = TeeGroup(env=env, log_dir=out / "logs", lease=lease)
             groups.append(group)
             monitor = Monitor(spec.algorithm, spec.robots, config, lease.domain,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import xml.etree.ElementTree as ET
 
 import pytest
 
@@ -28,13 +27,5 @@ def test_round_trip_between_processes(name: str, processes) -> None:
 
 
 def test_ros_env_is_isolated(ros_env: dict[str, str]) -> None:
-    """Localhost discovery, as Fast DDS's profile of the lab gives it: UDP on the loopback
-    only, no multicast, no shared memory (`procs.ros_environment`)."""
-    assert ros_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
-    profile = ET.parse(ros_env["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
-    text = ET.tostring(profile, encoding="unicode")
-    assert "<ns0:useBuiltinTransports>false<" in text
-    addresses = {e.text for e in profile.iter() if e.tag.endswith("address")}
-    assert addresses == {"127.0.0.1"}
-    assert "Multicast" not in text and "SHM" not in text
+    assert ros_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert 1 <= int(ros_env["ROS_DOMAIN_ID"]) <= 101

@@ -1,10 +1,7 @@
-"""Fast DDS's shared memory: the lab's processes do not use it, and the segments that dead
-processes left are removed, live ones kept (`swarm_ros.shm`).
+"""Fast DDS segments of dead processes are removed, live ones kept (`swarm_ros.shm`).
 
-A world started with the lab's environment maps no segment (`procs.ros_environment`: UDP on
-the loopback only). Then for real: participants on the test's domain with rmw_fastrtps's own
-localhost discovery (which always adds the shared-memory transport), one of them killed
-with SIGKILL. Its segment stays in /dev/shm
+For real: participants on the test's domain (localhost discovery: rmw_fastrtps gives them the
+shared-memory transport), one of them killed with SIGKILL. Its segment stays in /dev/shm
 (the leak is real) until `remove_zombie_segments` removes it; the live one's stays, and so
 does a segment whose lock file is too young to judge. The lab's process groups clean up
 when they stop.
@@ -22,8 +19,6 @@ from pathlib import Path
 import pytest
 
 from swarm_ros.shm import SHM_DIR, remove_zombie_segments
-from swarmlab.procs import PROFILE_VARIABLES, ProcessGroup
-from tests.ros.runs import wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -61,29 +56,6 @@ def _participant(env: dict[str, str]) -> tuple[subprocess.Popen[str], set[Path]]
     return proc, own
 
 
-def _on_shared_memory(ros_env: dict[str, str]) -> dict[str, str]:
-    """`ros_env` with rmw_fastrtps's LOCALHOST range: shared memory and UDP."""
-    env = {k: v for k, v in ros_env.items() if k not in PROFILE_VARIABLES}
-    return {**env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-
-
-def _shm_maps(pid: int) -> set[str]:
-    maps = Path(f"/proc/{pid}/maps").read_text().splitlines()
-    return {line.split()[-1] for line in maps if "/dev/shm/fastrtps" in line}
-
-
-def test_the_labs_processes_map_no_shared_memory(processes, ros_env) -> None:
-    world = processes.spawn("world", ["sim_server", "--robots", "1"])
-    wait_for(lambda: "serving" in world.log_path.read_text(errors="replace"), 60,
-             "the world serving", world.popen)
-    assert _shm_maps(world.pid) == set()
-    other, _ = _participant(_on_shared_memory(ros_env))  # the check can fail
-    try:
-        assert _shm_maps(other.pid)
-    finally:
-        _end(other)
-
-
 def _end(proc: subprocess.Popen[str]) -> None:
     if proc.poll() is None:
         proc.kill()
@@ -91,9 +63,8 @@ def _end(proc: subprocess.Popen[str]) -> None:
 
 
 def test_a_killed_participants_segment_is_removed_and_a_live_ones_kept(ros_env) -> None:
-    env = _on_shared_memory(ros_env)
-    killed, theirs = _participant(env)
-    live, ours = _participant(env)
+    killed, theirs = _participant(ros_env)
+    live, ours = _participant(ros_env)
     try:
         os.kill(killed.pid, signal.SIGKILL)
         killed.wait(timeout=30)
@@ -110,20 +81,16 @@ def test_a_killed_participants_segment_is_removed_and_a_live_ones_kept(ros_env) 
         _end(live)
 
 
-def test_a_stopped_process_group_removes_what_its_killed_member_left(ros_env,
-                                                                   tmp_path) -> None:
-    group = ProcessGroup(env=_on_shared_memory(ros_env), log_dir=tmp_path / "logs")
-    try:
-        member = group.spawn("participant", [sys.executable, "-c", SILENT_PARTICIPANT],
+def test_a_stopped_process_group_removes_what_its_killed_member_left(processes) -> None:
+    member = processes.spawn("participant", [sys.executable, "-c", SILENT_PARTICIPANT],
                              python_module=False, capture=True)
-        assert member.popen.stdout.readline() == b"up\n"
-        segments = _own_segments(member.pid)
-        assert segments
-        for path in segments:  # as old as a run's: past MIN_AGE
-            os.utime(f"{path}_el", (time.time() - 3600,) * 2)
-        os.kill(member.pid, signal.SIGKILL)
-        member.popen.wait(timeout=30)
-        assert all(p.exists() for p in segments)
-    finally:
-        group.stop()
+    assert member.popen.stdout.readline() == b"up\n"
+    segments = _own_segments(member.pid)
+    assert segments
+    for path in segments:  # as old as a run's: past MIN_AGE
+        os.utime(f"{path}_el", (time.time() - 3600,) * 2)
+    os.kill(member.pid, signal.SIGKILL)
+    member.popen.wait(timeout=30)
+    assert all(p.exists() for p in segments)
+    processes.stop()
     assert not any(p.exists() for p in segments)
