@@ -35,7 +35,6 @@ import sys
 import time
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from rclpy.event_handler import (
@@ -49,9 +48,8 @@ from std_msgs.msg import Empty
 from swarm_common.config import ConfigError
 from swarm_ros.topics import QOS_ALIVE, QOS_WATCH, WATCH_LEASE, endpoint_node
 
-__all__ = ["LOCALHOST_PROFILE", "WINDOW", "WINDOW_VARIABLE", "Liveliness", "LivelinessWatch",
-           "WatchBroken", "announce", "child_environment", "discovery_window", "live_writers",
-           "others_alive"]
+__all__ = ["WINDOW", "WINDOW_VARIABLE", "Liveliness", "LivelinessWatch", "WatchBroken",
+           "announce", "discovery_window", "live_writers", "others_alive"]
 
 _CAP = 10.0  # s: the longest `others_alive` waits for discovery
 WINDOW = 3.5  # s: the probes' default discovery window (`others_alive`)
@@ -321,32 +319,6 @@ def _others_alive_here(domain: int, topic: str, window: float) -> tuple[int, lis
 _CHILD_START = 30.0
 
 
-LOCALHOST_PROFILE = Path(__file__).with_name("fastdds_localhost.xml")
-_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-
-
-def child_environment(environ: Mapping[str, str]) -> dict[str, str]:
-    """The environment of a probe's child: this process's, on Fast DDS without its shared
-    memory (the child ends with `os._exit`, see `_in_child`), discovering what this
-    process's participants discover. Localhost discovery becomes SYSTEM_DEFAULT with
-    `LOCALHOST_PROFILE` (UDP on the loopback); subnet discovery gets
-    FASTDDS_BUILTIN_TRANSPORTS=UDPv4. Left as it is: another RMW, a profile file of the
-    user's, static peers with localhost discovery, a user's transports."""
-    env = dict(environ)
-    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp" or \
-            any(env.get(k) for k in _PROFILE_VARIABLES):
-        return env
-    reach = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")
-    if env.get("ROS_LOCALHOST_ONLY") == "1" or reach == "LOCALHOST":
-        if not env.get("ROS_STATIC_PEERS"):
-            env.pop("ROS_LOCALHOST_ONLY", None)
-            env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
-            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(LOCALHOST_PROFILE)
-    elif reach in ("", "SUBNET"):
-        env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
-    return env
-
-
 def _in_child(kind: str, args: dict[str, Any], window: float) -> Any:
     """`_others_alive_here` or `_live_writers_here` of ``args`` in a child process, its
     answer read from its stdout.
@@ -358,14 +330,12 @@ def _in_child(kind: str, args: dict[str, Any], window: float) -> Any:
     and ends with `os._exit`, nothing is torn down (the operating system reclaims the
     participant; the others drop it from the graph when its lease runs out), and a child that
     does not answer within ``window`` + `_CHILD_START` s is killed: the caller gets a
-    `RuntimeError` naming the wait, never a hang. The child is on UDP only
-    (`child_environment`): ended so on Fast DDS's shared memory, it would leave its segment
-    in /dev/shm, and maybe a port's lock taken."""
+    `RuntimeError` naming the wait, never a hang."""
     cmd = [sys.executable, "-m", "swarm_ros.liveliness", kind, json.dumps(args)]
     timeout = window + _CHILD_START
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              check=False, env=child_environment(os.environ))
+                              check=False)
     except subprocess.TimeoutExpired:
         on = args.get("topic") or ", ".join(args.get("topics", []))
         raise RuntimeError(f"the liveliness probe ({kind} on {on}) did not answer within "

@@ -1,5 +1,4 @@
-"""Fast DDS segments of dead processes are removed, live ones kept (`swarm_ros.shm`); the
-rival probes' children, which end with `os._exit`, are not on shared memory at all.
+"""Fast DDS segments of dead processes are removed, live ones kept (`swarm_ros.shm`).
 
 For real: participants on the test's domain (localhost discovery: rmw_fastrtps gives them the
 shared-memory transport), one of them killed with SIGKILL. Its segment stays in /dev/shm
@@ -19,9 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm_ros import liveliness
 from swarm_ros.shm import SHM_DIR, remove_zombie_segments
-from tests.ros.runs import wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -97,36 +94,3 @@ def test_a_stopped_process_group_removes_what_its_killed_member_left(processes) 
     assert all(p.exists() for p in segments)
     processes.stop()
     assert not any(p.exists() for p in segments)
-
-
-def _shm_maps(pid: int) -> set[str]:
-    maps = Path(f"/proc/{pid}/maps").read_text().splitlines()
-    return {line.split()[-1] for line in maps if "/dev/shm/fastrtps" in line}
-
-
-def test_a_rival_probes_child_is_on_udp_only_and_finds_the_node(ros_env, processes,
-                                                               monkeypatch) -> None:
-    env = liveliness.child_environment(ros_env)
-    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(liveliness.LOCALHOST_PROFILE)
-    child, _ = _participant(ros_env)  # the node's own environment: on shared memory
-    udp = subprocess.Popen([sys.executable, "-c", PARTICIPANT], env=env, text=True,
-                           stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-    try:
-        assert udp.stdout is not None and udp.stdout.readline() == "up\n"
-        assert _shm_maps(child.pid) and _shm_maps(udp.pid) == set()
-    finally:
-        _end(child)
-        _end(udp)
-    # The child, as a node starts it (in the node's environment), sees a node's liveliness
-    # across the two transports.
-    for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", *liveliness._PROFILE_VARIABLES):
-        if key in ros_env:
-            monkeypatch.setenv(key, ros_env[key])
-        else:
-            monkeypatch.delenv(key, raising=False)
-    world = processes.spawn("world", ["sim_server", "--robots", "1"])
-    wait_for(lambda: "serving" in world.log_path.read_text(errors="replace"), 60,
-             "the world serving", world.popen)
-    most, _names = liveliness._in_child("others_alive", {
-        "domain": int(ros_env["ROS_DOMAIN_ID"]), "topic": "/world/alive", "window": 1.0}, 10.0)
-    assert most == 1
