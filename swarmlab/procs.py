@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from swarm_common.shm import remove_zombie_segments
 from swarmlab import toolchain
 
 __all__ = ["RESTART_DELAY", "DomainBusy", "DomainLease", "ProcessGroup", "Restarts", "Spawned",
@@ -306,11 +307,7 @@ class ProcessGroup:
                     m.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        # What killed members, or their rival probes' children, left in /dev/shm (imported
-        # here: the swarm_ros package imports rclpy, which not every user of this needs).
-        from swarm_ros.shm import remove_zombie_segments
-
-        remove_zombie_segments()
+        remove_zombie_segments()  # what killed members, or their probes' children, left
         return {m.name: m.popen.returncode for m in self.members}
 
     def __enter__(self) -> ProcessGroup:

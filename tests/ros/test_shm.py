@@ -1,4 +1,4 @@
-"""Fast DDS segments of dead processes are removed, live ones kept (`swarm_ros.shm`).
+"""Fast DDS segments of dead processes are removed, live ones kept (`swarm_common.shm`).
 
 For real: participants on the test's domain (localhost discovery: rmw_fastrtps gives them the
 shared-memory transport), one of them killed with SIGKILL. Its segment stays in /dev/shm
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm_ros.shm import SHM_DIR, remove_zombie_segments
+from swarm_common.shm import SHM_DIR, remove_zombie_segments
 
 pytestmark = pytest.mark.ros
 
