@@ -239,79 +239,55 @@ def _live_writers_here(domain: int, topics: Sequence[str],
 
 def others_alive(node: Node, topic: str, window: float | None = None) -> list[str]:
     """The other live writers of the liveliness-only `topic` (this node `announce`s itself
-    there) seen within `window` wall seconds of discovery (None: `discovery_window()`).
+    there) seen within `window` wall seconds (None: `discovery_window()`): for refusing a
+    second world on a domain, or a second agent for a robot. Returns the graph's names of
+    the other publishers (empty: none).
 
-    A fresh participant learns of some of the others only from their periodic announcements,
+    The watch is a reader of this node's own participant: DDS does not report a
+    participant's own writers' liveliness to its readers, so a writer it hears alive is
+    someone else's. Writers of killed processes linger in the ROS graph but not in
+    liveliness, so a node restarted after a crash is not refused: while the graph shows
+    another writer whose liveliness has not come, the wait goes on until `_LINGER` s after
+    the graph first showed it (a live one asserts it every 0.5 s, a dead one never), `_CAP`
+    s in all.
+
+    A participant learns of some of the others only from their periodic announcements,
     every 3 s in Fast DDS (measured: a second agent found its rival 2.8-3.0 s after its
-    probe started, so a 2 s window missed it about one time in two).
-
-    For refusing a second world on a domain, or a second agent for a robot. The watch runs
-    in a child process of its own (a second participant, `_in_child`): DDS does not report a
-    participant's own writers' liveliness to its readers, so from outside this node's
-    writer counts one and more alive means someone else publishes there. Writers of killed
-    processes linger in the ROS graph but not in liveliness, so a node restarted after a
-    crash is not refused. Returns the graph's names of the other publishers (empty: none).
+    probe started, so a 2 s window missed it about one time in two). The window counts from
+    the probe's start, after the node's participant joined the domain and the node was
+    built. The reader stays with the node, never taken from (a teardown is not worth its
+    risk, see `_in_child`). The probe was once a second participant in a child process, as
+    `live_writers`' still is: ~0.4 CPU s and 1-3 wall s more at every node's start.
     """
-    me = node.get_fully_qualified_name()
     window = discovery_window() if window is None else window
-    most, names = _in_child("others_alive", {
-        "domain": node.context.get_domain_id(), "topic": topic, "window": window},
-        _CAP)
-    if most <= 1:
+    watch = LivelinessWatch(node, {0: topic}, interval=0.0)
+    start = time.monotonic()
+    deadline, cap = start + window, start + _CAP
+    lingering: float | None = None  # since when the graph shows another writer not alive
+    while True:
+        watch.poll(force=True)
+        alive = watch.state[0].alive
+        now = time.monotonic()
+        if alive or now >= min(deadline, cap):
+            break
+        if _watchable(node, topic) > 1:  # another's liveliness on its way, or a dead one's
+            lingering = now if lingering is None else lingering
+            deadline = max(deadline, lingering + _LINGER)
+        time.sleep(0.02)
+    if not alive:
         return []
-    names = [str(n) for n in names]
+    me = node.get_fully_qualified_name()
+    named_by = time.monotonic() + 1.0  # node names arrive a little after the endpoints
+    while True:
+        infos = node.get_publishers_info_by_topic(topic)
+        names = [endpoint_node(i) for i in infos
+                 if "_UNKNOWN_" not in i.node_name + i.node_namespace]
+        if len(names) == len(infos) or time.monotonic() > named_by:
+            break
+        time.sleep(0.05)
     if me in names:
         names.remove(me)  # one of them is this node (the other may have the same name)
-    return names or [f"{most - 1} other node(s)"]
-
-
-def _others_alive_here(domain: int, topic: str, window: float) -> tuple[int, list[str]]:
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context, domain_id=domain)
-    try:
-        probe = rclpy.create_node("liveliness_probe", context=context,
-                                  start_parameter_services=False,
-                                  enable_rosout=False)
-        watch = LivelinessWatch(probe, {0: topic}, interval=0.0)
-        # The probe has found this node when it hears a writer of the topic alive: the
-        # others are found alongside, more slowly on a loaded machine (other processes get
-        # less time). So the wait goes on `window`, or three times as long as finding this
-        # node took if that is longer; and while the graph shows a writer whose liveliness
-        # has not come yet, until `_LINGER` s after the graph first showed it (a writer of a
-        # killed process lingers there: its liveliness never comes); `_CAP` s in all.
-        start = time.monotonic()
-        cap = start + _CAP
-        deadline = cap
-        most = 0
-        lingering: float | None = None  # since when the graph shows a writer not alive
-        while time.monotonic() < min(deadline, cap):
-            watch.poll(force=True)
-            most = max(most, watch.state[0].alive)
-            if most > 1:
-                break
-            now = time.monotonic()
-            if most and deadline == cap:  # this node found: the window starts
-                deadline = now + max(window, 3.0 * (now - start))
-            if most and _watchable(probe, topic) > most:  # its liveliness on its way, or dead
-                lingering = now if lingering is None else lingering
-                deadline = max(deadline, lingering + _LINGER)
-            time.sleep(0.02)
-        names: list[str] = []
-        named_by = time.monotonic() + 1.0  # node names arrive a little after the endpoints
-        while most > 1:
-            infos = probe.get_publishers_info_by_topic(topic)
-            names = [endpoint_node(i) for i in infos
-                     if "_UNKNOWN_" not in i.node_name + i.node_namespace]
-            if len(names) == len(infos) or time.monotonic() > named_by:
-                break
-            time.sleep(0.05)
-    except BaseException:
-        rclpy.try_shutdown(context=context)
-        raise
-    return most, names  # the child exits without tearing the probe down (`_in_child`)
+    return names or [f"{alive} other node(s)"]
 
 
 # Wall seconds a probe's child may take beyond its window: starting Python, importing rclpy,
@@ -320,8 +296,8 @@ _CHILD_START = 30.0
 
 
 def _in_child(kind: str, args: dict[str, Any], window: float) -> Any:
-    """`_others_alive_here` or `_live_writers_here` of ``args`` in a child process, its
-    answer read from its stdout.
+    """`_live_writers_here` of ``args`` in a child process, its answer read from its
+    stdout.
 
     A probe is a second DDS participant, and tearing one down (`destroy_node`, the context's
     shutdown) has been seen to spin forever inside Fast DDS (`DomainParticipant::
@@ -350,12 +326,10 @@ def _in_child(kind: str, args: dict[str, Any], window: float) -> Any:
 def _child(argv: list[str]) -> None:
     """The child of `_in_child`: one probe, its answer as a JSON line, then `os._exit`."""
     kind, args = argv[0], json.loads(argv[1])
-    if kind == "others_alive":
-        answer: Any = _others_alive_here(int(args["domain"]), str(args["topic"]),
-                                         float(args["window"]))
-    else:
-        answer = _live_writers_here(int(args["domain"]), list(args["topics"]),
-                                    float(args["window"]))
+    if kind != "live_writers":
+        sys.exit(f"unknown probe {kind!r}: expected live_writers")
+    answer = _live_writers_here(int(args["domain"]), list(args["topics"]),
+                                float(args["window"]))
     sys.stdout.write(json.dumps(answer) + "\n")
     sys.stdout.flush()
     os._exit(0)

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+
 import pytest
 from swarm_msgs.msg import ProximityScan, WheelSpeeds
 
-from swarm_ros.topics import QOS
+from swarm_ros import liveliness
+from swarm_ros.topics import ALIVE, QOS, WORLD_ALIVE
 
 pytestmark = pytest.mark.ros
 
@@ -22,6 +26,10 @@ def test_an_agent_lives_in_its_robots_namespace_and_remaps(processes, probe) -> 
     processes.spawn("moved", [*AGENT, "--robot", "0", "--ros-args", "-r", "__ns:=/elsewhere"])
     probe.spin_until(lambda: {"/robot_1/agent", "/elsewhere/agent"} <= _node_names(probe), 60,
                      "both agents in the graph")
+    # Their topics may reach the graph after their nodes do.
+    mine = {"/robot_1/wheels", "/elsewhere/wheels", "/elsewhere/evaluation"}
+    probe.spin_until(lambda: mine <= dict(probe.node.get_topic_names_and_types()).keys(), 60,
+                     "both agents' topics in the graph")
     topics = dict(probe.node.get_topic_names_and_types())
     assert topics["/robot_1/wheels"] == ["swarm_msgs/msg/WheelSpeeds"]
     assert "/elsewhere/wheels" in topics and "/elsewhere/evaluation" in topics
@@ -62,3 +70,22 @@ def test_a_second_world_on_the_domain_is_refused(rival_window, processes, probe)
     assert len(lines) == 1 and "another world already serves ROS domain" in lines[0], lines
     assert "/world_server is alive on /world/alive" in lines[0]
     assert first.popen.poll() is None
+
+
+def test_the_rival_check_watches_from_the_nodes_own_participant(
+        rival_window, processes, probe, monkeypatch) -> None:
+    """No second participant, no child process: the check a node makes at its start is a
+    reader of its own (here the test's probe node stands in for a starting world)."""
+    world = processes.spawn("world", ["sim_server", "--robots", "1"])
+    assert world.log_path is not None
+    probe.spin_until(lambda: "serving 1 robots" in world.log_path.read_text(), 60,
+                     "the world past its start-up check")
+
+    def no_child(*args: object, **kwargs: object) -> None:
+        raise AssertionError(f"the rival check started a process: {args}")
+
+    monkeypatch.setattr(subprocess, "run", no_child)
+    monkeypatch.setattr(subprocess, "Popen", no_child)
+    monkeypatch.setattr(os, "fork", no_child)
+    assert liveliness.others_alive(probe.node, WORLD_ALIVE) == ["/world_server"]
+    assert liveliness.others_alive(probe.node, ALIVE.format(7), window=1.0) == []
