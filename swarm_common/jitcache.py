@@ -31,6 +31,7 @@ import ast
 import hashlib
 import os
 import tempfile
+from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
 from types import ModuleType
@@ -46,6 +47,7 @@ _DEPENDENCIES: dict[str, tuple[str, ...]] = {}
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@cache
 def _module_file(name: str, root: Path) -> str | None:
     base = root.joinpath(*name.split("."))
     for candidate in (base.with_suffix(".py"), base / "__init__.py"):
@@ -63,6 +65,20 @@ def imported_files(path: str, root: Path = ROOT,
     return set(_imported_files(os.path.realpath(path), root, packages))
 
 
+def _imports(body: list[Any]) -> Iterator[ast.Import | ast.ImportFrom]:
+    """The import statements of `body`, at any depth: only statements are walked (import is
+    one, and none sits inside an expression), not every node of the tree as `ast.walk` does,
+    which took 0.06 CPU s of every process that defines kernels (36,000 nodes)."""
+    for node in body:
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            yield node
+            continue
+        for field in ("body", "orelse", "finalbody", "handlers", "cases"):
+            inner = getattr(node, field, None)
+            if isinstance(inner, list):
+                yield from _imports(inner)
+
+
 @cache
 def _imported_files(path: str, root: Path, packages: tuple[str, ...]) -> frozenset[str]:
     """`imported_files`, parsed once per process: the closures of a process's kernel files
@@ -70,7 +86,7 @@ def _imported_files(path: str, root: Path, packages: tuple[str, ...]) -> frozens
     tree = ast.parse(Path(path).read_bytes(), filename=path)
     here = Path(path).resolve().relative_to(root).with_suffix("").parts
     names: list[str] = []
-    for node in ast.walk(tree):
+    for node in _imports(tree.body):
         if isinstance(node, ast.Import):
             names += [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):

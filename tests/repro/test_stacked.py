@@ -125,6 +125,33 @@ def test_compiled_code_goes_stale_with_the_kernels_it_calls(tmp_path) -> None:  
     assert locator.get_source_stamp() != before
 
 
+def test_imports_are_found_at_any_depth_of_statements(tmp_path: Path) -> None:
+    """The dependency scan walks statements only: an import in any block is found, one in a
+    string is not."""
+    from swarm_common import jitcache
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    names = [f"m{k}" for k in range(12)]
+    for name in [*names, "never"]:
+        (lib / f"{name}.py").write_text("")
+    (lib / "__init__.py").write_text("")
+    user = tmp_path / "user.py"
+    user.write_text(
+        "import lib.m0\n"
+        "if x:\n    import lib.m1\nelse:\n    from lib import m2\n"
+        "try:\n    from lib import m3\nexcept E:\n    from lib import m4\n"
+        "else:\n    import lib.m5\nfinally:\n    import lib.m6\n"
+        "class C:\n    def f(self):\n        with y:\n            from lib import m7\n"
+        "for i in z:\n    pass\nelse:\n    import lib.m8\n"
+        "while w:\n    import lib.m9\n"
+        "match v:\n    case 1:\n        from lib import m10\n"
+        "async def g():\n    async with u:\n        import lib.m11\n"
+        "TEXT = 'import lib.never'\n")
+    found = jitcache.imported_files(str(user), tmp_path, ("lib",))
+    assert found == {os.path.realpath(lib / f"{n}.py") for n in [*names, "__init__"]}
+
+
 def test_every_cached_kernel_of_the_project_follows_its_imports() -> None:
     """A file with `@njit(cache=True)` kernels installs jitcache's locator before them."""
     from swarm_common import jitcache
