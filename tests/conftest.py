@@ -29,7 +29,23 @@ LONGEST_FIRST = (
 )
 
 
+# A ROS test that failed because a message it waited for never came runs once more, on a
+# fresh domain with fresh processes (pytest-rerunfailures; the summary counts the reruns).
+# Fast DDS's shared-memory transport, which rmw_fastrtps always adds with localhost
+# discovery, can stop delivering to a process after a peer was killed or stopped
+# (eProsima/Fast-DDS#5469, #5053): seen here about once in five suite runs, never twice in a
+# row, e.g. a SIGSTOPped scripted agent never heard again after its SIGCONT, and a world
+# whose scans never reached the next test's environment on the same worker after a kill.
+# Only these failures rerun (a wait that timed out, a world whose scans never came); an
+# assertion about what did arrive fails at once, and a test that fails twice fails.
+DDS_RERUN = pytest.mark.flaky(reruns=1, only_rerun=[r"timed out after [\d.]+ s waiting for",
+                                                    r"sent no scans within"])
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("ros") is not None:
+            item.add_marker(DDS_RERUN)
     rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
     root = config.rootpath
 
