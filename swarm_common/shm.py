@@ -4,8 +4,8 @@ A participant on Fast DDS's shared-memory transport (which rmw_fastrtps always a
 localhost discovery, whatever FASTDDS_BUILTIN_TRANSPORTS says) keeps its outgoing samples
 in a segment of its own, `/dev/shm/fastrtps_<16 hex>` (about 0.5 MB), beside a lock file
 `..._el` that it holds locked (flock) while it lives. A participant that ends without its
-teardown, killed or ended with `os._exit` as the lab's nodes and probe children are, leaves
-both behind: one run of the test suite left 736 files, 113 MB of a RAM-backed file system, and a
+teardown, killed or ended with `os._exit` as the lab's nodes are, leaves both
+behind: one run of the test suite left 736 files, 113 MB of a RAM-backed file system, and a
 sweep of a thousand runs would leave gigabytes. `remove_zombie_segments` removes the
 segments whose lock nobody holds, as Fast DDS's own `fastdds shm clean` does; written here
 because that tool is a script of its own (a Python start, ~0.15 CPU s, per call) and also

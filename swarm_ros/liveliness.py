@@ -27,12 +27,10 @@ lost" (`WatchBroken`).
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import subprocess
-import sys
 import time
+import weakref
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -51,7 +49,7 @@ from swarm_ros.topics import QOS_ALIVE, QOS_WATCH, WATCH_LEASE, endpoint_node
 __all__ = ["WINDOW", "WINDOW_VARIABLE", "Liveliness", "LivelinessWatch", "WatchBroken",
            "announce", "discovery_window", "live_writers", "others_alive"]
 
-_CAP = 10.0  # s: the longest `others_alive` waits for discovery
+_CAP = 10.0  # s: the longest a watch for live writers waits (`_wait_alive`)
 WINDOW = 3.5  # s: the probes' default discovery window (`others_alive`)
 # s: a writer the graph shows whose liveliness has not come this long after it was first seen
 # is a dead one that lingers in the graph (a live one asserts it every LIVELINESS_LEASE,
@@ -138,13 +136,22 @@ def announce(node: Node, topic: str) -> Publisher:
     return node.create_publisher(Empty, topic, QOS_ALIVE)
 
 
+# Each node's watch readers, by topic: the liveliness-changed event handler of its reader
+# (`LivelinessWatch`).
+_READERS: weakref.WeakKeyDictionary[Node, dict[str, Any]] = weakref.WeakKeyDictionary()
+
+
 class LivelinessWatch:
     """Liveliness of the writers of each watched liveliness-only topic (key -> topic).
 
-    Each topic gets a reader of its own that requests `WATCH_LEASE`: only such a reader
-    hears of liveliness, and only writers offering at most that lease (`announce`) match
-    it. Nothing is ever taken (history depth 1); create the watch after the node's `Waiter`
-    so that the lean wait set does not include these readers.
+    Each topic gets a reader that requests `WATCH_LEASE`: only such a reader hears of
+    liveliness, and only writers offering at most that lease (`announce`) match it. Nothing
+    is ever taken (history depth 1); create the watch after the node's `Waiter` so that the
+    lean wait set does not include these readers. A node has one reader per topic, which
+    its watches share (`_READERS`): Fast DDS reports a writer alive to the readers of a
+    participant that were there when it first heard the writer alive, and never to one made
+    later (measured: a second reader made once the first counted the world's writer alive
+    counted 0 for 5 s, and a part's check of its robots would have missed them).
     """
 
     def __init__(self, node: Node, topics: Mapping[Hashable, str],
@@ -155,13 +162,17 @@ class LivelinessWatch:
                                                incompatible_qos=lambda _info: None)
         self._handlers: list[tuple[Hashable, Any]] = []
         self._topics: dict[Hashable, str] = {}
+        readers = _READERS.setdefault(node, {})
         for key, topic in topics.items():
-            sub = node.create_subscription(Empty, topic, lambda _m: None, QOS_WATCH,
-                                           event_callbacks=callbacks, raw=True)
-            handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
-            handler = next(h for h in handlers if h.event_type ==
-                           QoSSubscriptionEventType.RCL_SUBSCRIPTION_LIVELINESS_CHANGED)
-            handler.add_to_wait_set(_READY)
+            handler = readers.get(topic)
+            if handler is None:
+                sub = node.create_subscription(Empty, topic, lambda _m: None, QOS_WATCH,
+                                               event_callbacks=callbacks, raw=True)
+                handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
+                handler = next(h for h in handlers if h.event_type ==
+                               QoSSubscriptionEventType.RCL_SUBSCRIPTION_LIVELINESS_CHANGED)
+                handler.add_to_wait_set(_READY)
+                readers[topic] = handler
             _take(handler, topic)  # fails here, at start-up, if rclpy's protocol changed
             self._handlers.append((key, handler))
             self._topics[key] = topic
@@ -198,43 +209,16 @@ def _watchable(node: Node, topic: str) -> int:
                if info.qos_profile.liveliness_lease_duration.nanoseconds <= lease)
 
 
-def live_writers(domain: int, topics: Sequence[str],
+def live_writers(node: Node, topics: Sequence[str],
                  window: float | None = None) -> dict[str, list[str]]:
-    """The live writers of each of `topics` on `domain` (graph names; only topics that have
-    some), as a fresh participant sees them within `window` wall seconds (see `others_alive`
-    for why 3.5 s; None: `discovery_window()`). For refusing to start agents for robots that
-    live agents already drive. Asked in a child process (`_in_child`)."""
-    window = discovery_window() if window is None else window
-    found = _in_child("live_writers", {"domain": domain, "topics": list(topics),
-                                       "window": window}, window)
-    return {str(k): [str(n) for n in v] for k, v in found.items()}
-
-
-def _live_writers_here(domain: int, topics: Sequence[str],
-                       window: float) -> dict[str, list[str]]:
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context, domain_id=domain)
-    found: dict[str, list[str]] = {}
-    try:
-        probe = rclpy.create_node("liveliness_probe", context=context,
-                                  start_parameter_services=False, enable_rosout=False)
-        watch = LivelinessWatch(probe, dict(enumerate(topics)), interval=0.0)
-        deadline = time.monotonic() + window
-        while time.monotonic() < deadline:
-            watch.poll(force=True)
-            time.sleep(0.02)
-        for key, topic in enumerate(topics):
-            if watch.state[key].alive:
-                infos = probe.get_publishers_info_by_topic(topic)
-                found[topic] = [endpoint_node(i) for i in infos
-                                ] or ["a node"]
-    except BaseException:
-        rclpy.try_shutdown(context=context)
-        raise
-    return found  # the child exits without tearing the probe down (`_in_child`)
+    """The live writers of each of `topics` (graph names; only topics that have some) that
+    `node`'s own participant hears within `window` wall seconds (None: `discovery_window()`;
+    see `others_alive`): for refusing to start agents for robots that live agents already
+    drive (`./swarm run --part agents`, asked from its monitor's node, which has been on the
+    domain since the part started)."""
+    alive = _wait_alive(node, list(topics), window, own=0)
+    return {topic: _writer_names(node, topic) or ["a node"]
+            for topic, count in alive.items() if count}
 
 
 def others_alive(node: Node, topic: str, window: float | None = None) -> list[str]:
@@ -245,95 +229,60 @@ def others_alive(node: Node, topic: str, window: float | None = None) -> list[st
 
     The watch is a reader of this node's own participant: DDS does not report a
     participant's own writers' liveliness to its readers, so a writer it hears alive is
-    someone else's. Writers of killed processes linger in the ROS graph but not in
-    liveliness, so a node restarted after a crash is not refused: while the graph shows
-    another writer whose liveliness has not come, the wait goes on until `_LINGER` s after
-    the graph first showed it (a live one asserts it every 0.5 s, a dead one never), `_CAP`
-    s in all.
-
-    A participant learns of some of the others only from their periodic announcements,
-    every 3 s in Fast DDS (measured: a second agent found its rival 2.8-3.0 s after its
-    probe started, so a 2 s window missed it about one time in two). The window counts from
-    the probe's start, after the node's participant joined the domain and the node was
-    built. The reader stays with the node, never taken from (a teardown is not worth its
-    risk, see `_in_child`). The probe was once a second participant in a child process, as
-    `live_writers`' still is: ~0.4 CPU s and 1-3 wall s more at every node's start.
+    someone else's. The probe was once a second participant in a child process: ~0.4 CPU s
+    and 1-3 wall s more at every node's start, and a teardown that had been seen to spin
+    inside Fast DDS (`DomainParticipant::set_listener`, 100 % CPU, holding the GIL), which
+    the child avoided by ending with `os._exit`. Without a second participant there is
+    nothing to tear down; the reader stays with the node, never taken from.
     """
-    window = discovery_window() if window is None else window
-    watch = LivelinessWatch(node, {0: topic}, interval=0.0)
-    start = time.monotonic()
-    deadline, cap = start + window, start + _CAP
-    lingering: float | None = None  # since when the graph shows another writer not alive
-    while True:
-        watch.poll(force=True)
-        alive = watch.state[0].alive
-        now = time.monotonic()
-        if alive or now >= min(deadline, cap):
-            break
-        if _watchable(node, topic) > 1:  # another's liveliness on its way, or a dead one's
-            lingering = now if lingering is None else lingering
-            deadline = max(deadline, lingering + _LINGER)
-        time.sleep(0.02)
+    alive = _wait_alive(node, [topic], window, own=1)[topic]
     if not alive:
         return []
+    names = _writer_names(node, topic)
     me = node.get_fully_qualified_name()
-    named_by = time.monotonic() + 1.0  # node names arrive a little after the endpoints
-    while True:
-        infos = node.get_publishers_info_by_topic(topic)
-        names = [endpoint_node(i) for i in infos
-                 if "_UNKNOWN_" not in i.node_name + i.node_namespace]
-        if len(names) == len(infos) or time.monotonic() > named_by:
-            break
-        time.sleep(0.05)
     if me in names:
         names.remove(me)  # one of them is this node (the other may have the same name)
     return names or [f"{alive} other node(s)"]
 
 
-# Wall seconds a probe's child may take beyond its window: starting Python, importing rclpy,
-# joining the domain (~1 s on a quiet machine, several under load).
-_CHILD_START = 30.0
+def _wait_alive(node: Node, topics: list[str], window: float | None,
+                own: int) -> dict[str, int]:
+    """How many writers of each of `topics` `node` hears alive, once every topic has one or
+    `window` s have passed (`own`: the node's own writers on each topic, which DDS does not
+    report to it).
+
+    A participant learns of some of the others only from their periodic announcements,
+    every 3 s in Fast DDS (measured: a second agent found its rival 2.8-3.0 s after its
+    probe started, so a 2 s window missed it about one time in two). Writers of killed
+    processes linger in the ROS graph but not in liveliness, so a node restarted after a
+    crash is not refused: while the graph shows a writer whose liveliness has not come, the
+    wait goes on until `_LINGER` s after the graph first showed it (a live one asserts it
+    every 0.5 s, a dead one never), `_CAP` s in all."""
+    window = discovery_window() if window is None else window
+    watch = LivelinessWatch(node, dict(enumerate(topics)), interval=0.0)
+    start = time.monotonic()
+    deadline, cap = start + window, start + _CAP
+    lingering: float | None = None  # since when the graph shows a writer not alive
+    while True:
+        watch.poll(force=True)
+        alive = {topic: watch.state[k].alive for k, topic in enumerate(topics)}
+        now = time.monotonic()
+        if all(alive.values()) or now >= min(deadline, cap):
+            return alive
+        if any(_watchable(node, t) > alive[t] + own for t in topics):  # on its way, or dead
+            lingering = now if lingering is None else lingering
+            deadline = max(deadline, lingering + _LINGER)
+        time.sleep(0.02)
 
 
-def _in_child(kind: str, args: dict[str, Any], window: float) -> Any:
-    """`_live_writers_here` of ``args`` in a child process, its answer read from its
-    stdout.
-
-    A probe is a second DDS participant, and tearing one down (`destroy_node`, the context's
-    shutdown) has been seen to spin forever inside Fast DDS (`DomainParticipant::
-    set_listener`, 100 % CPU, holding the GIL), at times in one start of two on this
-    machine when several processes join a domain at once. In a child that writes its answer
-    and ends with `os._exit`, nothing is torn down (the operating system reclaims the
-    participant; the others drop it from the graph when its lease runs out), and a child that
-    does not answer within ``window`` + `_CHILD_START` s is killed: the caller gets a
-    `RuntimeError` naming the wait, never a hang."""
-    cmd = [sys.executable, "-m", "swarm_ros.liveliness", kind, json.dumps(args)]
-    timeout = window + _CHILD_START
-    try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              check=False)
-    except subprocess.TimeoutExpired:
-        on = args.get("topic") or ", ".join(args.get("topics", []))
-        raise RuntimeError(f"the liveliness probe ({kind} on {on}) did not answer within "
-                           f"{timeout:g} s") from None
-    lines = done.stdout.strip().splitlines()
-    if done.returncode != 0 or not lines:
-        tail = done.stderr.strip().splitlines()[-1:] or [f"exit code {done.returncode}"]
-        raise RuntimeError(f"the liveliness probe ({kind}) failed: {tail[0]}")
-    return json.loads(lines[-1])
-
-
-def _child(argv: list[str]) -> None:
-    """The child of `_in_child`: one probe, its answer as a JSON line, then `os._exit`."""
-    kind, args = argv[0], json.loads(argv[1])
-    if kind != "live_writers":
-        sys.exit(f"unknown probe {kind!r}: expected live_writers")
-    answer = _live_writers_here(int(args["domain"]), list(args["topics"]),
-                                float(args["window"]))
-    sys.stdout.write(json.dumps(answer) + "\n")
-    sys.stdout.flush()
-    os._exit(0)
-
-
-if __name__ == "__main__":
-    _child(sys.argv[1:])
+def _writer_names(node: Node, topic: str) -> list[str]:
+    """The graph's names of `topic`'s publishers (node names arrive a little after the
+    endpoints: up to 1 s more for them)."""
+    named_by = time.monotonic() + 1.0
+    while True:
+        infos = node.get_publishers_info_by_topic(topic)
+        names = [endpoint_node(i) for i in infos
+                 if "_UNKNOWN_" not in i.node_name + i.node_namespace]
+        if len(names) == len(infos) or time.monotonic() > named_by:
+            return names
+        time.sleep(0.05)

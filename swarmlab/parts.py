@@ -321,9 +321,8 @@ def _check_agents_part(monitor: Monitor, part: RunPart, robots: list[int],
     if line:
         raise PartRefused(line, refused="differ" in line)
     try:
-        driven = live_writers(monitor.node.context.get_domain_id(),
-                              [alive_topic(i) for i in robots])
-    except RuntimeError as exc:  # the probe could not look: the world refuses duplicates too
+        driven = live_writers(monitor.node, [alive_topic(i) for i in robots])
+    except RuntimeError as exc:  # the watch could not look: the world refuses duplicates too
         say(f"no check for agents already driving these robots: {exc}")
         driven = {}
     if driven:

@@ -74,8 +74,9 @@ def test_a_second_world_on_the_domain_is_refused(rival_window, processes, probe)
 
 def test_the_rival_check_watches_from_the_nodes_own_participant(
         rival_window, processes, probe, monkeypatch) -> None:
-    """No second participant, no child process: the check a node makes at its start is a
-    reader of its own (here the test's probe node stands in for a starting world)."""
+    """No second participant, no child process: the check a node makes at its start, and an
+    agents part's check of its robots, is a reader of its own (here the test's probe node
+    stands in for a starting world and for a part's monitor)."""
     world = processes.spawn("world", ["sim_server", "--robots", "1"])
     assert world.log_path is not None
     probe.spin_until(lambda: "serving 1 robots" in world.log_path.read_text(), 60,
@@ -89,3 +90,5 @@ def test_the_rival_check_watches_from_the_nodes_own_participant(
     monkeypatch.setattr(os, "fork", no_child)
     assert liveliness.others_alive(probe.node, WORLD_ALIVE) == ["/world_server"]
     assert liveliness.others_alive(probe.node, ALIVE.format(7), window=1.0) == []
+    assert liveliness.live_writers(probe.node, [WORLD_ALIVE, ALIVE.format(7)], window=1.0) == {
+        WORLD_ALIVE: ["/world_server"]}
