@@ -443,7 +443,12 @@ class WorldServer(Node):
     def agents_connected(self) -> bool:
         readers = 1 + self.server.extra_subscribers
         return all(p.get_subscription_count() >= readers for p in self.scan_pubs) and all(
-            self.count_publishers(wheels_topic(i)) > 0 for i in range(self.config.robots))
+            self.count_publishers(wheels_topic(i)) > 0 for i in range(self.config.robots)
+        ) and self.recorder_ready()
+
+    def recorder_ready(self) -> bool:
+        """Whether a recorder said it records, if `await_recorder` (else True)."""
+        return not self.server.await_recorder or self.pace.heard()
 
     def unconnected(self) -> str:
         """Which robots' agents are not connected yet, and how, in words."""
@@ -458,6 +463,9 @@ class WorldServer(Node):
             extra = f" (with {self.server.extra_subscribers} extra readers: the recorder?)" \
                 if self.server.extra_subscribers else ""
             parts.append(f"fewer than {readers} scan readers for robots {deaf}{extra}")
+        if not self.recorder_ready():
+            parts.append("no recorder has said it records yet (await_recorder = true; "
+                         "started with the run's --record?)")
         return "; ".join(parts) or "every one is connected now"
 
     def run_lockstep(self) -> None:

@@ -8,8 +8,16 @@ written every scan and /clock), and every `PACE_WINDOW` steps the world looks at
 it is more than `PACE_WINDOW` steps behind, waits for it. A recorder that shows no progress
 for `recorder_timeout` wall seconds (stopped, or dead but still in the graph) gets one
 warning and is left behind until it catches up again. Until a recorder has said it records
-(its first progress, time 0, once it subscribes to the scans) nothing is waited for: no
-recorder, `--record learning`, or a recorder still waiting for the agents.
+(its first progress, time 0, once it sees every agent's publishers and subscribes to the
+scans) nothing is waited for: no recorder, or a recorder still waiting for the agents. A
+recorder of `--record learning` records nothing per step: its progress is the end of time,
+never behind.
+
+Before its first step, a world with `await_recorder` also waits (within its
+`startup_timeout`) for that first progress (`heard`): a learning run can be over in a second,
+and an agent's Evaluations reach only the readers matched before it exits, so a recorder
+that discovered the agents late would keep a bag without them (seen: one of four robots'
+Evaluations in a bag whose run had all forty).
 
 Why a topic and not DDS acknowledgements (`wait_for_all_acked`): an acknowledgement comes
 only on the writer's next heartbeat, so waiting for one every 50 steps cost 8-14 % of a
@@ -51,6 +59,11 @@ class RecorderPace:
 
     def _on_progress(self, msg: Clock) -> None:
         self.progress = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def heard(self) -> bool:
+        """Whether a recorder has said it records (takes what came)."""
+        self.waiter.wait(0.0)
+        return self.progress >= 0
 
     def hold(self, now: float, period: float, timeout: float) -> None:
         """Wait (up to `timeout` wall s; 0: never) until the recorder is within

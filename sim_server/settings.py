@@ -60,6 +60,11 @@ class ServerConfig:
         "Lockstep: also wait for this many more readers of every scan topic (e.g. 1 for the "
         "recorder) before stepping, so that they see the run from step 0.",
         low=0, high=100)
+    await_recorder: bool = setting(
+        False,
+        "Lockstep: also wait, before stepping, for a recorder to say it records (on "
+        "/recorder/progress, once it sees every agent's publishers), so that the bag holds "
+        "every Evaluation from the first. ./swarm run sets it when it records.")
     initial_poses: tuple[float, ...] = setting(
         (),
         "Start poses x0, y0, heading0, x1, ... (m, rad; empty: random). Evaluation ids still "

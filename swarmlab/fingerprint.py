@@ -33,7 +33,8 @@ _QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # Settings that may differ between the parts of one run (per host, or tolerances).
 _FREE = {"server": {"command_timeout", "startup_timeout", "recorder_timeout", "command_expiry",
                     "poses_every", "snapshot_rate", "step_rate", "extra_subscribers",
-                    "exit_when_done", "lost_after_misses", "lost_timeout", "watchdog_timeout"},
+                    "await_recorder", "exit_when_done", "lost_after_misses", "lost_timeout",
+                    "watchdog_timeout"},
          "agent": {"neighbour_timeout", "world_timeout", "exit_when_done", "checkpoint_dir",
                    "watchdog_timeout"}}
 

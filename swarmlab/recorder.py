@@ -19,6 +19,14 @@ every scan and /clock), which a lockstep world keeps within 50 steps of
 messages. A stopped recorder (SIGSTOP) holds the run for the world's `recorder_timeout`
 (10 s), after which the world steps on without it.
 
+Nothing is missed at the start: the recorder says it records (its first progress, repeated
+every 0.25 s) only once it sees every agent's command and Evaluation publishers, and reads the
+scans only from then on; `./swarm run`'s world waits for that before its first step
+(`await_recorder`; with `--record all` also for the recorder's scan readers). With
+`--record learning` its progress is the end of time: nothing per step to fall behind on.
+At the close, `./swarm run` checks the bag's Evaluations against those its monitor received
+(`swarmlab.bag.record.recording_report`): a bag that misses any is marked incomplete.
+
 What is not written: bytes that do not decode as the topic's type (a foreign participant's
 other message type on our topic name, garbage, a truncated message). They are counted per
 topic, warned of (rate-limited, naming the topic), and the first few per topic are kept in
@@ -103,6 +111,8 @@ _RUN_INFO_FIELDS = {"run_id": str, "seed": int, "algorithm": str, "robots": int,
 _STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
 _STAMP = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}  # by the CDR endianness byte
 _PROGRESS_EVERY = 16  # paced messages between progress reports (4 robots: ~3 steps)
+_HEARTBEAT = 0.25  # s between repeats of the latest progress
+_END_OF_TIME = 2**31 - 1  # s: the progress of a recorder with nothing paced (never behind)
 _KEEP_UNDECODABLE = 10  # per topic, in undecodable.jsonl
 _KEEP_BYTES = 4096  # of each of them
 
@@ -252,11 +262,13 @@ class Recorder(Node):
             topic.name, from_zero=topic.msgtype == PROXIMITY) for topic in topics
             if topic.name in paced}
         self._until_progress = _PROGRESS_EVERY
-        self.progress_pub = (self.create_publisher(Clock, RECORDER_PROGRESS, PROGRESS_QOS)
-                             if self._paced else None)
+        self.progress_pub = self.create_publisher(Clock, RECORDER_PROGRESS, PROGRESS_QOS)
         self.progress = Clock()
+        if not self._paced:  # nothing per step to record: never behind
+            self.progress.clock.sec = _END_OF_TIME
+        self._gate_timeout = gate_timeout
         self._gate_deadline = time.monotonic() + gate_timeout
-        self._gate = self.create_timer(0.02, self._open_gate) if self._gated else None
+        self._gate: Any = self.create_timer(0.02, self._open_gate)
         self.create_timer(min(flush_every, 1.0), self.maybe_flush)  # also when all is quiet
 
     def _subscribe(self, topic: RecordedTopic) -> Any:
@@ -278,21 +290,30 @@ class Recorder(Node):
 
     def _open_gate(self) -> None:
         """Subscribe to the scan topics once every agent publisher is matched (or, logged,
-        after the gate timeout: then record what comes)."""
+        after the gate timeout: then record what comes), and say so on /recorder/progress
+        from then on (a world with `await_recorder` waits for it; the topic is volatile, so
+        a world that comes later hears the next one, within `_HEARTBEAT` s)."""
         ready = all(sub.get_publisher_count() > 0 for sub in self._awaited)
         if not ready and time.monotonic() < self._gate_deadline:
             return
         if not ready:
-            self.get_logger().warning("not every agent publisher was matched in time; "
-                                      "recording the scans anyway")
-        assert self._gate is not None
+            missing = [sub.topic_name for sub in self._awaited if not sub.get_publisher_count()]
+            self.get_logger().warning(
+                f"not every agent publisher was matched within {self._gate_timeout} s (none "
+                f"on {', '.join(missing)}); recording anyway")
         self._gate.cancel()
         self.destroy_timer(self._gate)
         for topic in self._gated:
             self._subscribe(topic)
         self._gated = []
-        if self.progress_pub is not None:  # recording from here on: the world may wait for it
-            self.progress_pub.publish(self.progress)  # (time 0)
+        self._heartbeat()  # recording from here on: the world may wait for it (time 0)
+        self.create_timer(_HEARTBEAT, self._heartbeat)
+
+    def _heartbeat(self) -> None:
+        """The latest progress again (the same value: a recorder that stopped writing still
+        shows no progress to the world's pacing)."""
+        if self.failed is None:
+            self.progress_pub.publish(self.progress)
 
     def _decode(self, msgtype: str, data: bytes) -> Any:
         """Decode with rclpy and with rosbags; raises if either refuses."""
@@ -328,7 +349,7 @@ class Recorder(Node):
         one of each)."""
         self._until_progress = _PROGRESS_EVERY
         done = min(self._paced.values())
-        if done >= 0 and self.progress_pub is not None and self.failed is None:
+        if done >= 0 and self.failed is None:
             self.progress.clock.sec, self.progress.clock.nanosec = divmod(done, 1_000_000_000)
             self.progress_pub.publish(self.progress)
 
@@ -373,7 +394,7 @@ class Recorder(Node):
     def recording(self, closed: bool) -> dict[str, Any]:
         """What recording.json holds: the paced topics' steps, the gaps, the undecodable."""
         gaps = [g for tracker in self._steps.values() for g in tracker.gaps]
-        return {"closed": closed, "messages": self.total,
+        return {"closed": closed, "messages": self.total, "topics": dict(self.counts),
                 "paced": {tr.topic: tr.as_dict() for tr in self._steps.values()},
                 "missing_steps": missing_steps(gaps),
                 "gaps": [g.as_dict() for g in sorted(gaps, key=lambda g: (g.first, g.topic))],

@@ -291,14 +291,19 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
             if shutdown:
                 result["shutdown"] = shutdown
             result.update(_incidents(monitor.status))
+            from swarm_ros.topics import evaluation_topic
             from swarmlab.bag.record import recording_report
+
+            # The bag against what the monitor received: every Evaluation in it.
+            received = {evaluation_topic(i): n
+                        for i, n in enumerate(done.get("evaluations_received") or [])}
             result.update({
                 "run_id": run_id, "seed": spec.seed, "git_commit": info["git_commit"],
                 "out": str(out), "part": part.name, "domain": lease.domain,
                 "discovery": part.discovery,
                 "bag": str(out / "bag") if spec.record and part.name != "agents" else None,
                 # What the record misses (steps the recorder lost, bytes it did not write).
-                "record": recording_report(out / "bag")
+                "record": recording_report(out / "bag", received)
                 if spec.record and part.name != "agents" else None,
                 "max_restarts": part.max_restarts, "restarts": crew.records,
                 # Evaluations received again: run anew by restarted agents (deduplicated).
@@ -391,7 +396,11 @@ def summary(result: dict[str, Any]) -> str:
              f"{result['missed_commands']}{again}",
              f"results: {result['out']}/result.json"]
     if result.get("bag"):
+        from swarmlab.bag.record import record_warning
+
         lines.append(f"bag:     {result['bag']}  (./swarm bag info {result['bag']})")
+        if warning := record_warning(result.get("record") or {}):
+            lines.append(warning)
     foreign = {k: v for k, v in (result.get("incidents") or {}).items()
                if k in ("intruder", "conflict", "world_rival")}
     if foreign or result.get("intruders"):

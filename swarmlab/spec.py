@@ -124,10 +124,13 @@ class RunSpec:
 
     def world_argv(self) -> list[str]:
         # The recorder of all topics reads the scans too: the world waits for it (unless
-        # the world's settings say how many readers to wait for).
-        own = any(a.removeprefix("--set=").partition("=")[0].strip() == "extra_subscribers"
-                  for a in self.world_args)
-        extra = ["--set", "extra_subscribers=1"] if self.record == "all" and not own else []
+        # the world's settings say how many readers to wait for); and for any recorder to
+        # say it records, so that no agent's Evaluations can come and go before it.
+        own = {a.removeprefix("--set=").partition("=")[0].strip() for a in self.world_args}
+        extra = ["--set", "extra_subscribers=1"] \
+            if self.record == "all" and "extra_subscribers" not in own else []
+        if self.record and "await_recorder" not in own:
+            extra += ["--set", "await_recorder=true"]
         return ["--robots", str(self.robots), "--seed", str(self.seed), *extra,
                 *self.world_args]
 

@@ -37,8 +37,8 @@ from swarm_ros.cdr import read_scan, read_wheels
 
 __all__ = ["CLOCK", "POSES", "PROXIMITY", "RECORDING_FILE", "UNDECODABLE_FILE", "WHEELS",
            "Gap", "RecordCheck", "StepTracker", "check_payload", "check_record",
-           "clock_step", "gap_summary", "kept_apart_line", "missing_steps", "recording_report",
-           "undecodable_summary"]
+           "clock_step", "gap_summary", "kept_apart_line", "missing_steps", "record_warning",
+           "recording_report", "undecodable_summary"]
 
 PROXIMITY = "swarm_msgs/msg/ProximityScan"
 WHEELS = "swarm_msgs/msg/WheelSpeeds"
@@ -303,11 +303,15 @@ def check_record(bag: Any) -> RecordCheck:
     return out
 
 
-def recording_report(bag_dir: Path | str) -> dict[str, Any]:
+def recording_report(bag_dir: Path | str,
+                     received: dict[str, int] | None = None) -> dict[str, Any]:
     """What the record of a run misses, from its recorder's `recording.json` (for the run's
     result.json): {"complete": bool, "missing_steps", "gaps", "undecodable", ...}; with
     "complete": None and "why" when the recorder left none (killed, an older lab version).
-    Never raises."""
+    `received`: the messages the run's monitor took per topic (its Evaluations); a topic
+    with fewer in the bag is named in "missing_messages" ({topic: how many fewer}), and the
+    record is incomplete (a recorder that discovered an agent after it had gone). Never
+    raises."""
     path = Path(bag_dir) / RECORDING_FILE
     try:
         recording = json.loads(path.read_text())
@@ -321,10 +325,29 @@ def recording_report(bag_dir: Path | str) -> dict[str, Any]:
     gaps = recording.get("gaps") or []
     undecodable = recording.get("undecodable") or {}
     missing = recording.get("missing_steps", 0)
-    return {"complete": not gaps and bool(recording.get("closed")),
+    written = recording.get("topics")
+    short = {topic: n - int(written.get(topic, 0)) for topic, n in (received or {}).items()
+             if n > int(written.get(topic, 0))} if isinstance(written, dict) else {}
+    return {"complete": not gaps and not short and bool(recording.get("closed")),
             "closed": bool(recording.get("closed")), "missing_steps": missing,
-            "gaps": gaps, "undecodable": undecodable,
+            "gaps": gaps, "missing_messages": short, "undecodable": undecodable,
             "undecodable_kept": recording.get("undecodable_kept"), "file": str(path)}
+
+
+def record_warning(report: dict[str, Any]) -> str:
+    """One line on what a run's record (`recording_report`) misses; "" if it is complete."""
+    if report.get("complete") is not False:
+        return ""
+    if not report.get("closed"):
+        return "warning: the recorder did not close the bag (./swarm bag repair recovers it)"
+    said = []
+    if report.get("missing_steps"):
+        said.append(f"{report['missing_steps']} steps never reached the recorder")
+    short = report.get("missing_messages") or {}
+    if short:
+        said.append("the bag has fewer messages than the run received on " + ", ".join(
+            f"{topic} ({n} fewer)" for topic, n in sorted(short.items())))
+    return "warning: the bag is incomplete: " + "; ".join(said or ["see " + report["file"]])
 
 
 def kept_apart_line(bag_dir: Path | str) -> str:

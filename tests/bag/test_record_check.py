@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from swarmlab.bag.reader import open_bag
-from swarmlab.bag.record import check_record, recording_report
+from swarmlab.bag.record import check_record, record_warning, recording_report
 from swarmlab.cli import main as swarm
 from tests.bag.synthetic import write_bag
 
@@ -110,3 +110,28 @@ def test_recording_report(tmp_path: Path) -> None:
     assert report["gaps"] == [gap] and report["undecodable"] == {"/pso/particle_0/best": 7}
     (tmp_path / "recording.json").write_text("{")
     assert "cannot read" in recording_report(tmp_path)["why"]
+
+
+def test_a_bag_with_fewer_evaluations_than_the_run_received_is_incomplete(
+        tmp_path: Path) -> None:
+    # The recorder's counts per topic against what the run's monitor received.
+    written = {"/run/info": 1, "/robot_0/evaluation": 10, "/robot_1/evaluation": 0}
+    (tmp_path / "recording.json").write_text(json.dumps(
+        {"closed": True, "missing_steps": 0, "gaps": [], "topics": written}))
+    received = {"/robot_0/evaluation": 10, "/robot_1/evaluation": 10}
+    report = recording_report(tmp_path, received)
+    assert report["complete"] is False
+    assert report["missing_messages"] == {"/robot_1/evaluation": 10}
+    assert record_warning(report) == ("warning: the bag is incomplete: the bag has fewer "
+                                      "messages than the run received on /robot_1/evaluation "
+                                      "(10 fewer)")
+    # More in the bag than received (a restarted agent's evaluations run again) is no loss.
+    written["/robot_1/evaluation"] = 12
+    (tmp_path / "recording.json").write_text(json.dumps(
+        {"closed": True, "missing_steps": 0, "gaps": [], "topics": written}))
+    report = recording_report(tmp_path, received)
+    assert report["complete"] is True and report["missing_messages"] == {}
+    assert record_warning(report) == ""
+    # A recording.json of an older recorder has no counts: nothing to compare.
+    (tmp_path / "recording.json").write_text(json.dumps({"closed": True, "gaps": []}))
+    assert recording_report(tmp_path, received)["complete"] is True

@@ -31,6 +31,7 @@ from swarm_ros.topics import (
     wheels_topic,
 )
 from swarmlab.bag.reader import open_bag
+from swarmlab.bag.record import recording_report
 
 pytestmark = pytest.mark.ros
 
@@ -128,3 +129,52 @@ def test_the_world_waits_for_a_stopped_recorder(processes, probe, tmp_path: Path
     # lost nothing.
     assert held < kept and set(range(kept)) <= recorded, sorted(set(range(kept)) - recorded)
     assert len(recorded) < steps  # the second stop outlasted recorder_timeout: it lost some
+
+
+def test_a_learning_run_waits_for_its_recorder_and_its_bag_has_every_evaluation(
+        processes, probe, tmp_path: Path) -> None:
+    # A world told to await a recorder does not step without one, and says why.
+    alone = processes.spawn("world_alone", ["sim_server", "--robots", "1", "--seed", "1",
+                                            "--set", "await_recorder=true",
+                                            "--set", "startup_timeout=3"])
+    assert alone.popen.wait(timeout=60) == 3  # its start-up timed out
+    assert alone.log_path is not None
+    said = alone.log_path.read_text(errors="replace")
+    assert "no recorder has said it records yet (await_recorder = true" in said, said
+    # A learning run whose recorder comes only once the agent and the world see each other
+    # (a recorder whose discovery lags; without the wait the run is over in a second).
+    evaluations = probe.collect(Evaluation, evaluation_topic(0), QOS)
+    world = processes.spawn("world", ["sim_server", "--robots", "1", "--seed", "1",
+                                      "--set", "await_recorder=true",
+                                      "--set", "exit_when_done=true"])
+    agent = processes.spawn("agent", ["robot_agent", "--robots", "1", "--robot", "0",
+                                      "--algorithm", "qlearn-table", "--episodes", "3",
+                                      "--set", "evaluation_steps=50", "--exit-when-done"])
+    node = probe.node
+    probe.spin_until(lambda: node.count_subscribers(proximity_topic(0)) > 0
+                     and node.count_publishers(proximity_topic(0)) > 0
+                     and node.count_publishers(evaluation_topic(0)) > 0, 60,
+                     "the agent and the world up, each seeing the other's topics")
+    bag = tmp_path / "bag"
+    recorder_at = time.time()  # (the clock of the ROS log lines)
+    recorder = processes.spawn("recorder", ["swarmlab.recorder", "--bag", str(bag),
+                                            "--robots", "1", "--record", "learning"])
+    # (The probe spins meanwhile: a done agent waits for its Evaluations' readers.)
+    probe.spin_until(lambda: agent.popen.poll() is not None, 120, "the agent done and gone")
+    assert agent.popen.returncode == 0
+    assert world.popen.wait(timeout=60) == 0
+    recorder.popen.send_signal(signal.SIGINT)
+    assert recorder.popen.wait(timeout=60) == 0
+    assert len(evaluations) >= 3
+    # The world stepped only once the recorder was there (without the wait: at once).
+    assert world.log_path is not None
+    line = next(line for line in world.log_path.read_text().splitlines()
+                if "agents connected; stepping" in line)
+    stepping_at = float(line.split("]")[1].strip(" ["))
+    assert stepping_at > recorder_at, (line, recorder_at)
+    with open_bag(bag) as b:
+        recorded = [(m.kind, m.evaluation, m.fitness)
+                    for _, _, m in b.messages(topics=[evaluation_topic(0)])]
+    assert recorded == [(e.kind, e.evaluation, e.fitness) for e in evaluations]
+    report = recording_report(bag, {evaluation_topic(0): len(evaluations)})
+    assert report["complete"] is True, report
