@@ -59,8 +59,11 @@ build stage is not current here (another Python or other sources?)')" \
     && python3 -m compileall -q -x '/(\.venv|ros2_ws)/' /lab >/dev/null \
     && touch .swarm-setup.lock && chown "${UID}" .swarm-setup.lock
 USER ${UID}
-# The compiled controller, into the user's numba cache: an agent loads it, not compiles it.
-RUN ./swarm exec python -c "from robot_agent.core.controller import warm_up; warm_up()"
+# Every compiled kernel (the nodes', the batch engine's, the environments'), into the user's
+# numba cache: a container's processes load them instead of each compiling what it needs
+# (`./swarm repro` in a container too). ~50 s more to build the image; the compose test's
+# four containers took 34 busy core-seconds instead of 38.
+RUN ./swarm exec python -m swarmlab.jitwarm
 # Discovery crosses the containers' network: no localhost-only range here.
 ENV ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
 ENTRYPOINT ["./swarm"]

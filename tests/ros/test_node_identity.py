@@ -88,7 +88,12 @@ def test_the_rival_check_watches_from_the_nodes_own_participant(
     monkeypatch.setattr(subprocess, "run", no_child)
     monkeypatch.setattr(subprocess, "Popen", no_child)
     monkeypatch.setattr(os, "fork", no_child)
+    # As a starting world does, the probe announces itself first: the check counts on its
+    # own writer (which DDS does not report to it) in telling a writer the graph shows but
+    # whose liveliness has not come yet (on its way: wait on) from none.
+    mine = liveliness.announce(probe.node, WORLD_ALIVE)
     assert liveliness.others_alive(probe.node, WORLD_ALIVE) == ["/world_server"]
+    probe.node.destroy_publisher(mine)
     assert liveliness.others_alive(probe.node, ALIVE.format(7), window=1.0) == []
     assert liveliness.live_writers(probe.node, [WORLD_ALIVE, ALIVE.format(7)], window=1.0) == {
         WORLD_ALIVE: ["/world_server"]}
