@@ -242,6 +242,9 @@ def test_three_hosts_give_the_numbers_of_one(network: Network, lease: DomainLeas
     assert reference["domain"] != lease.domain and reference["discovery"] == "localhost"
     assert numbers(world) == numbers(reference)  # bit-identical: floats compared exactly
     assert read_evaluations(tmp_path / "world" / "bag") == read_evaluations(whole / "bag")
+    for result in (world, reference):  # each run checked its bag against what it received
+        assert result["record"]["complete"] is True, result["record"]
+        assert result["record"]["missing_messages"] == {}
     assert world["missed_commands"] == 0
     assert set(pids(tmp_path / "world")) == {"world", "recorder"}
     assert set(pids(tmp_path / "agents23")) == {"agent_2", "agent_3"}
