@@ -166,7 +166,7 @@ def _start(program: NodeProgram, ros_args: list[str]) -> Any:
 
             try:
                 holders = liveliness.others_alive(node, program.alive_topic(node))
-            except RuntimeError as exc:  # the probe could not look: start, and say so
+            except RuntimeError as exc:  # the watch could not look: start, and say so
                 print(f"{program.prog}: no check for a rival: {exc}", file=sys.stderr)
                 holders = []
             problem = program.rival(node, holders) if holders else None

@@ -307,7 +307,7 @@ class ProcessGroup:
                     m.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        remove_zombie_segments()  # what killed members, or their probes' children, left
+        remove_zombie_segments()  # what killed members left in /dev/shm
         return {m.name: m.popen.returncode for m in self.members}
 
     def __enter__(self) -> ProcessGroup:

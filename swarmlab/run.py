@@ -267,10 +267,11 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
                 monitor.close()
             not_restarted = crew.cancel_pending()  # dead agents of a run that is complete
             bad = {k: v for k, v in codes.items() if v not in (0, -2) and k not in not_restarted}
+            from swarm_ros.topics import evaluation_topic
+            from swarmlab.bag.record import recording_report
+
             shutdown = ""
             if not report and interrupted is None and bad:
-                from swarmlab.bag.record import recording_report
-
                 closed = bool(spec.record) and part.name != "agents" and \
                     recording_report(out / "bag").get("closed") is True
                 shutdown = lenient_shutdown(bad, set(crew.robot_of), closed)
@@ -291,9 +292,6 @@ def _execute(spec: RunSpec, out: Path, progress: bool, config: dict[str, Any] | 
             if shutdown:
                 result["shutdown"] = shutdown
             result.update(_incidents(monitor.status))
-            from swarm_ros.topics import evaluation_topic
-            from swarmlab.bag.record import recording_report
-
             # The bag against what the monitor received: every Evaluation in it.
             received = {evaluation_topic(i): n
                         for i, n in enumerate(done.get("evaluations_received") or [])}

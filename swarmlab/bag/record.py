@@ -326,8 +326,9 @@ def recording_report(bag_dir: Path | str,
     undecodable = recording.get("undecodable") or {}
     missing = recording.get("missing_steps", 0)
     written = recording.get("topics")
-    short = {topic: n - int(written.get(topic, 0)) for topic, n in (received or {}).items()
-             if n > int(written.get(topic, 0))} if isinstance(written, dict) else {}
+    have = {t: int(n) for t, n in written.items()} if isinstance(written, dict) else None
+    short = {topic: n - have.get(topic, 0) for topic, n in (received or {}).items()
+             if n > have.get(topic, 0)} if have is not None else {}
     return {"complete": not gaps and not short and bool(recording.get("closed")),
             "closed": bool(recording.get("closed")), "missing_steps": missing,
             "gaps": gaps, "missing_messages": short, "undecodable": undecodable,
